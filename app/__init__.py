@@ -1,0 +1,1 @@
+"""The foot-interface study station: web server, control loop, study records."""

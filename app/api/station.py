@@ -1,0 +1,107 @@
+"""Routes for the station's devices: health, the live pedal, the virtual foot and button box."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
+from pydantic import BaseModel, Field
+
+from app.station import Station
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="")
+LIVE_HZ = 30
+
+
+def get_station(request: Request) -> Station:
+    return request.app.state.station
+
+
+StationDep = Annotated[Station, Depends(get_station)]
+
+
+@router.get("/api/health", tags=["station"], summary="Link state and counters of every device")
+def health(station: StationDep) -> dict:
+    """`link` is the pedal link: connected, port, device (INFO fields), frames, lost, crc_errors,
+    decode_errors, rate_hz (measured over the last second)."""
+    return station.health()
+
+
+@router.get("/api/pedal/latest", tags=["pedal"], summary="Latest pedal sample, converted")
+def pedal_latest(station: StationDep) -> dict:
+    """Counts, newtons, tared newtons, statics Fx Fy Fz M, pose from forward kinematics, mode."""
+    reading = station.pedal_reading()
+    if reading is None:
+        raise HTTPException(503, "no pedal sample yet: is the pedal connected? see /api/health")
+    out = reading.as_dict()
+    out["fresh"] = station.pedal.is_fresh() if station.pedal else False
+    return out
+
+
+@router.post("/api/pedal/tare", tags=["pedal"], summary="Tare the pedal from the next rest samples")
+def pedal_tare(station: StationDep) -> dict:
+    """Take the foot off the pedal first: the next samples become the zero of the tared newtons."""
+    if station.pedal is None or not station.pedal.connected:
+        raise HTTPException(409, "the pedal is not connected")
+    station.request_tare()
+    return {"ok": True, "samples": 200}
+
+
+class FootWrenchIn(BaseModel):
+    """The virtual foot's wrench on the pedal (SPEC §3 axes): N, N, N·m, N·m."""
+
+    fx: float = Field(0.0, ge=-200, le=200, description="N, + to the subject's right")
+    fy: float = Field(0.0, ge=-200, le=200, description="N, + forward")
+    m: float = Field(0.0, ge=-20, le=20, description="N·m about z, + supination (anticlockwise from above)")
+    pitch: float = Field(0.0, ge=-20, le=20, description="N·m about the pitch axis, + toe up")
+
+
+class ButtonsIn(BaseModel):
+    mask: int = Field(..., ge=0, le=63, description="bit0 forward, 1 backward, 2 left, 3 right, 4 up, 5 down")
+
+
+def _virtual(station: Station, kind: str):
+    vp = station.virtual.get(kind)
+    if vp is None:
+        raise HTTPException(409, f"the {kind} is not virtual (STATION_{kind.upper()}_PORT is not 'virtual')")
+    return vp
+
+
+@router.put("/api/virtual/foot", tags=["virtual devices"], summary="Push the virtual foot now")
+def virtual_foot(body: FootWrenchIn, station: StationDep) -> dict:
+    vp = _virtual(station, "pedal")
+    return vp.command(wrench=[body.fx, body.fy, body.m, body.pitch])
+
+
+@router.put("/api/virtual/buttons", tags=["virtual devices"], summary="Hold virtual buttons now")
+def virtual_buttons(body: ButtonsIn, station: StationDep) -> dict:
+    vp = _virtual(station, "buttons")
+    return vp.command(mask=body.mask)
+
+
+@router.post("/api/virtual/{kind}/{action}", tags=["virtual devices"],
+             summary="Unplug or replug a virtual device")
+def virtual_plug(kind: str, action: str, station: StationDep) -> dict:
+    if kind not in ("pedal", "buttons"):
+        raise HTTPException(404, f"no virtual device {kind!r}; use pedal or buttons")
+    if action not in ("unplug", "replug"):
+        raise HTTPException(404, f"unknown action {action!r}; use unplug or replug")
+    return _virtual(station, kind).command(action=action)
+
+
+@router.websocket("/ws/live")
+async def live(ws: WebSocket) -> None:
+    """Pushes the latest pedal reading and link state at 30 Hz."""
+    await ws.accept()
+    station: Station = ws.app.state.station
+    try:
+        while True:
+            reading = station.pedal_reading()
+            link = station.pedal.status().as_dict() if station.pedal else None
+            await ws.send_json({"pedal": reading.as_dict() if reading else None, "link": link})
+            await asyncio.sleep(1 / LIVE_HZ)
+    except (WebSocketDisconnect, RuntimeError):
+        return

@@ -1,0 +1,69 @@
+"""One Settings object for the station, read from STATION_* environment variables and `.env`.
+
+Every knob an experimenter may turn lives here and is validated at start, so a typo fails fast with a
+message instead of surfacing mid-session.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Station configuration. `virtual` for a port spawns the matching virtual device behind a pty."""
+
+    model_config = SettingsConfigDict(env_prefix="STATION_", env_file=".env", extra="ignore")
+
+    pedal_port: str = Field(
+        "virtual",
+        description="Serial device or pyserial URL of the pedal (e.g. /dev/ttyACM0); 'virtual' spawns the "
+        "virtual pedal; 'none' runs without a pedal.",
+    )
+    buttons_port: str = Field(
+        "virtual",
+        description="Serial device or URL of the six-button foot box; 'virtual' spawns one; 'none' disables it.",
+    )
+    host: str = Field("127.0.0.1", description="Address the web server binds to.")
+    port: int = Field(8000, ge=1, le=65535, description="Port of the web server.")
+    viser_port: int = Field(8080, ge=0, le=65535, description="Port of the viser 3D view; 0 disables it.")
+    data_dir: Path = Field(Path("data"), description="Folder for the SQLite database and exports.")
+    database_url: str | None = Field(
+        None, description="SQLAlchemy URL; default sqlite:///<data_dir>/station.db."
+    )
+    pedal_rate_hz: int = Field(
+        1000, ge=1, le=2000, description="Sample rate asked of the pedal (SET_RATE) and of the virtual pedal."
+    )
+    buttons_rate_hz: int = Field(200, ge=1, le=2000, description="Frame rate of the (virtual) button box.")
+    baudrate: int = Field(500_000, description="Serial baud rate (SPEC §5: 500 000 on the Mega).")
+    calibration_file: Path | None = Field(
+        None, description="Pedal calibration JSON; default the shipped hardware/calibration/pedal_v1.json."
+    )
+    control_rate_hz: int = Field(1000, ge=100, le=2000, description="Control tick rate of the arm loop.")
+    study_file: Path | None = Field(None, description="Study definition JSON; default experiments/a3.json.")
+    environment: Literal["development", "production"] = Field(
+        "development", description="'production' refuses the virtual pedal and an open bind address."
+    )
+
+    @field_validator("pedal_port", "buttons_port")
+    @classmethod
+    def _port_not_blank(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("must be a device path, a pyserial URL, 'virtual' or 'none'")
+        return v.strip()
+
+    @model_validator(mode="after")
+    def _refuse_unsafe_production(self) -> Settings:
+        if self.environment == "production" and "virtual" in (self.pedal_port, self.buttons_port):
+            raise ValueError("production refuses a virtual device: set STATION_PEDAL_PORT to the Mega's port")
+        return self
+
+    @property
+    def db_url(self) -> str:
+        """The database URL in use: the explicit one or the SQLite file in the data folder."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'station.db').resolve()}"

@@ -1,0 +1,317 @@
+"""The serial link to a device: a reader thread that turns bytes into timestamped frames.
+
+Transport apart from framing (pyserial's ReaderThread + Packetizer): this thread only moves bytes from
+the port into `hardware.protocol.FrameDecoder` and hands each decoded frame, stamped with
+`time.monotonic_ns()` on arrival, to the latest-sample slot and to subscriber queues. Opening a real
+Mega resets it (DTR), so samples are trusted only after its INFO has arrived; INFO is requested after
+open and again until it comes. Unplug or any SerialException closes the port, reports `connected: false`
+and retries every `retry_s`. Every read and write has a timeout, so nothing can hang.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+
+import serial
+
+from hardware import protocol
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class TimedMessage:
+    """A decoded frame and when it arrived at the host (monotonic ns)."""
+
+    msg: protocol.Message
+    t_ns: int
+
+
+@dataclass
+class LinkStatus:
+    """What `/api/health` shows of one link."""
+
+    name: str
+    port: str
+    connected: bool
+    stale: bool
+    device: dict | None
+    frames: int
+    lost: int
+    crc_errors: int
+    decode_errors: int
+    unknown_types: int
+    rate_hz: float
+    reconnects: int
+    last_error: str | None
+    dropped_by_subscribers: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class _Counters:
+    frames: int = 0
+    lost: int = 0
+    crc_errors: int = 0
+    decode_errors: int = 0
+    unknown_types: int = 0
+    # frames seen before this connection's decoder was created, so counters survive reconnects
+    base: dict[str, int] = field(default_factory=dict)
+
+
+class SerialLink:
+    """Owns one serial port: open, read, decode, publish, reconnect. Thread-safe readers."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        kind: int,
+        baudrate: int = 500_000,
+        stale_after_s: float = 0.1,
+        retry_s: float = 0.5,
+        info_timeout_s: float = 3.0,
+        desired_rate_hz: int | None = None,
+        name: str = "pedal",
+        read_timeout_s: float = 0.02,
+    ) -> None:
+        self.url = url
+        self.kind = kind
+        self.baudrate = baudrate
+        self.stale_after_ns = int(stale_after_s * 1e9)
+        self.retry_s = retry_s
+        self.info_timeout_s = info_timeout_s
+        self.desired_rate_hz = desired_rate_hz
+        self.name = name
+        self.read_timeout_s = read_timeout_s
+        self.latest: TimedMessage | None = None
+        self.device: protocol.Info | None = None
+        self._lock = threading.Lock()
+        self._subs: list[queue.Queue[TimedMessage]] = []
+        self._sub_drops = 0
+        self._ser: serial.SerialBase | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._connected = False
+        self._totals = _Counters()
+        self._decoder: protocol.FrameDecoder | None = None
+        self._reconnects = 0
+        self._last_error: str | None = None
+        self._arrivals: deque[int] = deque(maxlen=4096)
+        self._listeners: list = []
+        self._since_ns: int | None = None
+
+    # --- lifecycle -------------------------------------------------------------------------------
+    def start(self) -> SerialLink:
+        if self._thread is not None:
+            return self
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"link-{self.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        self._close("stopped")
+
+    def __enter__(self) -> SerialLink:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # --- consumers -------------------------------------------------------------------------------
+    def subscribe(self, maxsize: int = 10_000) -> queue.Queue[TimedMessage]:
+        """A queue receiving every frame of the device kind (and INFO); full queues drop, never block."""
+        q: queue.Queue[TimedMessage] = queue.Queue(maxsize)
+        with self._lock:
+            self._subs.append(q)
+        return q
+
+    def unsubscribe(self, q: queue.Queue[TimedMessage]) -> None:
+        with self._lock:
+            with contextlib.suppress(ValueError):
+                self._subs.remove(q)
+
+    def add_listener(self, fn) -> None:
+        """Call `fn(TimedMessage)` on the reader thread for each data frame; keep it quick."""
+        self._listeners.append(fn)
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    def is_fresh(self, now_ns: int | None = None) -> bool:
+        """True when connected and the latest data frame is younger than `stale_after_s`."""
+        latest = self.latest
+        if not self._connected or latest is None:
+            return False
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        return now - latest.t_ns <= self.stale_after_ns
+
+    def status(self) -> LinkStatus:
+        c = self._counts()
+        return LinkStatus(
+            name=self.name, port=self.url, connected=self._connected, stale=not self.is_fresh(),
+            device=asdict(self.device) if self.device is not None and self._connected else None,
+            frames=c["frames"], lost=c["lost"], crc_errors=c["crc_errors"],
+            decode_errors=c["decode_errors"], unknown_types=c["unknown_types"],
+            rate_hz=round(self.rate_hz(), 1), reconnects=self._reconnects, last_error=self._last_error,
+            dropped_by_subscribers=self._sub_drops,
+        )
+
+    def rate_hz(self, window_s: float = 1.0) -> float:
+        """Measured data-frame rate: frames arrived in the last `window_s` over that window (or over
+        the time since INFO when the link is younger than the window); 0 when disconnected."""
+        if not self._connected or self._since_ns is None:
+            return 0.0
+        now = time.monotonic_ns()
+        span = min(window_s * 1e9, now - self._since_ns)
+        if span <= 0.05e9:
+            return 0.0
+        lo = now - span
+        n = sum(1 for t in list(self._arrivals) if t >= lo)
+        return n * 1e9 / span
+
+    def send(self, msg: protocol.Message) -> bool:
+        ser = self._ser
+        if ser is None:
+            return False
+        try:
+            ser.write(protocol.encode_frame(msg))
+            return True
+        except (serial.SerialException, OSError) as exc:
+            self._last_error = f"write failed: {exc}"
+            return False
+
+    # --- reader thread ---------------------------------------------------------------------------
+    def _counts(self) -> dict[str, int]:
+        base = self._totals.base
+        d = self._decoder
+        s = d.stats if d is not None else None
+        return {
+            "frames": base.get("frames", 0) + (s.frames if s else 0),
+            "lost": base.get("lost", 0) + (s.lost if s else 0),
+            "crc_errors": base.get("crc_errors", 0) + (s.crc_errors if s else 0),
+            "decode_errors": base.get("decode_errors", 0) + (s.decode_errors if s else 0),
+            "unknown_types": base.get("unknown_types", 0) + (s.unknown_types if s else 0),
+        }
+
+    def _open(self) -> bool:
+        try:
+            ser = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=self.read_timeout_s,
+                                        write_timeout=0.2, do_not_open=True)
+            ser.open()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self._last_error = f"open {self.url}: {exc}"
+            return False
+        with contextlib.suppress(Exception):
+            ser.reset_input_buffer()
+        self._totals.base = self._counts()
+        self._decoder = protocol.FrameDecoder()
+        self._ser = ser
+        self.device = None
+        return True
+
+    def _close(self, reason: str) -> None:
+        was = self._connected
+        self._connected = False
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            with contextlib.suppress(Exception):
+                ser.close()
+        if was:
+            level = logging.INFO if reason == "stopped" else logging.WARNING
+            log.log(level, "%s link to %s closed: %s", self.name, self.url, reason)
+
+    def _run(self) -> None:
+        first = True
+        while not self._stop.is_set():
+            if not self._open():
+                self._stop.wait(self.retry_s)
+                continue
+            if not first:
+                self._reconnects += 1
+            first = False
+            try:
+                self._session()
+            except (serial.SerialException, OSError) as exc:
+                self._last_error = str(exc)
+                self._close(str(exc))
+            except Exception as exc:  # a bug must not kill the thread silently
+                log.exception("%s link reader failed", self.name)
+                self._last_error = f"reader error: {exc}"
+                self._close(str(exc))
+            else:
+                self._close("stopped")
+            if not self._stop.is_set():
+                self._stop.wait(self.retry_s)
+
+    def _session(self) -> None:
+        ser = self._ser
+        dec = self._decoder
+        assert ser is not None and dec is not None
+        self.send(protocol.RequestInfo())
+        asked = time.monotonic()
+        opened = asked
+        data_type = protocol.Sample if self.kind == protocol.KIND_PEDAL else protocol.Buttons
+        while not self._stop.is_set():
+            chunk = ser.read(max(1, ser.in_waiting))
+            now = time.monotonic_ns()
+            if not chunk:
+                if self.device is None:
+                    t = time.monotonic()
+                    if t - opened > self.info_timeout_s:
+                        raise serial.SerialException(f"no INFO from {self.url} within {self.info_timeout_s} s")
+                    if t - asked > 0.5:
+                        self.send(protocol.RequestInfo())
+                        asked = t
+                continue
+            for msg in dec.feed(chunk):
+                if isinstance(msg, protocol.Info):
+                    self._on_info(msg)
+                    continue
+                if self.device is None or not isinstance(msg, data_type):
+                    continue  # samples before INFO are not trusted (the Mega may still be booting)
+                tm = TimedMessage(msg, now)
+                self.latest = tm
+                self._arrivals.append(now)
+                for fn in self._listeners:
+                    fn(tm)
+                with self._lock:
+                    subs = list(self._subs)
+                for q in subs:
+                    try:
+                        q.put_nowait(tm)
+                    except queue.Full:
+                        self._sub_drops += 1
+
+    def _on_info(self, info: protocol.Info) -> None:
+        if info.kind != self.kind:
+            raise serial.SerialException(
+                f"{self.url} is a kind-{info.kind} device ({info.firmware}), expected kind {self.kind}")
+        if info.protocol != protocol.PROTOCOL_VERSION:
+            raise serial.SerialException(f"{self.url} speaks protocol {info.protocol}, expected "
+                                         f"{protocol.PROTOCOL_VERSION}")
+        first = self.device is None
+        self.device = info
+        if first and self._decoder is not None:
+            self._decoder.reset_sequences()  # a (re)booted device restarts seq at 0
+        if first and self.desired_rate_hz and info.rate_hz != self.desired_rate_hz:
+            self.send(protocol.SetRate(self.desired_rate_hz))
+        if first:
+            self._since_ns = time.monotonic_ns()
+            self._connected = True
+            self._last_error = None
+            log.info("%s connected on %s: %s at %d Hz", self.name, self.url, info.firmware, info.rate_hz)

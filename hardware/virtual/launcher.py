@@ -1,0 +1,154 @@
+"""Start, drive and stop a virtual device process from the station or a test.
+
+`VirtualProcess` spawns `python -m hardware.virtual KIND ...`, waits for its `PORT` line, and talks to
+it over its UNIX datagram control socket. It owns the process: `stop()` always ends it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+log = logging.getLogger(__name__)
+
+
+class VirtualDeviceError(RuntimeError):
+    """The virtual device did not start or did not answer."""
+
+
+class VirtualProcess:
+    """A running virtual pedal or button box: `port`/`link` to open, `command()` to drive it."""
+
+    def __init__(
+        self,
+        kind: Literal["pedal", "buttons"],
+        *,
+        rate_hz: int,
+        run_dir: Path | None = None,
+        script: str | None = None,
+        seed: int = 0,
+        noise_counts: float | None = None,
+        calibration_file: Path | None = None,
+        start_timeout_s: float = 15.0,
+    ) -> None:
+        self.kind = kind
+        self.rate_hz = rate_hz
+        self._own_dir = run_dir is None
+        # UNIX socket paths are limited to ~107 bytes: keep the run folder short.
+        self.run_dir = Path(tempfile.mkdtemp(prefix="vdev-")) if run_dir is None else run_dir
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.link = self.run_dir / f"{kind}.tty"
+        self.control_path = self.run_dir / f"{kind}.ctl"
+        self.script = script
+        self.seed = seed
+        self.noise_counts = noise_counts
+        self.calibration_file = calibration_file
+        self.start_timeout_s = start_timeout_s
+        self.proc: subprocess.Popen[str] | None = None
+        self.port: str | None = None
+        self._sock: socket.socket | None = None
+        self._reply_path: Path | None = None
+
+    def start(self) -> VirtualProcess:
+        cmd = [sys.executable, "-m", "hardware.virtual", self.kind, "--rate", str(self.rate_hz),
+               "--link", str(self.link), "--control", str(self.control_path), "--seed", str(self.seed)]
+        if self.script:
+            cmd += ["--script", self.script]
+        if self.noise_counts is not None and self.kind == "pedal":
+            cmd += ["--noise", str(self.noise_counts)]
+        if self.calibration_file is not None and self.kind == "pedal":
+            cmd += ["--calibration", str(self.calibration_file)]
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self.log_path = self.run_dir / f"{self.kind}.log"
+        self._log = self.log_path.open("w")  # never a pipe nobody drains
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._log, text=True, env=env)
+        deadline = time.monotonic() + self.start_timeout_s
+        line = ""
+        assert self.proc.stdout is not None
+        os.set_blocking(self.proc.stdout.fileno(), False)
+        while time.monotonic() < deadline:
+            chunk = self.proc.stdout.readline()
+            if chunk:
+                line = chunk.strip()
+                break
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.01)
+        if not line.startswith("PORT "):
+            err = ""
+            if self.proc.poll() is not None:
+                self._log.flush()
+                err = self.log_path.read_text(errors="replace")[-2000:]
+            self.stop()
+            raise VirtualDeviceError(f"virtual {self.kind} did not start (got {line!r}) {err}".strip())
+        self.port = line.split(" ", 1)[1]
+        log.info("virtual %s on %s (link %s)", self.kind, self.port, self.link)
+        return self
+
+    @property
+    def url(self) -> str:
+        """The path the station opens: the stable link, which survives unplug/replug."""
+        return str(self.link)
+
+    def command(self, **cmd: Any) -> dict:
+        """Send one JSON command and return the device's reply; raises on bad input or no answer."""
+        if self._sock is None:
+            self._reply_path = self.run_dir / f"{self.kind}.{os.getpid()}.{id(self)}.rep"
+            with contextlib.suppress(FileNotFoundError):
+                self._reply_path.unlink()
+            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            self._sock.bind(str(self._reply_path))
+            self._sock.settimeout(2.0)
+        self._sock.sendto(json.dumps(cmd).encode(), str(self.control_path))
+        try:
+            reply = json.loads(self._sock.recv(65536))
+        except TimeoutError:
+            raise VirtualDeviceError(f"virtual {self.kind} did not answer a command") from None
+        if not reply.get("ok"):
+            raise ValueError(reply.get("error", "rejected"))
+        return reply
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=3)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=3)
+        if self.proc is not None and self.proc.stdout is not None:
+            self.proc.stdout.close()
+        if getattr(self, "_log", None) is not None:
+            self._log.close()
+            self._log = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        for p in (self._reply_path, self.control_path, self.link):
+            if p is not None:
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+        if self._own_dir:
+            shutil.rmtree(self.run_dir, ignore_errors=True)
+
+    def __enter__(self) -> VirtualProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,62 @@
+"""`make run`'s command as a user runs it: `python -m app` in a real process, probed over HTTP."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+from tests.app.conftest import free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _get(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=2) as r:
+        return json.loads(r.read())
+
+
+def test_python_m_app_shows_a_connected_pedal_near_its_rate_within_15s(tmp_path):
+    port = free_port()
+    env = dict(os.environ, STATION_PORT=str(port), STATION_DATA_DIR=str(tmp_path / "data"),
+               STATION_VISER_PORT="0")
+    proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        health = None
+        while time.monotonic() - t0 < 15:
+            try:
+                health = _get(f"http://127.0.0.1:{port}/api/health")
+                if health["link"]["connected"] and 900 <= health["link"]["rate_hz"] <= 1100:
+                    break
+            except OSError:
+                pass
+            time.sleep(0.2)
+        assert health is not None, "the server answered within 15 s"
+        assert health["link"]["connected"] is True
+        assert 900 <= health["link"]["rate_hz"] <= 1100
+        time.sleep(1.0)
+        again = _get(f"http://127.0.0.1:{port}/api/health")["link"]
+        assert again["connected"] and 900 <= again["rate_hz"] <= 1100, "and it stays there"
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=15)
+    # uvicorn shuts down gracefully on SIGTERM, then re-raises it (exit by the signal)
+    assert proc.returncode in (0, -15), out[-3000:]
+    assert "Application shutdown complete" in out
+    # the lifespan stopped the virtual devices: no process of ours is left behind
+    assert "virtual" not in subprocess.run(["pgrep", "-af", f"{tmp_path}"], capture_output=True,
+                                            text=True).stdout
+
+
+def test_a_bad_setting_stops_the_start_with_a_message(tmp_path):
+    env = dict(os.environ, STATION_PORT="eighty", STATION_DATA_DIR=str(tmp_path))
+    r = subprocess.run([sys.executable, "-m", "app"], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=30)
+    assert r.returncode == 2
+    assert "port" in r.stderr.lower()

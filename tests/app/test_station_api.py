@@ -1,0 +1,93 @@
+"""The station's routes against a real station: virtual pedal and button box processes behind ptys."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from hardware.pedal.geometry import DEFAULT_GEOMETRY
+from tests.app.conftest import wait_for
+
+
+def test_health_shows_the_connected_pedal_at_its_rate(client):
+    wait_for(lambda: client.get("/api/health").json()["link"]["rate_hz"] > 900, 5)
+    link = client.get("/api/health").json()["link"]
+    assert link["connected"] is True
+    assert link["device"]["kind"] == 1 and link["device"]["channels"] == 8
+    assert 900 <= link["rate_hz"] <= 1100
+    assert link["lost"] == 0 and link["crc_errors"] == 0 and link["decode_errors"] == 0
+    assert set(link) >= {"connected", "port", "device", "frames", "lost", "crc_errors", "decode_errors",
+                         "rate_hz"}
+
+
+def test_pedal_at_rest_reads_the_preload_and_a_zero_wrench(client):
+    wait_for(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
+    r = client.get("/api/pedal/latest").json()
+    assert len(r["counts"]) == 8 and len(r["newtons"]) == 8
+    # SPEC §4: 5.6 N on every guide cell at home
+    assert np.allclose(r["newtons"][:6], DEFAULT_GEOMETRY.preload_n, atol=0.5)
+    assert all(abs(v) < 0.5 for v in r["tared"])
+    assert all(abs(r["wrench"][k]) < 0.5 for k in ("Fx", "Fy", "Fz"))
+    assert r["mode"] == "elastic"
+    assert abs(r["pose"]["x_mm"]) < 1 and abs(r["pose"]["y_mm"]) < 1
+
+
+def test_a_push_to_the_right_reads_fx_positive_and_moves_the_pedal_right(client):
+    wait_for(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
+    assert client.put("/api/virtual/foot", json={"fx": 8.0}).status_code == 200
+    wait_for(lambda: client.get("/api/pedal/latest").json()["wrench"]["Fx"] > 6, 2)
+    r = client.get("/api/pedal/latest").json()
+    # elastic: the statics recover the applied 8 N; the pedal moves by about 8 / 0.71 mm (SPEC §4)
+    assert abs(r["wrench"]["Fx"] - 8.0) < 0.6
+    assert abs(r["wrench"]["Fy"]) < 0.6
+    assert 8.0 / 0.71 * 0.8 < r["pose"]["x_mm"] < 8.0 / 0.71 * 1.2
+    assert r["mode"] == "elastic"
+    # far past the 20 mm workspace: isometric, the pose stops at the limit and the force keeps rising
+    client.put("/api/virtual/foot", json={"fx": 30.0})
+    wait_for(lambda: client.get("/api/pedal/latest").json()["mode"] == "isometric", 2)
+    r = client.get("/api/pedal/latest").json()
+    assert r["pose"]["x_mm"] <= 20.5
+    assert abs(r["wrench"]["Fx"] - 30.0) < 1.5
+
+
+def test_bad_foot_input_gets_a_clear_4xx(client):
+    r = client.put("/api/virtual/foot", json={"fx": "hard"})
+    assert r.status_code == 422 and "fx" in r.text
+    r = client.put("/api/virtual/foot", json={"fx": 5000})
+    assert r.status_code == 422
+    r = client.put("/api/virtual/buttons", json={"mask": 64})
+    assert r.status_code == 422
+    r = client.post("/api/virtual/pedal/explode")
+    assert r.status_code == 404 and "unplug" in r.json()["detail"]
+
+
+def test_unplug_and_replug_through_the_api(client):
+    assert client.post("/api/virtual/pedal/unplug").status_code == 200
+    took = wait_for(lambda: not client.get("/api/health").json()["link"]["connected"], 1.0, step=0.01)
+    assert took < 0.5
+    r = client.get("/api/pedal/latest").json()
+    assert r["fresh"] is False
+    client.post("/api/virtual/pedal/replug")
+    wait_for(lambda: client.get("/api/health").json()["link"]["connected"], 3.0)
+    wait_for(lambda: client.get("/api/pedal/latest").json()["fresh"], 2.0)
+
+
+def test_live_websocket_pushes_at_30_hz(client):
+    with client.websocket_connect("/ws/live") as ws:
+        first = ws.receive_json()
+        t0 = time.monotonic()
+        n = 0
+        while time.monotonic() - t0 < 1.0:
+            ws.receive_json()
+            n += 1
+    assert first["link"]["connected"] is True
+    assert first["pedal"] is not None and len(first["pedal"]["counts"]) == 8
+    assert 20 <= n <= 40
+
+
+def test_buttons_box_is_linked_too(client):
+    wait_for(lambda: (client.get("/api/health").json()["links"]["buttons"] or {}).get("connected"), 5)
+    client.put("/api/virtual/buttons", json={"mask": 0b000011})
+    h = client.get("/api/health").json()["links"]["buttons"]
+    assert h["device"]["kind"] == 2

@@ -1,0 +1,238 @@
+"""The serial link against real device processes behind real ptys (and a TCP URL)."""
+
+from __future__ import annotations
+
+import os
+import pty
+import signal
+import socket
+import threading
+import time
+import tty
+
+import serial
+
+from hardware import protocol
+from hardware.link import SerialLink
+from tests.hardware import spec_reference as spec
+from tests.hardware.conftest import wait_for
+
+
+def test_buttons_device_connects_and_reports_its_info(buttons_device):
+    with SerialLink(buttons_device.url, kind=protocol.KIND_BUTTONS, name="buttons") as link:
+        wait_for(lambda: link.connected, 5)
+        st = link.status()
+        assert st.device == {"protocol": 1, "kind": 2, "rate_hz": 500, "channels": 6,
+                             "firmware": "vbuttons-1.0"}
+        buttons_device.command(mask=protocol.BUTTON_LEFT | protocol.BUTTON_UP)
+        wait_for(lambda: link.latest is not None and link.latest.msg.mask == 0b010100, 2)
+
+
+def test_pedal_at_1khz_for_5s_loses_no_frame(pedal_device):
+    with SerialLink(pedal_device.url, kind=protocol.KIND_PEDAL) as link:
+        wait_for(lambda: link.connected, 10)
+        q = link.subscribe()
+        time.sleep(5.0)
+        link.unsubscribe(q)
+        st = link.status()
+    got = []
+    while not q.empty():
+        got.append(q.get_nowait())
+    seqs = [tm.msg.seq for tm in got]
+    assert len(seqs) >= 4500, "a 1 kHz device sends about 5000 frames in 5 s"
+    assert all(b - a == 1 for a, b in zip(seqs, seqs[1:], strict=False)), "every seq arrives, in order"
+    assert st.lost == 0 and st.crc_errors == 0 and st.decode_errors == 0
+    assert 900 <= st.rate_hz <= 1100
+    stamps = [tm.t_ns for tm in got]
+    assert stamps == sorted(stamps), "arrival stamps are monotonic"
+
+
+def test_unplug_is_reported_within_200ms_and_samples_flow_after_replug(pedal_device):
+    with SerialLink(pedal_device.url, kind=protocol.KIND_PEDAL, retry_s=0.5) as link:
+        wait_for(lambda: link.connected, 10)
+        pedal_device.command(action="unplug")
+        took = wait_for(lambda: not link.connected, 1.0, step=0.001)
+        assert took < 0.2
+        assert not link.is_fresh()
+        time.sleep(0.3)
+        pedal_device.command(action="replug")
+        wait_for(lambda: link.connected, 3.0)
+        seq_after = link.latest.msg.seq if link.latest else None
+        wait_for(lambda: link.latest is not None and link.latest.msg.seq != seq_after, 1.0)
+        st = link.status()
+        assert st.reconnects == 1
+        # the rebooted device restarts seq at 0: not counted as loss
+        assert st.lost == 0
+
+
+def test_unplug_by_signal_on_the_stable_link_path(buttons_device):
+    with SerialLink(buttons_device.url, kind=protocol.KIND_BUTTONS, retry_s=0.2) as link:
+        wait_for(lambda: link.connected, 5)
+        os.kill(buttons_device.proc.pid, signal.SIGUSR1)
+        wait_for(lambda: not link.connected, 1.0)
+        assert not os.path.exists(buttons_device.url), "an unplugged device has no by-id link"
+        os.kill(buttons_device.proc.pid, signal.SIGUSR2)
+        wait_for(lambda: link.connected, 3.0)
+
+
+def test_stale_input_when_the_device_stops_sending(pedal_device):
+    with SerialLink(pedal_device.url, kind=protocol.KIND_PEDAL, stale_after_s=0.1) as link:
+        wait_for(lambda: link.connected and link.is_fresh(), 10)
+        os.kill(pedal_device.proc.pid, signal.SIGSTOP)
+        try:
+            took = wait_for(lambda: not link.is_fresh(), 1.0, step=0.001)
+            assert 0.09 <= took < 0.25, "stale exactly after 100 ms without a fresh frame"
+            assert link.connected, "a silent device is stale, not unplugged"
+        finally:
+            os.kill(pedal_device.proc.pid, signal.SIGCONT)
+        wait_for(lambda: link.is_fresh(), 2.0)
+
+
+def test_injected_corruption_gives_exact_counters(buttons_device):
+    with SerialLink(buttons_device.url, kind=protocol.KIND_BUTTONS) as link:
+        wait_for(lambda: link.connected, 5)
+        time.sleep(0.2)
+        before = link.status()
+        assert (before.lost, before.crc_errors, before.decode_errors, before.unknown_types) == (0, 0, 0, 0)
+        for kind, n in (("crc", 3), ("drop", 4), ("unknown", 2), ("garbage", 1), ("truncate", 2)):
+            buttons_device.command(action="inject", kind=kind, count=n)
+            time.sleep(0.05)
+        time.sleep(0.3)
+        st = link.status()
+    assert st.crc_errors == 3
+    assert st.unknown_types == 2
+    assert st.decode_errors == 1 + 2  # the garbage frame and the two truncated ones
+    # each corrupted or dropped data frame is also a missing seq: 3 crc + 4 dropped + 2 truncated
+    assert st.lost == 3 + 4 + 2
+
+
+class _SpecDevice:
+    """A SPEC-conformant device written only from SPEC §5 (tests/hardware/spec_reference.py),
+    writing a scripted byte stream into a real pty."""
+
+    def __init__(self, stream: bytes, *, answer_info: bytes) -> None:
+        self.master, slave = pty.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        os.close(slave)
+        self.stream = stream
+        self.info = answer_info
+        self.done = threading.Event()
+
+    def serve(self) -> None:
+        # wait for the host's REQUEST_INFO, answer INFO, then play the stream in small chunks
+        dec = spec.SpecDecoder()
+        deadline = time.monotonic() + 5
+        asked = False
+        while time.monotonic() < deadline and not asked:
+            try:
+                data = os.read(self.master, 256)
+            except OSError:
+                time.sleep(0.01)
+                continue
+            asked = any(t == protocol.REQUEST_INFO for t, _ in dec.feed(data))
+        os.write(self.master, self.info)
+        for i in range(0, len(self.stream), 37):
+            os.write(self.master, self.stream[i:i + 37])
+            time.sleep(0.0005)
+        self.done.set()
+
+
+def test_station_reports_exact_counters_for_any_spec_conformant_device():
+    frames = []
+    expected_lost = 0
+    seq = 0
+    for i in range(300):
+        adc = [(i * 7 + c) % 1024 for c in range(8)]
+        if i % 50 == 10:  # bad CRC: flip a bit of the CRC byte inside the body before stuffing
+            body = bytes([0x01]) + seq.to_bytes(4, "little") + (i * 1000).to_bytes(4, "little") + b"".join(
+                a.to_bytes(2, "little") for a in adc)
+            bad = body + (spec.crc16(body) ^ 0x8000).to_bytes(2, "little")
+            frames.append(spec.cobs_stuff(bad) + b"\x00")
+            expected_lost += 1
+        elif i % 50 == 20:  # lost on the wire: seq skips 3
+            seq += 3
+            expected_lost += 3
+            frames.append(spec.encode_sample(seq, i * 1000, adc))
+        elif i % 50 == 30:  # line noise: a run of bytes that is no valid COBS frame
+            frames.append(b"\x05\x01\x02\x00")
+            frames.append(spec.encode_sample(seq, i * 1000, adc))
+        else:
+            frames.append(spec.encode_sample(seq, i * 1000, adc))
+        seq += 1
+    dev = _SpecDevice(b"".join(frames), answer_info=spec.encode_info(1, 1000, 8, "spec-ref"))
+    t = threading.Thread(target=dev.serve, daemon=True)
+    with SerialLink(dev.path, kind=protocol.KIND_PEDAL, stale_after_s=0.5) as link:
+        t.start()
+        assert dev.done.wait(10)
+        time.sleep(0.2)
+        st = link.status()
+    os.close(dev.master)
+    assert st.device["firmware"] == "spec-ref"
+    assert st.crc_errors == 6
+    assert st.decode_errors == 6
+    assert st.lost == expected_lost == 6 + 6 * 3
+
+
+def test_a_spec_only_decoder_reads_the_virtual_pedal_at_1khz(pedal_device):
+    ser = serial.serial_for_url(pedal_device.url, baudrate=500_000, timeout=0.05)
+    dec = spec.SpecDecoder()
+    got = []
+    try:
+        ser.write(spec.encode_request_info())
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 3.0:
+            got += dec.feed(ser.read(max(1, ser.in_waiting)))
+    finally:
+        ser.close()
+    samples = [f for t, f in got if t == protocol.SAMPLE]
+    assert any(t == protocol.INFO for t, _ in got)
+    assert len(samples) >= 2700
+    assert dec.crc_errors == 0 and dec.gaps == 0
+    assert all(len(f["adc"]) == 8 and all(0 <= a <= 1023 for a in f["adc"]) for f in samples)
+
+
+def test_device_urls_work_too_a_tcp_serial_bridge():
+    """serial_for_url: a socket:// URL (a ser2net-style bridge) is read like a device path."""
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+
+    def bridge() -> None:
+        conn, _ = srv.accept()
+        with conn:
+            conn.recv(64)  # REQUEST_INFO
+            conn.sendall(spec.encode_info(2, 100, 6, "tcp-box"))
+            for i in range(50):
+                conn.sendall(spec.encode_buttons(i, i * 10_000, 1 << (i % 6)))
+                time.sleep(0.002)
+            time.sleep(0.5)
+
+    threading.Thread(target=bridge, daemon=True).start()
+    with SerialLink(f"socket://127.0.0.1:{port}", kind=protocol.KIND_BUTTONS, name="buttons") as link:
+        q = link.subscribe()
+        wait_for(lambda: link.connected, 5)
+        wait_for(lambda: link.status().frames >= 50, 5)
+        st = link.status()
+    srv.close()
+    assert st.device["firmware"] == "tcp-box" and st.lost == 0 and st.crc_errors == 0
+    masks = [q.get_nowait().msg.mask for _ in range(q.qsize())]
+    assert masks[:6] == [1, 2, 4, 8, 16, 32]
+
+
+def test_a_device_of_the_wrong_kind_is_refused(buttons_device):
+    with SerialLink(buttons_device.url, kind=protocol.KIND_PEDAL, retry_s=0.2) as link:
+        wait_for(lambda: link.status().last_error is not None and "kind" in link.status().last_error, 3)
+        assert not link.connected
+
+
+def test_a_missing_port_retries_without_hanging(tmp_path):
+    link = SerialLink(str(tmp_path / "nothing"), kind=protocol.KIND_PEDAL, retry_s=0.1).start()
+    try:
+        wait_for(lambda: link.status().last_error is not None, 2)
+        assert not link.connected
+    finally:
+        t0 = time.monotonic()
+        link.stop()
+        assert time.monotonic() - t0 < 1.0
