@@ -9,9 +9,16 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.responses import RedirectResponse
 
+from app.api import runs as run_routes
 from app.api import station as station_routes
+from app.api import study as study_routes
+from app.api import teleop as teleop_routes
+from app.db.migrate import mark_interrupted_trials, upgrade_to_head
+from app.db.recorder import Recorder
+from app.db.session import make_engine, make_sessionmaker
 from app.settings import Settings
 from app.station import Station
+from app.study import load_study
 
 log = logging.getLogger(__name__)
 
@@ -23,13 +30,27 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
-        station = Station(settings)
+        definition = load_study(settings.study_path)
+        upgrade_to_head(settings.db_url)
+        engine = make_engine(settings.db_url)
+        factory = make_sessionmaker(engine)
+        # a trial left running by a crash or a kill is kept, marked interrupted with the reason
+        mark_interrupted_trials(factory, "the station stopped while it was running (crash or restart)")
+        recorder = Recorder(factory).start()
+        app.state.sessionmaker = factory
+        app.state.recorder = recorder
+        app.state.study_definition = definition
+        station = Station(settings, recorder=recorder, sessionmaker=factory)
         app.state.station = station
-        station.start()
         try:
+            station.start()
             yield
         finally:
-            station.stop()
+            try:
+                station.stop()
+            finally:
+                recorder.stop()
+                engine.dispose()
 
     app = FastAPI(
         title="Foot-interface study station",
@@ -40,6 +61,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.include_router(station_routes.router)
+    app.include_router(teleop_routes.router)
+    app.include_router(teleop_routes.ws_router)
+    app.include_router(run_routes.router)
+    app.include_router(study_routes.router)
 
     @app.get("/", include_in_schema=False)
     def index() -> RedirectResponse:

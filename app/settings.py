@@ -62,6 +62,11 @@ class Settings(BaseSettings):
         return self
 
     @property
+    def study_path(self) -> Path:
+        """The study definition in use: the explicit file or the shipped A3 protocol."""
+        return self.study_file or Path(__file__).resolve().parents[1] / "experiments" / "a3.json"
+
+    @property
     def db_url(self) -> str:
         """The database URL in use: the explicit one or the SQLite file in the data folder."""
         if self.database_url:

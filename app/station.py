@@ -7,14 +7,20 @@ tare, and later the control loop and the recorder. Routes and the viewer only re
 from __future__ import annotations
 
 import logging
+import queue
+import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from app.db.recorder import Recorder, SampleRecord
 from app.settings import Settings
+from app.teleop import RunResult, Teleop, TeleopConfig
 from hardware import protocol
 from hardware.link import SerialLink
 from hardware.pedal.calibration import Calibration, Tare
@@ -47,8 +53,12 @@ class PedalReading:
 class Station:
     """Devices, calibration, tare; started and stopped by the app's lifespan."""
 
-    def __init__(self, settings: Settings, *, geometry: PedalGeometry = DEFAULT_GEOMETRY) -> None:
+    def __init__(self, settings: Settings, *, geometry: PedalGeometry = DEFAULT_GEOMETRY,
+                 recorder: Recorder | None = None, sessionmaker: Any = None) -> None:
         self.settings = settings
+        self.recorder = recorder
+        self.sessionmaker = sessionmaker
+        self.captures: CaptureRecorder | None = None
         self.geometry = geometry
         self.calibration = (Calibration.load(settings.calibration_file) if settings.calibration_file
                             else Calibration.default())
@@ -60,6 +70,8 @@ class Station:
         self.virtual: dict[str, VirtualProcess] = {}
         self.pedal: SerialLink | None = None
         self.buttons: SerialLink | None = None
+        self.teleop: Teleop | None = None
+        self.viewer = None
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -80,6 +92,19 @@ class Station:
             self.buttons = SerialLink(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
                                       desired_rate_hz=s.buttons_rate_hz, name="buttons")
             self.buttons.start()
+        # the reader threads and the web server share the GIL with the control thread: switch often
+        # enough that a 1 kHz tick is not kept waiting for the default 5 ms
+        sys.setswitchinterval(0.001)
+        self.teleop = Teleop(pedal=self.pedal, buttons=self.buttons, tared=self.tared,
+                             config=TeleopConfig(rate_hz=s.control_rate_hz),
+                             on_sample=self._on_sample, on_event=self._on_event, on_finish=self._on_finish)
+        self.teleop.start()
+        if self.pedal is not None and self.recorder is not None and self.sessionmaker is not None:
+            self.captures = CaptureRecorder(self).start()
+        if s.viser_port:
+            from app.viewer import Viewer
+
+            self.viewer = Viewer(self, host=s.host, port=s.viser_port).start()
 
     def _device_url(self, kind: str, port: str, rate: int) -> str | None:
         if port == "none":
@@ -93,6 +118,14 @@ class Station:
         return vp.url
 
     def stop(self) -> None:
+        if self.viewer is not None:
+            self.viewer.stop()
+            self.viewer = None
+        if self.teleop is not None:
+            self.teleop.stop()
+        if self.captures is not None:
+            self.captures.stop()
+            self.captures = None
         for link in (self.pedal, self.buttons):
             if link is not None:
                 link.stop()
@@ -117,6 +150,37 @@ class Station:
         with self._tare_lock:
             self._tare_buf = []
             self._tare_source = "pending"
+
+    def tared(self, counts: tuple[int, ...]) -> np.ndarray:
+        """Tared newtons of one sample (preloads subtracted until the first tare is taken)."""
+        c = np.asarray(counts, float)
+        if self.tare is not None:
+            return self.tare.tared(c)
+        return self.calibration.to_newtons(c) - self.geometry.rest_forces_n
+
+    # --- recording hooks (called on the control thread: enqueue only) ---------------------------
+    def _on_sample(self, row: dict) -> None:
+        if self.recorder is None or row.get("trial_id") is None:
+            return
+        self.recorder.record_sample(SampleRecord(
+            t_ns=row["t_ns"], seq=row["seq"] if row["seq"] is not None else -1, counts=row["counts"],
+            newtons=row["tared"], command=row["signal"], pose=(*row["tcp_mm"], row["yaw_rad"]),
+            joints=row["q_rad"], trial_id=row["trial_id"]))
+
+    def _on_event(self, kind: str, event: dict) -> None:
+        log.info("control event %s: %s", kind, {k: v for k, v in event.items() if k != "kind"})
+        if self.recorder is None or kind in ("run_started", "run_finished"):
+            return  # runs are recorded as trials; their start and end are the trial's own fields
+        payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id")}
+        self.recorder.record_event(type=kind, source="station", t_ns=event["t_ns"],
+                                   trial_id=event.get("trial_id"), payload=payload)
+
+    def _on_finish(self, result: RunResult) -> None:
+        log.info("run finished: %s %s %s", result.spec.task, result.spec.interface, result.status)
+        trial_id = result.spec.trial_id
+        if self.recorder is None or trial_id is None:
+            return
+        self.recorder.submit(lambda session: record_run_result(session, trial_id, result))
 
     # --- readings --------------------------------------------------------------------------------
     def pedal_reading(self) -> PedalReading | None:
@@ -166,7 +230,7 @@ def pedal_state_from_tared(tared: np.ndarray, geom: PedalGeometry) -> PedalState
     f = geom.rest_forces_n + np.asarray(tared, float)
     lengths = implied_lengths(f[:6], geom)
     known = lengths < geom.slack_length_mm
-    weights = known.astype(float) if known.sum() >= 4 else np.ones(6)
+    weights = known.astype(float) if known.sum() >= 3 else np.ones(6)  # as command_wrench does
     pose = np.asarray(forward_kinematics(lengths, geom, weights=weights), float)
     solid = tuple(bool(x) for x in f[:6] >= geom.solid_force_n - 1e-9)
     torque = (f[6] - f[7]) * geom.pitch_lever_mm / 1000.0  # N·m: Fz times the lever arm
@@ -175,6 +239,144 @@ def pedal_state_from_tared(tared: np.ndarray, geom: PedalGeometry) -> PedalState
     pitch = max(-stop_t, min(stop_t, torque)) / geom.pitch_stiffness_nm_per_rad
     mode = "isometric" if any(solid) or at_stop else "elastic"
     return PedalState(pose=pose, pitch=float(pitch), mode=mode, solid=solid, pitch_at_stop=bool(at_stop))
+
+
+def record_run_result(session: Any, trial_id: int, result: RunResult) -> None:
+    """Write a finished run into its trial: summary fields, the wrong hits and collisions as events."""
+    from app.db import records
+    from app.db.models import Trial
+
+    trial = session.get(Trial, trial_id)
+    if trial is None or trial.status != "running":
+        log.warning("run result for trial %s ignored: the trial is %s", trial_id,
+                    "missing" if trial is None else trial.status)
+        return
+    r = result.result
+    for hit in r.get("wrong_hits", ()):
+        hit = hit if isinstance(hit, dict) else getattr(hit, "__dict__", {})
+        records.create_event(session, type="wrong_hit", source="station", t_ns=hit.get("t_ns"),
+                             trial_id=trial_id, payload={k: v for k, v in hit.items() if k != "t_ns"})
+    for c in r.get("intervals", ()):
+        c = c if isinstance(c, dict) else getattr(c, "__dict__", {})
+        records.create_event(session, type="collision", source="station", t_ns=c.get("start_ns"),
+                             trial_id=trial_id, payload={"duration_s": c.get("duration_s"),
+                                                         "end_ns": c.get("end_ns")})
+    records.create_event(session, type="run_result", source="station", t_ns=result.ended_ns, trial_id=trial_id,
+                         payload={"status": result.status, "path_length_mm": result.path_length_mm,
+                                  "result": _jsonable(r)})
+    if result.status != "completed":
+        records.interrupt_trial(session, trial, reason=str(r.get("stop_reason") or result.status), who="station")
+        return
+    if result.spec.task == "peg":
+        records.finish_trial(session, trial, outcome="completed" if r.get("success") else "failed",
+                             completion_time_s=r.get("completion_time_s"),
+                             wrong_movements=int(r.get("n_wrong_hits", len(r.get("wrong_hits", ())))),
+                             who="station")
+    else:
+        records.finish_trial(session, trial, outcome="completed" if r.get("success", True) else "failed",
+                             completion_time_s=r.get("completion_time_s"),
+                             collisions_count=int(r.get("collisions", 0)),
+                             collisions_duration_s=float(r.get("collision_time_s", 0.0)), who="station")
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if hasattr(v, "__dataclass_fields__"):
+        return _jsonable({f: getattr(v, f) for f in v.__dataclass_fields__})
+    if isinstance(v, float | int | str | bool) or v is None:
+        return v
+    if isinstance(v, np.generic):
+        return v.item()
+    return str(v)
+
+
+class CaptureRecorder:
+    """Records the pedal at full rate into the calibration capture that is running in the database.
+
+    The database is the truth: the experimenter starts and finishes captures through the study API, and
+    this thread follows. Samples are tagged by time (the capture's monotonic start and end), so the
+    poll interval loses nothing: the last second of samples is kept in a buffer until its capture is
+    known. Runs on its own thread; only the recorder touches the disk.
+    """
+
+    POLL_S = 0.2
+    HOLD_NS = 300_000_000  # keep samples this long before writing, so a capture's end is known first
+
+    def __init__(self, station: Station) -> None:
+        self.station = station
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._buf: deque = deque(maxlen=20_000)
+        self._active: tuple[int, int] | None = None  # (capture id, started_ns)
+        self._sent_ns = 0
+        self.samples_recorded = 0
+
+    def start(self) -> CaptureRecorder:
+        assert self.station.pedal is not None
+        self._q = self.station.pedal.subscribe(maxsize=50_000)
+        self._thread = threading.Thread(target=self._run, name="capture-recorder", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(3)
+        if self.station.pedal is not None:
+            self.station.pedal.unsubscribe(self._q)
+
+    def _run(self) -> None:
+        last_poll = 0.0
+        while not self._stop.wait(0.05):
+            try:
+                while True:
+                    self._buf.append(self._q.get_nowait())
+            except queue.Empty:
+                pass
+            try:
+                if time.monotonic() - last_poll >= self.POLL_S:
+                    last_poll = time.monotonic()
+                    self._poll()
+                if self._active is not None:
+                    self._flush(self._active[0], upto_ns=time.monotonic_ns() - self.HOLD_NS)
+            except Exception:
+                log.exception("capture recording failed; retrying")
+
+    def _poll(self) -> None:
+        from app.db.models import CalibrationCapture
+        from app.db.records import running_capture
+
+        with self.station.sessionmaker() as session:
+            cap = running_capture(session)
+            current = (cap.id, cap.started_ns) if cap is not None and cap.interface == "pedal" else None
+            if self._active is not None and current != self._active:
+                done = session.get(CalibrationCapture, self._active[0])
+                end = done.ended_ns if done is not None and done.ended_ns else time.monotonic_ns()
+                self._flush(self._active[0], upto_ns=end)
+                self._active = None
+            if current is not None and self._active is None:
+                self._active = current
+                self._sent_ns = current[1] - 1
+
+    def _flush(self, capture_id: int, *, upto_ns: int) -> None:
+        rows = [tm for tm in self._buf if self._sent_ns < tm.t_ns <= upto_ns]
+        if not rows:
+            return
+        counts = np.asarray([tm.msg.adc for tm in rows], float)
+        tared = np.vstack([self.station.tared(tuple(c)) for c in counts])
+        from hardware.pedal.statics import command_from_tared
+
+        cmd = command_from_tared(tared, self.station.geometry)
+        recorder = self.station.recorder
+        assert recorder is not None
+        for tm, t, c in zip(rows, tared, cmd, strict=True):
+            recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, counts=tm.msg.adc, newtons=t,
+                                                command=c, capture_id=capture_id))
+        self.samples_recorded += len(rows)
+        self._sent_ns = rows[-1].t_ns
 
 
 def convert_reading(seq: int, t_ns: int, counts: np.ndarray, newtons: np.ndarray, tared: np.ndarray,

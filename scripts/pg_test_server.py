@@ -111,6 +111,68 @@ class PostgresServer:
         shutil.rmtree(root, ignore_errors=True)
 
 
+class TestDatabases:
+    """Fresh, migrated databases for tests: a copy of a template migrated once per backend.
+
+    SQLite: the template file is copied; PostgreSQL: ``CREATE DATABASE ... TEMPLATE`` (a file copy inside
+    the server), so every test starts from the real migration without paying for it each time.
+    """
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self._counter = 0
+        self._sqlite_template: Path | None = None
+        self._pg_template = False
+
+    def _next(self) -> int:
+        self._counter += 1
+        return self._counter
+
+    def new(self, backend: str) -> str:
+        from app.db.migrate import upgrade_to_head
+
+        if backend == "sqlite":
+            if self._sqlite_template is None:
+                template = self.root / "template.db"
+                upgrade_to_head(f"sqlite:///{template}")
+                self._sqlite_template = template
+            target = self.root / f"test{self._next()}.db"
+            shutil.copyfile(self._sqlite_template, target)
+            return f"sqlite:///{target}"
+        if backend == "postgresql":
+            server = shared_server()
+            if not self._pg_template:
+                self._execute(server, "CREATE DATABASE station_template")
+                upgrade_to_head(server.url_for("station_template"))
+                self._pg_template = True
+            name = f"station_test_{os.getpid()}_{self._next()}"
+            self._execute(server, f"CREATE DATABASE {name} TEMPLATE station_template")
+            return server.url_for(name)
+        raise ValueError(f"unknown backend {backend!r}")
+
+    def drop(self, url: str) -> None:
+        if url.startswith("postgresql"):
+            name = url.rsplit("/", 1)[1]
+            self._execute(shared_server(), f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
+
+    def empty(self, backend: str) -> str:
+        """A URL of an empty database (no tables), for migration tests."""
+        if backend == "sqlite":
+            return f"sqlite:///{self.root / f'empty{self._next()}.db'}"
+        server = shared_server()
+        name = f"station_empty_{os.getpid()}_{self._next()}"
+        self._execute(server, f"CREATE DATABASE {name}")
+        return server.url_for(name)
+
+    @staticmethod
+    def _execute(server: PostgresServer, sql: str) -> None:
+        import psycopg
+
+        with psycopg.connect(host="127.0.0.1", port=server.port, user="postgres", dbname="postgres",
+                             autocommit=True) as connection:
+            connection.execute(sql)
+
+
 _shared: PostgresServer | None = None
 
 
@@ -124,8 +186,20 @@ def shared_server() -> PostgresServer:
     return _shared
 
 
+_shared_databases: TestDatabases | None = None
+
+
+def shared_test_databases(root: Path) -> TestDatabases:
+    """One TestDatabases per test session (tests/db and tests/api share templates and name counter)."""
+    global _shared_databases
+    if _shared_databases is None:
+        _shared_databases = TestDatabases(root)
+    return _shared_databases
+
+
 def stop_shared_server() -> None:
-    global _shared
+    global _shared, _shared_databases
+    _shared_databases = None
     if _shared is not None:
         _shared.stop()
         _shared = None

@@ -71,14 +71,46 @@ def guide_jacobian(pose: np.ndarray, geom: PedalGeometry = DEFAULT_GEOMETRY) -> 
     return np.concatenate([u, moment_arm[..., None]], axis=-1)
 
 
+_Guide = tuple[float, float, float, float]  # ax, ay, bx, by
+_GuideState = tuple[float, float, float, float, float]  # length, ux, uy, arm = Rb x u, along = Rb . u
+
+
 @lru_cache(maxsize=16)
+def _guide_table(geom: PedalGeometry) -> tuple[_Guide, ...]:
+    return tuple(
+        (float(a[0]), float(a[1]), float(b[0]), float(b[1])) for a, b in zip(geom.a_mm, geom.b_mm, strict=True)
+    )
+
+
+def _state(q: list[float], pts: tuple[_Guide, ...]) -> list[_GuideState]:
+    x, y, phi = q
+    c, s = math.cos(phi), math.sin(phi)
+    out = []
+    for ax, ay, bx, by in pts:
+        lx = c * bx - s * by
+        ly = s * bx + c * by
+        dx = x + lx - ax
+        dy = y + ly - ay
+        length = math.sqrt(dx * dx + dy * dy)
+        ux, uy = dx / length, dy / length
+        out.append((length, ux, uy, lx * uy - ly * ux, lx * ux + ly * uy))
+    return out
+
+
+def _det3(m: list[list[float]]) -> float:
+    return (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+
+
 def pose_state(
     x_mm: float, y_mm: float, yaw_rad: float, geom: PedalGeometry = DEFAULT_GEOMETRY
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pose's lengths (6,), unit vectors A_i -> B_i (6, 2) and lever arms R b_i (6, 2).
 
-    The fast path for one pose (control-rate callers): the same maths as `guide_vectors`, with as few
-    numpy calls as possible because at this size their overhead, not the arithmetic, is the cost.
+    The same maths as `guide_vectors` with as few numpy calls as possible (for one-pose callers).
     """
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     b = geom.b_mm
@@ -117,8 +149,8 @@ def forward_kinematics(
 
     Weighted least squares on l_i(pose) - lengths_i, solved by Levenberg-Marquardt (Gauss-Newton with
     a damping that grows only when a step fails). `guess` defaults to the linearisation at home
-    (pinv of the home Jacobian applied to the length change), which is within a fraction of a mm over
-    the workspace, so a few iterations reach `tol_mm`. `weights` (..., 6) >= 0 lets callers drop guides
+    (pinv of the home Jacobian applied to the length change), within about 1.4 mm over the workspace,
+    so a few iterations reach `tol_mm`. `weights` (..., 6) >= 0 lets callers drop guides
     whose length is unknown (a slack spring); at least three independent guides must keep weight.
     """
     lengths = np.asarray(lengths, dtype=float)
@@ -177,30 +209,54 @@ def _forward_single(
     tol_mm: float,
     max_iter: int,
 ) -> np.ndarray:
-    """Gauss-Newton with step halving for one set of lengths (the batch path's maths, fewer calls)."""
-    w = np.ones(6) if weights is None else np.asarray(weights, dtype=float)
-    q = (target - geom.home_length_mm) @ _home_pinv(geom).T if guess is None else np.array(guess, dtype=float)
-    length, u, lever = pose_state(q[0], q[1], q[2], geom)
-    r = length - target
-    cost = float(w @ (r * r))
+    """Gauss-Newton with step halving for one set of lengths, on Python floats (per-sample callers)."""
+    pts = _guide_table(geom)
+    tgt = [float(v) for v in target]
+    w = [1.0] * 6 if weights is None else [float(v) for v in np.asarray(weights, dtype=float).reshape(6)]
+    start = (target - geom.home_length_mm) @ _home_pinv(geom).T if guess is None else np.asarray(guess, float)
+    q = [float(v) for v in start]
+
+    def cost(st: list[_GuideState]) -> float:
+        return sum(wi * (g[0] - ti) ** 2 for g, ti, wi in zip(st, tgt, w, strict=True))
+
+    st = _state(q, pts)
+    c = cost(st)
     for _ in range(max_iter):
-        jac = _jacobian_rows(u, lever)
-        wj = jac * w[:, None]
-        step = np.linalg.solve(wj.T @ jac + 1e-12 * np.eye(3), -(wj.T @ r))
+        axx = axy = axm = ayy = aym = amm = bx = by = bm = 0.0
+        for (length, ux, uy, arm, _along), ti, wi in zip(st, tgt, w, strict=True):
+            r = wi * (length - ti)
+            axx += wi * ux * ux
+            axy += wi * ux * uy
+            axm += wi * ux * arm
+            ayy += wi * uy * uy
+            aym += wi * uy * arm
+            amm += wi * arm * arm
+            bx -= r * ux
+            by -= r * uy
+            bm -= r * arm
+        a = [[axx, axy, axm], [axy, ayy, aym], [axm, aym, amm]]
+        det = _det3(a)
+        if det <= 0.0:
+            raise ValueError("forward kinematics needs at least three independent guides with weight")
+        step = []
+        for j in range(3):
+            aj = [row[:] for row in a]
+            for r_, val in zip(aj, (bx, by, bm), strict=True):
+                r_[j] = val
+            step.append(_det3(aj) / det)
         for _halving in range(30):
-            trial = q + step
-            length_t, u_t, lever_t = pose_state(trial[0], trial[1], trial[2], geom)
-            r_t = length_t - target
-            cost_t = float(w @ (r_t * r_t))
-            if cost_t <= cost:
+            trial = [q[0] + step[0], q[1] + step[1], q[2] + step[2]]
+            st_t = _state(trial, pts)
+            c_t = cost(st_t)
+            if c_t <= c:
                 break
-            step *= 0.5
+            step = [0.5 * v for v in step]
         else:
             break  # no descent left: inconsistent lengths, q is the least-squares fit
-        q, u, lever, r, cost = trial, u_t, lever_t, r_t, cost_t
+        q, st, c = trial, st_t, c_t
         if abs(step[0]) + abs(step[1]) + 150.0 * abs(step[2]) < tol_mm:
             break
-    return q
+    return np.array(q)
 
 
 def in_workspace(pose: np.ndarray, geom: PedalGeometry = DEFAULT_GEOMETRY, *, tol_mm: float = 0.0) -> np.ndarray:

@@ -22,7 +22,15 @@ from typing import Literal
 import numpy as np
 
 from .geometry import DEFAULT_GEOMETRY, PedalGeometry
-from .kinematics import _jacobian_rows, forward_kinematics, guide_jacobian, pose_state
+from .kinematics import (
+    _det3,
+    _guide_table,
+    _GuideState,
+    _state,
+    forward_kinematics,
+    guide_jacobian,
+    pose_state,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -170,34 +178,6 @@ def _hessian_sum(length: np.ndarray, u: np.ndarray, lever: np.ndarray, tension: 
     return out
 
 
-def _positive_on_free_directions(hess: np.ndarray, g_act: np.ndarray, metric: np.ndarray) -> np.ndarray:
-    """Add tau * diag(metric) to `hess` until it is positive definite on the null space of the contacts.
-
-    Inside the stable workspace this is a no-op (the springs' Hessian is positive there); where the
-    springs are unstable it turns Newton into a downhill step instead of a step towards a saddle.
-    """
-    if g_act.shape[0] == 0:
-        z = None
-    else:
-        _, sv, vt = np.linalg.svd(g_act)
-        rank = int(np.sum(sv > 1e-9 * max(sv[0], 1.0)))
-        if rank >= 3:
-            return hess
-        z = vt[rank:].T
-    dmat = np.diag(metric)
-    tau = 0.0
-    base = float(np.max(np.abs(np.diag(hess)) / metric)) * 1e-3 + 1e-6
-    for _ in range(30):
-        trial = hess + tau * dmat
-        reduced = trial if z is None else z.T @ trial @ z
-        try:
-            np.linalg.cholesky(reduced)
-            return trial
-        except np.linalg.LinAlgError:
-            tau = base if tau == 0.0 else tau * 4.0
-    return hess + tau * dmat
-
-
 @dataclass(frozen=True, slots=True)
 class FootWrench:
     """External wrench of the foot on the pedal, SPEC §3 signs: +x right, +y forward, M anticlockwise
@@ -253,113 +233,306 @@ def equilibrium(
     and a residual-only Newton cycles. Pitch is linear up to the stop (`pitch_cells`).
 
     Pass the previous result as `guess` at control rate: it starts from that pose and active set (the
-    pedal's history, as in the real device) and usually needs one or two iterations.
+    pedal's history, as in the real device) and usually needs one or two iterations. The loop works on
+    Python floats: with six guides, numpy's per-call overhead would cost more than the arithmetic.
     """
-    w_ext = np.array([wrench.fx_n, wrench.fy_n, wrench.m_nm * MM_PER_M])
-    if not np.all(np.isfinite(w_ext)) or not math.isfinite(wrench.pitch_nm):
+    fx, fy, mz = float(wrench.fx_n), float(wrench.fy_n), float(wrench.m_nm) * MM_PER_M
+    if not all(math.isfinite(v) for v in (fx, fy, mz, float(wrench.pitch_nm))):
         raise ValueError(f"foot wrench must be finite, got {wrench}")
+    pts = _guide_table(geom)
     solid_len, slack_len = geom.solid_length_mm, geom.slack_length_mm
     k = geom.spring_rate_n_per_mm
-    q = np.zeros(3)
-    active = np.zeros(6, dtype=bool)
-    lam = np.zeros(6)
+    q = [0.0, 0.0, 0.0]
+    active = [False] * 6
+    lam = [0.0] * 6
     if isinstance(guess, Equilibrium):
-        q, active = np.array(guess.pose, dtype=float), np.array(guess.solid, dtype=bool)
-        lam = np.where(active, guess.strut_n, 0.0)
+        q = [float(v) for v in guess.pose]
+        active = [bool(v) for v in guess.solid]
+        lam = [float(f) if a else 0.0 for f, a in zip(guess.strut_n, active, strict=True)]
     elif guess is not None:
-        q = np.array(guess, dtype=float)
-    length, u, lever = pose_state(q[0], q[1], q[2], geom)
-    if np.any(length < solid_len - 1e-6):
-        q, active, lam = np.zeros(3), np.zeros(6, dtype=bool), np.zeros(6)  # impossible guess: go home
-        length, u, lever = pose_state(0.0, 0.0, 0.0, geom)
+        q = [float(v) for v in np.asarray(guess, dtype=float).reshape(3)]
+    st = _state(q, pts)
+    if min(g[0] for g in st) < solid_len - 1e-6:
+        q, active, lam = [0.0, 0.0, 0.0], [False] * 6, [0.0] * 6  # an impossible guess: start from home
+        st = _state(q, pts)
 
-    def potential(length_: np.ndarray, q_: np.ndarray) -> float:
-        stretch = np.minimum(length_ - slack_len, 0.0)
-        return float(0.5 * k * (stretch @ stretch) - w_ext @ q_)
+    def potential(st_: list[tuple[float, float, float, float, float]], q_: list[float]) -> float:
+        e = 0.0
+        for g in st_:
+            if g[0] < slack_len:
+                e += (g[0] - slack_len) ** 2
+        return 0.5 * k * e - (fx * q_[0] + fy * q_[1] + mz * q_[2])
 
-    # Residual scaling: N for forces, N*mm / 100 for the moment; yaw measured at a 150 mm lever.
-    res_scale = np.array([1.0, 1.0, 0.01])
-    metric = np.array([1.0, 1.0, 150.0**2])
+    tol_m = 100.0 * tol_n  # moment residual in N*mm
     tol_len = tol_n / k
     iterations = 0
     while True:
         iterations += 1
         if iterations > max_iter:
             raise EquilibriumError(f"pedal equilibrium did not converge for {wrench} in {max_iter} iterations")
-        jac = _jacobian_rows(u, lever)
-        elastic = length <= slack_len
-        spring = np.where(elastic, k * (slack_len - length), 0.0)
-        grad = -(spring @ jac) - w_ext  # dV/dq
-        idx = np.flatnonzero(active)
-        g_act = jac[idx]
-        gap = length[idx] - solid_len
-        stationarity = grad - lam[idx] @ g_act  # = -(spring wrench + strut wrench + foot wrench)
-        if np.all(np.abs(stationarity * res_scale) < tol_n) and np.all(np.abs(gap) < tol_len):
-            if idx.size and lam[idx].min() < -tol_n:
-                drop = idx[np.argmin(lam[idx])]
-                active[drop], lam[drop] = False, 0.0
-                continue
+        # Gradient of V, Lagrangian stationarity and contact gaps.
+        gx, gy, gm = -fx, -fy, -mz
+        rx, ry, rm = gx, gy, gm
+        spring = [0.0] * 6
+        for i, (length, ux, uy, arm, _along) in enumerate(st):
+            f = k * (slack_len - length) if length < slack_len else 0.0
+            spring[i] = f
+            gx -= f * ux
+            gy -= f * uy
+            gm -= f * arm
+            t = f + lam[i]
+            rx -= t * ux
+            ry -= t * uy
+            rm -= t * arm
+        idx = [i for i in range(6) if active[i]]
+        gaps = [st[i][0] - solid_len for i in idx]
+        if abs(rx) < tol_n and abs(ry) < tol_n and abs(rm) < tol_m and all(abs(g) < tol_len for g in gaps):
+            if idx:
+                worst = min(idx, key=lambda i: lam[i])
+                if lam[worst] < -tol_n:
+                    active[worst], lam[worst] = False, 0.0
+                    continue
             break
-        # Hessian of the Lagrangian V - sum lambda (l - l_solid), in mm / rad.
-        hess = (jac.T * np.where(elastic, k, 0.0)) @ jac - _hessian_sum(length, u, lever, spring + lam)
-        hess = _positive_on_free_directions(hess, g_act, metric)
-        m = idx.size
-        kkt = np.zeros((3 + m, 3 + m))
-        kkt[:3, :3] = hess
-        kkt[:3, 3:] = -g_act.T
-        kkt[3:, :3] = g_act
-        rhs = -np.concatenate([grad, gap])
-        if m <= 3:
-            try:
-                sol = np.linalg.solve(kkt, rhs)
-            except np.linalg.LinAlgError:
-                sol = np.linalg.lstsq(kkt, rhs, rcond=1e-12)[0]
-        else:  # more contacts than freedoms: strut forces are not unique, take the least-norm split
-            sol = np.linalg.lstsq(kkt, rhs, rcond=1e-12)[0]
-        dq, lam_new = sol[:3], sol[3:]
-        # Cut the step where a free guide would pass its solid length (first-order prediction); that
-        # guide joins the active set.
-        pred = length + jac @ dq
-        hits = ~active & (pred < solid_len) & (length > pred)
-        ratios = np.where(hits, (length - solid_len) / np.where(hits, length - pred, 1.0), np.inf)
-        alpha = min(float(ratios.min()), 1.0)
-        if alpha < 1.0:
-            alpha = max(alpha, 0.0)
-            q = q + alpha * dq
-            lam[idx] += alpha * (lam_new - lam[idx])
-            active |= hits & (ratios <= alpha + 1e-9)
-            length, u, lever = pose_state(q[0], q[1], q[2], geom)
+        hess = _lagrangian_hessian(st, spring, lam, k, slack_len)
+        rows = [(st[i][1], st[i][2], st[i][3]) for i in idx]
+        hess = _positive_on_free_directions(hess, rows)
+        dq, lam_new = _solve_kkt(hess, rows, (gx, gy, gm), gaps)
+        # Cap the step (a trust region): the pedal moves continuously, and a long Newton step from
+        # near an instability would skip over the local minimum the pedal actually settles in.
+        longest = max(abs(dq[0]), abs(dq[1]), _YAW_LEVER_MM * abs(dq[2]))
+        if longest > _MAX_STEP_MM:
+            dq = [v * (_MAX_STEP_MM / longest) for v in dq]
+            lam_new = [lam[i] + (_MAX_STEP_MM / longest) * (v - lam[i]) for v, i in zip(lam_new, idx, strict=True)]
+        # Cut the step where a free guide would pass its solid length (first-order prediction); if the
+        # cut step is taken, that guide joins the active set.
+        alpha_cut, hits = 1.0, []
+        for i, (length, ux, uy, arm, _along) in enumerate(st):
+            if active[i]:
+                continue
+            pred = length + ux * dq[0] + uy * dq[1] + arm * dq[2]
+            if pred < solid_len and length > pred:
+                ratio = max((length - solid_len) / (length - pred), 0.0)
+                hits.append((ratio, i))
+                alpha_cut = min(alpha_cut, ratio)
+        if alpha_cut <= 1e-12 and hits:
+            for r, i in hits:
+                if r <= 1e-9:
+                    active[i] = True  # already touching and pushed inward: a contact, no move
+            continue
+        # Backtrack on the l1 merit V + rho sum |gap|: the SQP step is downhill on it when
+        # rho > max |lambda| and the Hessian is positive on the free directions.
+        rho = 2.0 * max((abs(v) for v in lam_new), default=0.0) + 1.0
+        gap_sum = sum(abs(g) for g in gaps)
+        merit0 = potential(st, q) + rho * gap_sum
+        slope = min(gx * dq[0] + gy * dq[1] + gm * dq[2] - rho * gap_sum, 0.0)
+        alpha = alpha_cut
+        # Near convergence the step is far below what the merit can resolve (V is a difference of terms
+        # of ~100 N*mm, so rounding is ~1e-11): take the Newton step as it is.
+        for _ in range(40 if longest > 1e-6 else 0):
+            q_t = [q[j] + alpha * dq[j] for j in range(3)]
+            st_t = _state(q_t, pts)
+            merit = potential(st_t, q_t) + rho * sum(abs(st_t[i][0] - solid_len) for i in idx)
+            if merit <= merit0 + 1e-4 * alpha * slope + 1e-12 * (1.0 + abs(merit0)):
+                break
+            alpha *= 0.5
         else:
-            # l1 merit V + rho sum |gap|: the SQP step is downhill on it when rho > max |lambda|.
-            rho = 2.0 * float(np.max(np.abs(lam_new), initial=0.0)) + 1.0
-            merit0 = potential(length, q) + rho * float(np.sum(np.abs(gap)))
-            slope = float(grad @ dq) - rho * float(np.sum(np.abs(gap)))
-            for _ in range(40):
-                q_t = q + alpha * dq
-                length_t, u_t, lever_t = pose_state(q_t[0], q_t[1], q_t[2], geom)
-                merit = potential(length_t, q_t) + rho * float(np.sum(np.abs(length_t[idx] - solid_len)))
-                if merit <= merit0 + 1e-4 * alpha * min(slope, 0.0) + 1e-12 * (1.0 + abs(merit0)):
-                    break
-                alpha *= 0.5
-            q, length, u, lever = q_t, length_t, u_t, lever_t
-            lam[idx] += alpha * (lam_new - lam[idx])
+            q_t = [q[j] + alpha * dq[j] for j in range(3)]
+            st_t = _state(q_t, pts)
+        q, st = q_t, st_t
+        for n, i in enumerate(idx):
+            lam[i] += alpha * (lam_new[n] - lam[i])
+        if alpha == alpha_cut < 1.0:
+            for r, i in hits:
+                if r <= alpha_cut + 1e-9:
+                    active[i] = True
         # Curvature can still carry a free guide slightly past solid: make it a contact.
-        active |= length < solid_len - tol_len
+        for i in range(6):
+            if st[i][0] < solid_len - tol_len:
+                active[i] = True
 
+    length = np.array([g[0] for g in st])
     pitch, f7, f8, at_stop = pitch_cells(wrench.pitch_nm, geom)
     spring = np.where(length <= slack_len, k * (slack_len - length), 0.0)
-    strut = np.where(active, lam, 0.0)
+    solid = np.array(active)
+    strut = np.where(solid, np.array(lam), 0.0)
     forces8 = np.empty(8)
     forces8[:6] = spring + strut
     forces8[6], forces8[7] = f7, f8
-    isometric = bool(active.any()) or at_stop
+    isometric = bool(solid.any()) or at_stop
     return Equilibrium(
-        pose=q,
+        pose=np.array(q),
         pitch_rad=pitch,
         forces8=forces8,
         mode="isometric" if isometric else "elastic",
-        solid=active.copy(),
+        solid=solid,
         pitch_at_stop=at_stop,
         strut_n=strut,
         iterations=iterations,
     )
+
+
+# --- scalar kernel of `equilibrium` (Python floats; six guides are too few for numpy to pay off) ---
+
+_MAX_STEP_MM = 4.0  # longest Newton step (mm, or yaw at the lever): a fifth of the 20 mm travel
+_YAW_LEVER_MM = 150.0  # yaw is compared with lengths at this lever (the pedal's half length)
+_METRIC = (1.0, 1.0, _YAW_LEVER_MM**2)  # mm, mm, rad at a 150 mm lever: the scale of the Hessian regulariser
+
+
+def _lagrangian_hessian(
+    st: list[_GuideState], spring: list[float], lam: list[float], k: float, slack_len: float
+) -> list[list[float]]:
+    """d2/dq2 of V - sum lambda (l - l_solid): k g g^T on loaded springs minus tension x d2l/dq2.
+
+    d2l/dq2 = v v^T / l - e3 e3^T (Rb . u), v = (-u_y, u_x, Rb . u) (see `_hessian_sum`). Unrolled:
+    this runs once per Newton iteration at control rate.
+    """
+    hxx = hxy = hxm = hyy = hym = hmm = 0.0
+    for i, (length, ux, uy, arm, along) in enumerate(st):
+        if length < slack_len:
+            hxx += k * ux * ux
+            hxy += k * ux * uy
+            hxm += k * ux * arm
+            hyy += k * uy * uy
+            hym += k * uy * arm
+            hmm += k * arm * arm
+        t = spring[i] + lam[i]
+        if t != 0.0:
+            tl = t / length
+            hxx -= tl * uy * uy
+            hxy += tl * uy * ux
+            hxm += tl * uy * along
+            hyy -= tl * ux * ux
+            hym -= tl * ux * along
+            hmm += t * along - tl * along * along
+    return [[hxx, hxy, hxm], [hxy, hyy, hym], [hxm, hym, hmm]]
+
+
+def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _quad(h: list[list[float]], u: tuple[float, ...], v: tuple[float, ...]) -> float:
+    h0, h1, h2 = h
+    return (
+        u[0] * (h0[0] * v[0] + h0[1] * v[1] + h0[2] * v[2])
+        + u[1] * (h1[0] * v[0] + h1[1] * v[1] + h1[2] * v[2])
+        + u[2] * (h2[0] * v[0] + h2[1] * v[1] + h2[2] * v[2])
+    )
+
+
+def _positive_definite3(h: list[list[float]]) -> bool:
+    """Sylvester's criterion on a symmetric 3x3."""
+    return h[0][0] > 0 and h[0][0] * h[1][1] - h[0][1] * h[1][0] > 0 and _det3(h) > 0
+
+
+def _positive_on_free_directions(h: list[list[float]], rows: list[tuple[float, float, float]]) -> list[list[float]]:
+    """Add tau * diag(metric) to `h` until it is positive definite on the directions the contacts leave free.
+
+    In the stable part of the workspace this is a no-op; where the springs are unstable it turns
+    Newton into a downhill step instead of a step towards a saddle.
+    """
+    # Basis of the null space of the active rows (in the metric's scaled coordinates, so a 150 mm lever
+    # turns yaw into a length).
+    if not rows and _positive_definite3(h):
+        return h  # the usual case inside the stable workspace
+    sc = [math.sqrt(m) for m in _METRIC]
+    scaled = [tuple(r[j] / sc[j] for j in range(3)) for r in rows]
+    basis: list[tuple[float, float, float]]
+    if not scaled:
+        basis = [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)]
+    elif len(scaled) == 1:
+        g = scaled[0]
+        e = [0.0, 0.0, 0.0]
+        e[min(range(3), key=lambda j: abs(g[j]))] = 1.0
+        z1 = _cross(g, tuple(e))
+        basis = [z1, _cross(g, z1)]
+    elif len(scaled) == 2:
+        z = _cross(scaled[0], scaled[1])
+        if math.sqrt(sum(c * c for c in z)) < 1e-9 * (1.0 + sum(c * c for c in scaled[0])):
+            return _positive_on_free_directions(h, rows[:1])  # parallel contacts: one constraint
+        basis = [z]
+    else:
+        return h  # three or more contacts lock the pose
+    basis = [tuple(b[j] / sc[j] for j in range(3)) for b in basis]  # back to q coordinates
+    base = max(abs(h[j][j]) / _METRIC[j] for j in range(3)) * 1e-3 + 1e-6
+    tau = 0.0
+    for _ in range(40):
+        trial = [[h[a][b] + (tau * _METRIC[a] if a == b else 0.0) for b in range(3)] for a in range(3)]
+        red = [[_quad(trial, u, v) for v in basis] for u in basis]
+        n = len(red)
+        if n == 1:
+            ok = red[0][0] > 0
+        elif n == 2:
+            ok = red[0][0] > 0 and red[0][0] * red[1][1] - red[0][1] * red[1][0] > 0
+        else:
+            ok = _positive_definite3(red)
+        if ok:
+            return trial
+        tau = base if tau == 0.0 else tau * 4.0
+    return trial
+
+
+def _solve_kkt(
+    h: list[list[float]], rows: list[tuple[float, float, float]], grad: tuple[float, float, float], gaps: list[float]
+) -> tuple[list[float], list[float]]:
+    """Solve [[H, -G^T], [G, 0]] [dq; lambda] = [-grad; -gaps] (Gaussian elimination, partial pivoting).
+
+    With more contacts than freedoms (or dependent ones) the strut split is not unique: numpy's
+    least-squares gives the least-norm one.
+    """
+    m = len(rows)
+    if m == 0:  # Cramer's rule: the elastic case at control rate
+        det = _det3(h)
+        if det != 0.0:
+            b = (-grad[0], -grad[1], -grad[2])
+            cols = list(zip(*h, strict=True))
+            out = []
+            for j in range(3):
+                mj = [list(c) for c in cols]
+                mj[j] = list(b)
+                out.append(_det3([list(r) for r in zip(*mj, strict=True)]) / det)
+            return out, []
+    n = 3 + m
+    a = [[0.0] * (n + 1) for _ in range(n)]
+    for r in range(3):
+        a[r][:3] = h[r]
+        for c in range(m):
+            a[r][3 + c] = -rows[c][r]
+        a[r][n] = -grad[r]
+    for c in range(m):
+        a[3 + c][:3] = rows[c]
+        a[3 + c][n] = -gaps[c]
+    if m <= 3:
+        scale = max(abs(v) for row in a for v in row[:n]) or 1.0
+        ok = True
+        for col in range(n):
+            piv = max(range(col, n), key=lambda r: abs(a[r][col]))
+            if abs(a[piv][col]) < 1e-12 * scale:
+                ok = False
+                break
+            a[col], a[piv] = a[piv], a[col]
+            inv = 1.0 / a[col][col]
+            for r in range(col + 1, n):
+                f = a[r][col] * inv
+                if f != 0.0:
+                    row_r, row_c = a[r], a[col]
+                    for c in range(col, n + 1):
+                        row_r[c] -= f * row_c[c]
+        if ok:
+            x = [0.0] * n
+            for r in range(n - 1, -1, -1):
+                x[r] = (a[r][n] - sum(a[r][c] * x[c] for c in range(r + 1, n))) / a[r][r]
+            return x[:3], x[3:]
+        a = [[0.0] * (n + 1) for _ in range(n)]  # rebuild for the least-squares fallback
+        for r in range(3):
+            a[r][:3] = h[r]
+            for c in range(m):
+                a[r][3 + c] = -rows[c][r]
+            a[r][n] = -grad[r]
+        for c in range(m):
+            a[3 + c][:3] = rows[c]
+            a[3 + c][n] = -gaps[c]
+    mat = np.array([row[:n] for row in a])
+    rhs = np.array([row[n] for row in a])
+    x = np.linalg.lstsq(mat, rhs, rcond=1e-12)[0]
+    return x[:3].tolist(), x[3:].tolist()

@@ -51,7 +51,7 @@ def _latencies_bare(vp: VirtualProcess) -> np.ndarray:
             buf += chunk
             *frames, buf = buf.split(b"\x00")
             for f in frames:
-                if len(f) == 27:  # a SAMPLE frame (COBS adds one byte to the 27-byte body+crc)
+                if len(f) == 28:  # a SAMPLE frame: COBS adds one byte to the 27-byte body+crc
                     try:
                         body = protocol.cobs_decode(f)
                     except protocol.ProtocolError:

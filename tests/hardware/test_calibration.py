@@ -8,7 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hardware.pedal import DEFAULT_GEOMETRY, Calibration, CalibrationError, FootWrench, Tare, command_from_tared, equilibrium
+from hardware.pedal import (
+    DEFAULT_GEOMETRY,
+    Calibration,
+    CalibrationError,
+    FootWrench,
+    Tare,
+    command_from_tared,
+    equilibrium,
+)
 from hardware.pedal.calibration import ADC_MAX, CHANNELS, DEFAULT_CALIBRATION_PATH
 
 LW1025_25_FULL_SCALE_N = 25 * 4.448222  # 25 lbf

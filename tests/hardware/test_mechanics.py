@@ -339,3 +339,22 @@ def test_custom_geometry_changes_the_model() -> None:
     soft = equilibrium(FootWrench(fx_n=2.0))
     assert 0 < eq.pose[0] < soft.pose[0]
     np.testing.assert_allclose(command_wrench(eq.forces8, stiffer)[0], 2.0, atol=1e-7)
+
+
+def test_unstable_lobe_snaps_to_a_locked_corner_and_warm_starts_from_there() -> None:
+    # Beyond ~12.4 degrees of yaw with |y| ~ 20-35 mm the springs are unstable (yaw stiffness changes
+    # sign), so a moderate backward push with pronation snaps the pedal to a corner where three guides
+    # are solid. Whatever the pose, the solve must end balanced and feasible, cold or warm.
+    push = FootWrench(-2.0774, 10.3794, 0.6095)
+    corner = equilibrium(push)
+    check_balance(push, corner)
+    assert corner.mode == "isometric" and corner.solid.sum() == 3
+    assert abs(math.degrees(corner.pose[2])) > math.degrees(yaw_range()[1])
+    # A new push that keeps the corner locked only changes the strut forces: the warm start is already
+    # at the right pose, so Newton needs one step for the struts and one to confirm.
+    w = FootWrench(8.7625, 22.6801, -0.5854)
+    warm = equilibrium(w, guess=corner)
+    check_balance(w, warm)
+    np.testing.assert_allclose(warm.pose, corner.pose, atol=1e-9)
+    assert warm.iterations <= 3
+    check_balance(w, equilibrium(w))

@@ -1,0 +1,159 @@
+"""Routes that join the study records to the station: run a recorded trial, fit and use a mapping.
+
+The study API (`app/api/study.py`) keeps the records; these routes make the station act on them: a
+trial started there is run here on the control loop (its samples and result go to that trial), and the
+calibration captures recorded at full rate are fitted here into the subject's mapping (Chapter 4), whose
+accuracy table is stored with it and which the control loop then uses.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Literal
+
+import numpy as np
+from fastapi import APIRouter, HTTPException
+from pydantic import BaseModel, Field
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep
+from app.api.teleop import TeleopDep
+from app.control.ratelaw import ZeroRegion
+from app.db.models import CalibrationCapture, MappingAccuracy, MappingModel, SampleRow, Subject, Trial, audit
+from app.db.records import get_or_404
+from app.mapping.fit import FitConfig, fit_mapping
+from app.mapping.model import FittedMapping
+from app.mapping.recordings import Recording
+from app.mapping.zero import ZeroRegionConfig
+from app.teleop import RunSpec, Teleop, TeleopError
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="/api", route_class=RecordErrorRoute)
+
+METHOD_NAMES = {"global_ica": "ica-global", "local_ica": "ica-local", "knn_cells": "knn-cells",
+                "knn_forces": "knn-forces", "statics": "statics", "ica-global": "ica-global",
+                "ica-local": "ica-local", "knn-cells": "knn-cells", "knn-forces": "knn-forces"}
+
+
+class RunTrialIn(BaseModel):
+    wire_path: str | None = Field(None, description="wire task: path id (the next action names it)")
+    start_plate: Literal["a", "b"] = Field("a", description="wire task: the plate the ring starts on")
+
+
+def _use_active_mapping(db: Session, teleop: Teleop, subject_id: int) -> str:
+    row = db.scalars(select(MappingModel).where(MappingModel.subject_id == subject_id,
+                                                MappingModel.active.is_(True))).first()
+    if row is None:
+        teleop.set_mapping(None, name="statics")
+        return "statics"
+    model = FittedMapping.from_dict(row.model)
+    teleop.set_mapping(model.apply_one, name=f"{model.method} (model {row.id})",
+                       zero=ZeroRegion.from_bands(model.zero))
+    return model.method
+
+
+@router.post("/trials/{trial_id}/run", tags=["trials"],
+             summary="Run a started trial on the control loop; its result finishes the trial")
+def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: DefinitionDep,
+              teleop: TeleopDep) -> dict:
+    """The trial must be running (started with `POST /api/subjects/{id}/trials`). The board and tool are
+    set for its task, the subject's active mapping drives the pedal, every tick is recorded to the trial,
+    and the task's own scoring ends it: completed or failed with its summary, or interrupted."""
+    trial = get_or_404(db, Trial, trial_id)
+    if trial.status != "running":
+        raise HTTPException(409, f"trial {trial_id} is {trial.status}; start a new trial to run one")
+    mapping = _use_active_mapping(db, teleop, trial.subject_id) if trial.interface == "pedal" else "buttons"
+    limit = 300.0
+    try:
+        block = definition.block(trial.task, trial.phase if trial.phase != "practice" else "task")
+        limit = float(getattr(block, "time_limit_s", None) or limit)
+    except Exception:
+        pass
+    spec = RunSpec(task=trial.task, interface=trial.interface,  # type: ignore[arg-type]
+                   kind="practice" if trial.phase == "practice" else "trial",
+                   arrangement=trial.arrangement_index or 0, wire_path=body.wire_path,
+                   start_plate=body.start_plate, time_limit_s=limit, trial_id=trial.id)
+    try:
+        started = teleop.start_run(spec)
+    except (TeleopError, ValueError) as exc:
+        raise HTTPException(409 if isinstance(exc, TeleopError) else 422, str(exc)) from None
+    return {"trial_id": trial.id, "mapping": mapping, **started}
+
+
+class FitIn(BaseModel):
+    method: str = Field("global_ica", description="statics, global_ica, local_ica, knn_cells or knn_forces")
+    zero_source: Literal["noise", "rest"] | None = Field(
+        None, description="zero-region band from: noise (rest + the other axes' trials, the report's) or rest")
+    zero_measure: Literal["minmax", "percentile"] = "minmax"
+    zero_margin: float = Field(1.0, gt=0, le=5, description="multiplier on both ends of the band")
+    activate: bool = Field(True, description="make it the subject's mapping in use")
+    seed: int = 0
+
+
+def capture_recording(db: Session, subject: Subject) -> Recording:
+    """The subject's completed pedal captures as a labelled recording (tared N), oldest first."""
+    caps = db.scalars(select(CalibrationCapture).where(
+        CalibrationCapture.subject_id == subject.id, CalibrationCapture.interface == "pedal",
+        CalibrationCapture.status == "completed").order_by(CalibrationCapture.id)).all()
+    cols = [getattr(SampleRow, f"n{i}") for i in range(1, 9)]
+    parts = []
+    for cap in caps:
+        rows = db.execute(select(SampleRow.t_ns, *cols).where(SampleRow.capture_id == cap.id)
+                          .order_by(SampleRow.t_ns)).all()
+        if not rows:
+            continue
+        a = np.asarray(rows, dtype=float)
+        n = len(a)
+        parts.append(Recording(subject=np.full(n, subject.code, dtype=object),
+                               direction=np.full(n, cap.direction.upper(), dtype=object),
+                               rep=np.full(n, cap.repetition, dtype=int), t=(a[:, 0] - a[0, 0]) / 1e9,
+                               forces=a[:, 1:9]))
+    if not parts:
+        raise HTTPException(409, f"subject {subject.code} has no completed pedal captures with samples yet")
+    return Recording.concat(parts)
+
+
+@router.post("/subjects/{subject_id}/mapping/fit", status_code=201, tags=["calibration"],
+             summary="Fit the subject's mapping from their captures and store it with its accuracy table")
+def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: TeleopDep) -> dict:
+    subject = get_or_404(db, Subject, subject_id)
+    method = METHOD_NAMES.get(body.method)
+    if method is None:
+        raise HTTPException(422, f"unknown method {body.method!r}; one of {', '.join(sorted(METHOD_NAMES))}")
+    rec = capture_recording(db, subject)
+    singles = [d for d in rec.directions() if d in ("L", "R", "F", "B", "TU", "TD", "S", "P", "REST")]
+    train = rec.only(singles)
+    cfg = FitConfig(seed=body.seed, zero=ZeroRegionConfig(source=body.zero_source or "noise",
+                                                          measure=body.zero_measure, margin=body.zero_margin))
+    try:
+        model = fit_mapping(train, method, config=cfg)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise HTTPException(422, f"cannot fit {method}: {exc}") from None
+    from app.mapping.fit import evaluate_mapping
+
+    table = evaluate_mapping(model, rec)
+    row = MappingModel(subject_id=subject.id, method=method, model=model.to_dict(), active=False)
+    row.accuracy = []
+    for d in table.directions:
+        pc, pt = table.counts.get((subject.code, d), (0, 0))
+        row.accuracy.append(MappingAccuracy(direction=d, n_samples=pt, n_correct=pc,
+                                            accuracy=pc / pt if pt else 0.0))
+    db.add(row)
+    db.flush()
+    audit(db, who="station", action="create", table_name="mapping_models", row_id=row.id, new_value=method)
+    if body.activate:
+        for other in db.scalars(select(MappingModel).where(MappingModel.subject_id == subject.id,
+                                                           MappingModel.active.is_(True))):
+            other.active = False
+        row.active = True
+    db.commit()
+    if body.activate:
+        _use_active_mapping(db, teleop, subject.id)
+    total = table.total()
+    return {"model_id": row.id, "method": method, "active": row.active,
+            "total_accuracy": None if np.isnan(total) else total,
+            "accuracy": [{"direction": a.direction, "n_correct": a.n_correct, "n_samples": a.n_samples,
+                          "accuracy": a.accuracy} for a in row.accuracy]}
+
+

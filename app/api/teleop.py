@@ -1,0 +1,136 @@
+"""Routes for teleoperation: start and stop a practice run or a trial, e-stop, reset, live state."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
+from pydantic import BaseModel, Field
+
+from app.teleop import RunSpec, Teleop, TeleopError
+
+router = APIRouter(prefix="/api/teleop", tags=["teleoperation"])
+STATE_HZ = 30
+
+
+def get_teleop(request: Request) -> Teleop:
+    teleop = request.app.state.station.teleop
+    if teleop is None:
+        raise HTTPException(503, "the control loop is not running")
+    return teleop
+
+
+TeleopDep = Annotated[Teleop, Depends(get_teleop)]
+
+
+class RunIn(BaseModel):
+    """A practice run or a trial (SPEC §7). The study API starts recorded trials; this is the bare loop."""
+
+    task: Literal["peg", "wire"]
+    interface: Literal["pedal", "buttons"]
+    kind: Literal["practice", "trial"] = "practice"
+    arrangement: int = Field(0, ge=0, description="peg: index in the shared arrangement sequence")
+    wire_path: str | None = Field(None, description="wire: path id, e.g. w120x90 or w120x70")
+    start_plate: Literal["a", "b"] = "a"
+    time_limit_s: float = Field(300.0, gt=0, le=3600)
+
+
+def _refuse(exc: Exception) -> HTTPException:
+    return HTTPException(409 if isinstance(exc, TeleopError) else 422, str(exc))
+
+
+@router.get("/state", summary="The control loop's latest snapshot and figures")
+def state(teleop: TeleopDep) -> dict:
+    return {"snapshot": teleop.snapshot(), "figures": teleop.figures()}
+
+
+@router.post("/run", summary="Start a practice run or an unrecorded trial")
+def start_run(body: RunIn, teleop: TeleopDep) -> dict:
+    try:
+        return teleop.start_run(RunSpec(**body.model_dump()))
+    except (TeleopError, ValueError) as exc:
+        raise _refuse(exc) from None
+
+
+@router.post("/stop", summary="Stop the current run (its result is kept as stopped)")
+def stop_run(teleop: TeleopDep) -> dict:
+    res = teleop.stop_run()
+    if res is None:
+        raise HTTPException(409, "no run is in progress")
+    return {"status": res.status, "result": res.result}
+
+
+@router.post("/estop", summary="Emergency stop: the arm stops on the next tick")
+def estop(teleop: TeleopDep) -> dict:
+    teleop.estop()
+    return {"ok": True}
+
+
+@router.post("/estop/reset", summary="Release the e-stop; the arm moves again only from neutral input")
+def estop_reset(teleop: TeleopDep) -> dict:
+    teleop.reset_estop()
+    return {"ok": True}
+
+
+@router.post("/reset-arm", summary="Put the arm back at its home pose (no run in progress)")
+def reset_arm(teleop: TeleopDep) -> dict:
+    try:
+        return teleop.reset_arm()
+    except TeleopError as exc:
+        raise _refuse(exc) from None
+
+
+class InterfaceIn(BaseModel):
+    interface: Literal["pedal", "buttons"]
+
+
+@router.put("/interface", summary="Which interface drives the arm outside a run")
+def set_interface(body: InterfaceIn, teleop: TeleopDep) -> dict:
+    try:
+        teleop.set_interface(body.interface)
+    except TeleopError as exc:
+        raise _refuse(exc) from None
+    return {"interface": body.interface}
+
+
+class LevelIn(BaseModel):
+    level: int = Field(..., ge=0, description="index into the button box's speed levels")
+
+
+@router.put("/button-level", summary="The button box's speed level, chosen before a trial")
+def set_button_level(body: LevelIn, teleop: TeleopDep) -> dict:
+    try:
+        teleop.set_button_level(body.level)
+    except (ValueError, TeleopError) as exc:
+        raise _refuse(exc) from None
+    return {"level": body.level}
+
+
+@router.get("/results", summary="Results of the latest runs (newest last)")
+def results(teleop: TeleopDep) -> list[dict]:
+    return [{"task": r.spec.task, "interface": r.spec.interface, "kind": r.spec.kind, "status": r.status,
+             "trial_id": r.spec.trial_id, "path_length_mm": r.path_length_mm, "result": r.result}
+            for r in teleop.results]
+
+
+@router.get("/events", summary="Recent control events: safety stops and resumes, runs")
+def events(teleop: TeleopDep) -> list[dict]:
+    return teleop.events()
+
+
+ws_router = APIRouter()
+
+
+@ws_router.websocket("/ws/state")
+async def state_ws(ws: WebSocket) -> None:
+    """Tool pose, LEDs, wrong hits, collisions, clock and safety state at 30 Hz."""
+    await ws.accept()
+    station = ws.app.state.station
+    try:
+        while True:
+            teleop = station.teleop
+            await ws.send_json(teleop.snapshot() if teleop else {})
+            await asyncio.sleep(1 / STATE_HZ)
+    except (WebSocketDisconnect, RuntimeError):
+        return

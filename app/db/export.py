@@ -1,0 +1,302 @@
+"""CSV export of every study table, and one zip of all of them with a codebook.
+
+Why streamed: the samples table grows by a thousand rows a second of every trial, so a file is written
+as rows are read (``yield_per``: a server-side cursor on PostgreSQL), never held in memory; the zip is
+written incrementally into a sink that the generator empties after every chunk.
+
+Cells: UTF-8; ids are the database ids, the same in every file; numbers are written as numbers
+(floats with ``repr``, which round-trips exactly); times in ISO 8601 UTC; JSON columns as JSON text.
+Text cells that start with ``= + - @``, a tab or a carriage return get a leading ``'`` so a spreadsheet
+never runs them as a formula; numeric cells are never touched (``-1.5`` stays ``-1.5``).
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import io
+import json
+import logging
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import Engine, Table, select
+
+from app.db.models import (
+    SAMPLE_COMMAND_COLUMNS,
+    SAMPLE_COUNT_COLUMNS,
+    SAMPLE_JOINT_COLUMNS,
+    SAMPLE_NEWTON_COLUMNS,
+    SAMPLE_POSE_COLUMNS,
+    AuditLog,
+    Break,
+    CalibrationCapture,
+    DominantLegResult,
+    Event,
+    MappingAccuracy,
+    MappingModel,
+    QuestionnaireAnswer,
+    SampleRow,
+    Schedule,
+    StudySession,
+    Subject,
+    Trial,
+)
+
+logger = logging.getLogger(__name__)
+
+FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """How big each streamed piece is: memory per export stays about rows_per_fetch rows."""
+
+    rows_per_fetch: int = 2_000  # rows fetched per round trip (yield_per)
+    rows_per_chunk: int = 500  # rows formatted into one yielded chunk of text
+
+
+# file name -> (table, {column: (unit, meaning)}). The codebook is made from these entries, and a test
+# checks every exported column has one.
+_ID = ("", "row id; the same id is used in every file that refers to this row")
+_UTC = ("ISO 8601 UTC", "")
+
+
+def _cols(**entries: tuple[str, str]) -> dict[str, tuple[str, str]]:
+    return entries
+
+
+def _at(meaning: str) -> tuple[str, str]:
+    return (_UTC[0], meaning)
+
+
+def _ns(meaning: str) -> tuple[str, str]:
+    return ("ns, monotonic", meaning + " (station's time.monotonic_ns(); same clock as samples.t_ns)")
+
+
+_SAMPLE_ENTRIES: dict[str, tuple[str, str]] = {
+    "id": _ID,
+    "trial_id": ("", "trials.id the sample belongs to (empty for calibration samples)"),
+    "capture_id": ("", "calibration_captures.id the sample belongs to (empty for trial samples)"),
+    "t_ns": _ns("time the sample was taken"),
+    "seq": ("", "device sequence number of the pedal frame"),
+}
+for _i, _c in enumerate(SAMPLE_COUNT_COLUMNS, 1):
+    _SAMPLE_ENTRIES[_c] = ("ADC counts", f"raw reading of load cell F{_i}")
+for _i, _c in enumerate(SAMPLE_NEWTON_COLUMNS, 1):
+    _SAMPLE_ENTRIES[_c] = ("N", f"load cell F{_i} force, tared (0 at rest)")
+for _c, _meaning in zip(
+    SAMPLE_COMMAND_COLUMNS,
+    ("foot wrench Fx (SPEC section 3 signs)", "foot wrench Fy", "foot wrench Fz", "foot moment M about z"),
+    strict=True,
+):
+    _SAMPLE_ENTRIES[_c] = ("N·m" if _c == "cmd_m" else "N", "mapped command: " + _meaning)
+for _c, _meaning in zip(SAMPLE_POSE_COLUMNS, ("x", "y", "z", "yaw"), strict=True):
+    _SAMPLE_ENTRIES[_c] = ("rad" if _c == "tool_yaw" else "mm", f"tool pose {_meaning} in the robot base frame")
+for _i, _c in enumerate(SAMPLE_JOINT_COLUMNS, 1):
+    _SAMPLE_ENTRIES[_c] = ("rad", f"IRB120 joint {_i} angle")
+
+_TRIAL_SLOT = _cols(
+    task=("", "peg (A3.4.1) or wire (A3.4.2)"),
+    interface=("", "pedal (interface 1, compliant pedal) or buttons (interface 2, button box)"),
+    phase=("", "practice, task (days 2-3) or test (day 4)"),
+)
+
+EXPORTS: dict[str, tuple[Table, dict[str, tuple[str, str]]]] = {
+    "subjects": (Subject.__table__, _cols(
+        id=_ID, study_id=("", "studies.id"), code=("", "pseudonymous subject code"),
+        sex=("", "female, male, other or undisclosed"), age=("years", "age at enrolment"),
+        dominant_leg=("", "left or right, the result of the A3.2 test (empty until decided)"),
+        created_at=_at("when the subject was registered"),
+    )),
+    "schedule": (Schedule.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"),
+        counterbalance_group=("", "1 = starts with interface 1 (pedal), 2 = starts with interface 2 (buttons)"),
+        first_interface=("", "interface used first each day"),
+        interface_order=("", "interfaces in the order used, comma separated"),
+        seed=("", "study seed the counterbalancing tie-break was drawn from"),
+        subject_index=("", "0-based enrolment order; with the seed it fixes the tie-break draw"),
+        tie_broken=("", "true when the groups were level and the seeded draw chose"),
+        created_at=_at("when the schedule was drawn"),
+    )),
+    "sessions": (StudySession.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"), day=("day", "protocol day (1-4)"),
+        phase=("", "protocol phase of the sitting"), started_at=_at("start"), ended_at=_at("end"),
+    )),
+    "dominant_leg": (DominantLegResult.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"), kick1=("", "leg of kick 1"), kick2=("", "leg of kick 2"),
+        kick3=("", "leg of kick 3"), self_report=("", "leg the subject says they prefer"),
+        backup_test=("", "step_forward or one_leg_balance, when run"),
+        backup_result=("", "leg the backup test found"), result=("", "dominant leg decided"),
+        rule=("", "rule that decided (kicks_agree, backup_required, backup_confirms_kicks, "
+                  "tie_broken_by_self_report)"),
+        created_at=_at("first recorded"), updated_at=_at("last changed"),
+    )),
+    "calibration_captures": (CalibrationCapture.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"), session_id=("", "sessions.id"),
+        interface=_TRIAL_SLOT["interface"],
+        direction=("", "rest, a single or diagonal direction, or a button name"),
+        repetition=("", "1-based repetition of the direction"),
+        status=("", "running, completed, discarded or interrupted"),
+        started_at=_at("start"), ended_at=_at("end"),
+        started_ns=_ns("start"), ended_ns=_ns("end"),
+    )),
+    "mapping_models": (MappingModel.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"), method=("", "mapping method (Ch. 4)"),
+        model=("JSON", "the fitted model's parameters"), active=("", "true for the model in use"),
+        created_at=_at("when fitted"),
+    )),
+    "mapping_accuracy": (MappingAccuracy.__table__, _cols(
+        id=_ID, model_id=("", "mapping_models.id"), direction=("", "tested direction"),
+        n_samples=("samples", "samples tested"), n_correct=("samples", "samples mapped to this direction"),
+        accuracy=("fraction 0-1", "n_correct / n_samples"),
+        mean_error_rad=("rad", "mean angle between mapped and intended direction"),
+    )),
+    "trials": (Trial.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"), session_id=("", "sessions.id"), **_TRIAL_SLOT,
+        index=("", "1-based attempt number within (subject, task, interface, phase)"),
+        day=("day", "protocol day"),
+        arrangement_index=("", "peg arrangement index (peg task only)"),
+        status=("", "completed (successful), failed, interrupted, or running"),
+        completion_time_s=("s", "peg: first to last light; wire: leaving start plate to touching finish"),
+        wrong_movements=("count", "wrong-area hits (A3.4.1)"),
+        collisions_count=("count", "ring-wire contacts (A3.4.2)"),
+        collisions_duration_s=("s", "total ring-wire contact time"),
+        eye_checks_count=("count", "looks at the foot logged by the observer"),
+        eye_checks_duration_s=("s", "total duration of those looks"),
+        interrupted_reason=("", "why the trial was interrupted"),
+        started_at=_at("start"), ended_at=_at("end"), started_ns=_ns("start"), ended_ns=_ns("end"),
+    )),
+    "breaks": (Break.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"), **_TRIAL_SLOT,
+        after_successes=("count", "successful trials before the break"),
+        duration_s=("s", "prescribed length"), started_at=_at("start"), ended_at=_at("end"),
+    )),
+    "events": (Event.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"), trial_id=("", "trials.id"),
+        capture_id=("", "calibration_captures.id"),
+        type=("", "eye_check_start, eye_check_stop, wrong_movement, note, or a station event"),
+        source=("", "experimenter, observer, station or subject"), t_ns=_ns("when it happened"),
+        at=_at("when it happened"), payload=("JSON", "event details (a note's text is in 'text')"),
+        idempotency_key=("", "client key that made retried posts count once"),
+    )),
+    "questionnaires": (QuestionnaireAnswer.__table__, _cols(
+        id=_ID, subject_id=("", "subjects.id"), interface=_TRIAL_SLOT["interface"],
+        q1=("1-5", "Q1 mapping is intuitive: 1 strongly disagree .. 5 strongly agree"),
+        q2=("1-5", "Q2 easy to control: 1 strongly disagree .. 5 strongly agree"),
+        q3=("1-5", "Q3 controlled accurately: 1 strongly disagree .. 5 strongly agree"),
+        q4=("1-3", "Q4 difficulties: 1 none, 2 some, 3 a lot"), q4_text=("", "Q4 difficulties described"),
+        q5=("1-3", "Q5 physically tiring: 1 not, 2 tiring, 3 very"),
+        q6=("1-3", "Q6 mentally tiring: 1 not, 2 tiring, 3 very"),
+        created_at=_at("when answered"),
+    )),
+    "samples": (SampleRow.__table__, _SAMPLE_ENTRIES),
+    "audit_log": (AuditLog.__table__, _cols(
+        id=_ID, at=_at("when"), who=("", "who made the change"), action=("", "create or update"),
+        table_name=("", "table changed"), row_id=("", "id of the row changed"), field=("", "column changed"),
+        old_value=("", "value before"), new_value=("", "value after"), reason=("", "why"),
+    )),
+}
+EXPORT_NAMES = tuple(EXPORTS)
+
+
+def safe_text(value: str) -> str:
+    """Neutralise a text cell a spreadsheet would read as a formula."""
+    return "'" + value if value.startswith(FORMULA_PREFIXES) else value
+
+
+def format_cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, dt.datetime):
+        return value.isoformat()
+    if isinstance(value, dict | list):
+        return safe_text(json.dumps(value, ensure_ascii=False, sort_keys=True))
+    return safe_text(str(value))
+
+
+def _columns(name: str) -> list[str]:
+    table, _entries = EXPORTS[name]
+    return [c.name for c in table.columns]
+
+
+def iter_csv(engine: Engine, name: str, *, config: ExportConfig | None = None) -> Iterator[str]:
+    """The CSV text of one table, in chunks, rows in id order."""
+    if name not in EXPORTS:
+        raise KeyError(f"unknown export {name!r}; known: {', '.join(EXPORT_NAMES)}")
+    config = config or ExportConfig()
+    table, _entries = EXPORTS[name]
+    columns = _columns(name)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\r\n")
+    writer.writerow(columns)
+    with engine.connect() as connection:
+        result = connection.execution_options(yield_per=config.rows_per_fetch).execute(
+            select(*[table.c[c] for c in columns]).order_by(table.c.id)
+        )
+        n = 0
+        for row in result:
+            writer.writerow([format_cell(v) for v in row])
+            n += 1
+            if n % config.rows_per_chunk == 0:
+                yield buffer.getvalue()
+                buffer.seek(0)
+                buffer.truncate()
+    yield buffer.getvalue()
+
+
+def iter_codebook() -> Iterator[str]:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\r\n")
+    writer.writerow(["file", "column", "unit", "meaning"])
+    for name in EXPORT_NAMES:
+        _table, entries = EXPORTS[name]
+        for column in _columns(name):
+            unit, meaning = entries[column]
+            writer.writerow([f"{name}.csv", column, unit, safe_text(meaning)])
+    yield buffer.getvalue()
+
+
+class _Sink:
+    """A write-only file object for zipfile (unseekable: zipfile then writes data descriptors)."""
+
+    def __init__(self) -> None:
+        self._chunks: list[bytes] = []
+
+    def write(self, data: bytes) -> int:
+        self._chunks.append(bytes(data))
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def take(self) -> bytes:
+        data = b"".join(self._chunks)
+        self._chunks.clear()
+        return data
+
+
+def iter_zip(engine: Engine, *, config: ExportConfig | None = None) -> Iterator[bytes]:
+    """A zip of every table's CSV plus codebook.csv, produced as it is written."""
+    sink = _Sink()
+    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as archive:  # type: ignore[arg-type]
+        for name in ("codebook", *EXPORT_NAMES):
+            chunks = iter_codebook() if name == "codebook" else iter_csv(engine, name, config=config)
+            with archive.open(f"{name}.csv", "w", force_zip64=True) as member:
+                for chunk in chunks:
+                    member.write(chunk.encode("utf-8"))
+                    data = sink.take()
+                    if data:
+                        yield data
+            data = sink.take()
+            if data:
+                yield data
+    yield sink.take()

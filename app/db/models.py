@@ -1,0 +1,489 @@
+"""The study's records as SQLAlchemy 2.0 typed models: the one description of every table.
+
+Why one module: the Alembic migration, the recorder, the export and the API all read the same columns,
+and the test that autogenerate finds no difference between these models and ``migrations/`` keeps the
+two honest. Option strings are ``Literal`` aliases below, stored as short strings guarded by CHECK
+constraints, so the CSV export shows words, not enum codes.
+
+Time: every row that marks a moment keeps wall-clock UTC (``*_at``, for people) and, where it must line
+up with samples, monotonic nanoseconds (``*_ns``, ``time.monotonic_ns()`` of the station process).
+
+The audit log is append-only: :func:`_refuse_audit_changes` refuses updates and deletes of
+:class:`AuditLog` through the ORM, and the migration adds database triggers that refuse them in SQL too.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any, Literal, get_args
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    CheckConstraint,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+    event,
+    text,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
+from sqlalchemy.types import TypeDecorator
+
+Sex = Literal["female", "male", "other", "undisclosed"]
+Leg = Literal["left", "right"]
+BackupTest = Literal["step_forward", "one_leg_balance"]
+Interface = Literal["pedal", "buttons"]
+Task = Literal["peg", "wire"]
+TrialPhase = Literal["practice", "task", "test"]
+TrialStatus = Literal["running", "completed", "failed", "interrupted"]
+CaptureStatus = Literal["running", "completed", "discarded", "interrupted"]
+EventSource = Literal["experimenter", "observer", "station", "subject"]
+
+# Deterministic constraint names: Alembic can drop/compare them, and PostgreSQL and SQLite agree.
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+# SQLite only auto-increments an INTEGER PRIMARY KEY (the rowid alias); BIGINT would need explicit ids.
+BigId = BigInteger().with_variant(Integer(), "sqlite")
+
+
+def utcnow() -> dt.datetime:
+    """Aware UTC now: the only wall clock the records use."""
+    return dt.datetime.now(dt.UTC)
+
+
+class UTCDateTime(TypeDecorator[dt.datetime]):
+    """A timezone-aware UTC datetime on every backend (SQLite stores naive text, so re-attach UTC)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: dt.datetime | None, dialect: Any) -> dt.datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError("naive datetime given to a UTC column; use datetime.now(UTC)")
+        return value.astimezone(dt.UTC)
+
+    def process_result_value(self, value: dt.datetime | None, dialect: Any) -> dt.datetime | None:
+        if value is None:
+            return None
+        return value.replace(tzinfo=dt.UTC) if value.tzinfo is None else value.astimezone(dt.UTC)
+
+
+def _in(column: str, alias: Any) -> str:
+    """CHECK expression allowing exactly the values of a Literal alias."""
+    values = ", ".join(f"'{v}'" for v in get_args(alias))
+    return f"{column} IN ({values})"
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class Study(Base):
+    """One study run on this station, built from a definition file in ``experiments/``."""
+
+    __tablename__ = "studies"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), unique=True)
+    definition_name: Mapped[str] = mapped_column(String(100))
+    # The definition as loaded, so a record says which numbers the study ran under even if the file changes.
+    definition: Mapped[dict[str, Any]] = mapped_column(JSON)
+    seed: Mapped[int] = mapped_column(Integer)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+    subjects: Mapped[list[Subject]] = relationship(back_populates="study")
+
+
+class Subject(Base):
+    """A participant under a pseudonymous code (no names are stored anywhere)."""
+
+    __tablename__ = "subjects"
+    __table_args__ = (
+        UniqueConstraint("study_id", "code", name="uq_subjects_study_id_code"),
+        CheckConstraint(_in("sex", Sex), name="sex"),
+        CheckConstraint("age IS NULL OR (age >= 0 AND age < 150)", name="age"),
+        CheckConstraint(f"dominant_leg IS NULL OR {_in('dominant_leg', Leg)}", name="dominant_leg"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), index=True)
+    code: Mapped[str] = mapped_column(String(40))
+    sex: Mapped[str] = mapped_column(String(12))
+    age: Mapped[int | None] = mapped_column(Integer)
+    dominant_leg: Mapped[str | None] = mapped_column(String(5))
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+    study: Mapped[Study] = relationship(back_populates="subjects")
+
+
+class Schedule(Base):
+    """A subject's counterbalanced interface order, with the seed that drew it (one row per subject)."""
+
+    __tablename__ = "schedules"
+    __table_args__ = (
+        CheckConstraint(_in("first_interface", Interface), name="first_interface"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), unique=True)
+    counterbalance_group: Mapped[int] = mapped_column(Integer)
+    first_interface: Mapped[str] = mapped_column(String(8))
+    # Comma-separated interface names in the order the subject uses them, e.g. "pedal,buttons".
+    interface_order: Mapped[str] = mapped_column(String(40))
+    seed: Mapped[int] = mapped_column(Integer)
+    subject_index: Mapped[int] = mapped_column(Integer)  # 0-based enrolment order; with seed fixes the draw
+    tie_broken: Mapped[bool] = mapped_column(Boolean)  # the groups were level and the seeded draw chose
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class StudySession(Base):
+    """One sitting of a subject: a protocol day and phase, with when it started and ended."""
+
+    __tablename__ = "sessions"
+    __table_args__ = (CheckConstraint("day >= 1", name="day"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
+    day: Mapped[int] = mapped_column(Integer)
+    phase: Mapped[str] = mapped_column(String(40))
+    started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
+
+
+class DominantLegResult(Base):
+    """A3.2: three kicks, the subject's self-report, the backup test when they disagree, the result."""
+
+    __tablename__ = "dominant_leg_results"
+    __table_args__ = tuple(
+        CheckConstraint(f"{c} IS NULL OR {_in(c, Leg)}", name=c)
+        for c in ("kick1", "kick2", "kick3", "self_report", "backup_result", "result")
+    ) + (CheckConstraint(f"backup_test IS NULL OR {_in('backup_test', BackupTest)}", name="backup_test"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), unique=True)
+    kick1: Mapped[str | None] = mapped_column(String(5))
+    kick2: Mapped[str | None] = mapped_column(String(5))
+    kick3: Mapped[str | None] = mapped_column(String(5))
+    self_report: Mapped[str | None] = mapped_column(String(5))
+    backup_test: Mapped[str | None] = mapped_column(String(20))
+    backup_result: Mapped[str | None] = mapped_column(String(5))
+    result: Mapped[str | None] = mapped_column(String(5))
+    # Which rule of app.study.dominant_leg decided (kicks_agree, backup_required, ...).
+    rule: Mapped[str | None] = mapped_column(String(40))
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    updated_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
+
+
+class CalibrationCapture(Base):
+    """A3.3: one guided movement (interface, direction, repetition); its samples carry its id."""
+
+    __tablename__ = "calibration_captures"
+    __table_args__ = (
+        CheckConstraint(_in("interface", Interface), name="interface"),
+        CheckConstraint(_in("status", CaptureStatus), name="status"),
+        CheckConstraint("repetition >= 1", name="repetition"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
+    session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id"))
+    interface: Mapped[str] = mapped_column(String(8))
+    # "rest", one of the 8 single directions, a diagonal, or a button name (interface 2).
+    direction: Mapped[str] = mapped_column(String(40))
+    repetition: Mapped[int] = mapped_column(Integer)
+    status: Mapped[str] = mapped_column(String(12), default="running")
+    started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
+    started_ns: Mapped[int] = mapped_column(BigInteger)
+    ended_ns: Mapped[int | None] = mapped_column(BigInteger)
+
+
+class MappingModel(Base):
+    """A subject's fitted mapping (Ch. 4) as the mapping code's JSON; one active model per subject."""
+
+    __tablename__ = "mapping_models"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
+    method: Mapped[str] = mapped_column(String(40))
+    model: Mapped[dict[str, Any]] = mapped_column(JSON)
+    active: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+    accuracy: Mapped[list[MappingAccuracy]] = relationship(
+        back_populates="model", order_by="MappingAccuracy.id", cascade="all, delete-orphan"
+    )
+
+
+class MappingAccuracy(Base):
+    """One row of a model's accuracy table: how well it recognised one direction of the test captures."""
+
+    __tablename__ = "mapping_accuracy"
+    __table_args__ = (
+        UniqueConstraint("model_id", "direction", name="uq_mapping_accuracy_model_id_direction"),
+        CheckConstraint("n_correct >= 0 AND n_correct <= n_samples", name="counts"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    model_id: Mapped[int] = mapped_column(ForeignKey("mapping_models.id"), index=True)
+    direction: Mapped[str] = mapped_column(String(40))
+    n_samples: Mapped[int] = mapped_column(Integer)
+    n_correct: Mapped[int] = mapped_column(Integer)
+    accuracy: Mapped[float] = mapped_column(Float)  # n_correct / n_samples, 0..1
+    # Mean angle between the mapped and the intended direction, radians (None when not computed).
+    mean_error_rad: Mapped[float | None] = mapped_column(Float)
+
+    model: Mapped[MappingModel] = relationship(back_populates="accuracy")
+
+
+class Trial(Base):
+    """One attempt at a task with one interface, and its summary figures (A3.4)."""
+
+    __tablename__ = "trials"
+    __table_args__ = (
+        UniqueConstraint(
+            "subject_id", "task", "interface", "phase", "index", name="uq_trials_subject_id_slot"
+        ),
+        CheckConstraint(_in("task", Task), name="task"),
+        CheckConstraint(_in("interface", Interface), name="interface"),
+        CheckConstraint(_in("phase", TrialPhase), name="phase"),
+        CheckConstraint(_in("status", TrialStatus), name="status"),
+        # One running trial per subject, enforced by the database, not only by the API's 409.
+        Index(
+            "uq_trials_one_running",
+            "subject_id",
+            unique=True,
+            sqlite_where=text("status = 'running'"),
+            postgresql_where=text("status = 'running'"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
+    session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id"))
+    task: Mapped[str] = mapped_column(String(8))
+    interface: Mapped[str] = mapped_column(String(8))
+    phase: Mapped[str] = mapped_column(String(10))
+    index: Mapped[int] = mapped_column(Integer)  # 1-based attempt number in (task, interface, phase)
+    day: Mapped[int | None] = mapped_column(Integer)  # protocol day (A3: 2-3 task, 4 test)
+    arrangement_index: Mapped[int | None] = mapped_column(Integer)  # peg arrangement, None for wire
+    status: Mapped[str] = mapped_column(String(12), default="running")
+    completion_time_s: Mapped[float | None] = mapped_column(Float)
+    wrong_movements: Mapped[int] = mapped_column(Integer, default=0)
+    collisions_count: Mapped[int] = mapped_column(Integer, default=0)
+    collisions_duration_s: Mapped[float] = mapped_column(Float, default=0.0)
+    eye_checks_count: Mapped[int] = mapped_column(Integer, default=0)
+    eye_checks_duration_s: Mapped[float] = mapped_column(Float, default=0.0)
+    interrupted_reason: Mapped[str | None] = mapped_column(Text)
+    started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
+    started_ns: Mapped[int] = mapped_column(BigInteger)
+    ended_ns: Mapped[int | None] = mapped_column(BigInteger)
+
+
+class Break(Base):
+    """A rest the protocol prescribes (A3.4: 5 minutes after 5 peg / 3 wire successes)."""
+
+    __tablename__ = "breaks"
+    __table_args__ = (
+        CheckConstraint(_in("task", Task), name="task"),
+        CheckConstraint(_in("interface", Interface), name="interface"),
+        CheckConstraint(_in("phase", TrialPhase), name="phase"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
+    task: Mapped[str] = mapped_column(String(8))
+    interface: Mapped[str] = mapped_column(String(8))
+    phase: Mapped[str] = mapped_column(String(10))
+    after_successes: Mapped[int] = mapped_column(Integer)
+    duration_s: Mapped[float] = mapped_column(Float)  # prescribed length, from the study definition
+    started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
+
+
+class Event(Base):
+    """Something that happened at a moment: from people (eye check, wrong movement, note) or the station."""
+
+    __tablename__ = "events"
+    __table_args__ = (
+        CheckConstraint(_in("source", EventSource), name="source"),
+        Index("ix_events_trial_id_t_ns", "trial_id", "t_ns"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int | None] = mapped_column(ForeignKey("subjects.id"), index=True)
+    trial_id: Mapped[int | None] = mapped_column(ForeignKey("trials.id"))
+    capture_id: Mapped[int | None] = mapped_column(ForeignKey("calibration_captures.id"))
+    type: Mapped[str] = mapped_column(String(40))
+    source: Mapped[str] = mapped_column(String(12))
+    t_ns: Mapped[int] = mapped_column(BigInteger)
+    at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    payload: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    # A client-chosen key: a retried post with the same key returns the first event instead of a copy.
+    idempotency_key: Mapped[str | None] = mapped_column(String(100), unique=True)
+
+
+SAMPLE_COUNT_COLUMNS = tuple(f"c{i}" for i in range(1, 9))
+SAMPLE_NEWTON_COLUMNS = tuple(f"n{i}" for i in range(1, 9))
+SAMPLE_COMMAND_COLUMNS = ("cmd_fx", "cmd_fy", "cmd_fz", "cmd_m")
+SAMPLE_POSE_COLUMNS = ("tool_x", "tool_y", "tool_z", "tool_yaw")
+SAMPLE_JOINT_COLUMNS = tuple(f"j{i}" for i in range(1, 7))
+
+
+class SampleRow(Base):
+    """One control tick at full rate: pedal counts and tared newtons, mapped command, tool pose, joints.
+
+    Plain columns, not JSON, so the recorder inserts and the export reads them without parsing.
+    A sample belongs to a trial or to a calibration capture (or neither, e.g. free practice).
+    """
+
+    __tablename__ = "samples"
+    __table_args__ = (
+        Index("ix_samples_trial_id_t_ns", "trial_id", "t_ns"),
+        Index("ix_samples_capture_id_t_ns", "capture_id", "t_ns"),
+    )
+
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    trial_id: Mapped[int | None] = mapped_column(ForeignKey("trials.id"))
+    capture_id: Mapped[int | None] = mapped_column(ForeignKey("calibration_captures.id"))
+    t_ns: Mapped[int] = mapped_column(BigInteger)
+    seq: Mapped[int] = mapped_column(BigInteger)
+    c1: Mapped[int | None] = mapped_column(Integer)
+    c2: Mapped[int | None] = mapped_column(Integer)
+    c3: Mapped[int | None] = mapped_column(Integer)
+    c4: Mapped[int | None] = mapped_column(Integer)
+    c5: Mapped[int | None] = mapped_column(Integer)
+    c6: Mapped[int | None] = mapped_column(Integer)
+    c7: Mapped[int | None] = mapped_column(Integer)
+    c8: Mapped[int | None] = mapped_column(Integer)
+    n1: Mapped[float | None] = mapped_column(Float)
+    n2: Mapped[float | None] = mapped_column(Float)
+    n3: Mapped[float | None] = mapped_column(Float)
+    n4: Mapped[float | None] = mapped_column(Float)
+    n5: Mapped[float | None] = mapped_column(Float)
+    n6: Mapped[float | None] = mapped_column(Float)
+    n7: Mapped[float | None] = mapped_column(Float)
+    n8: Mapped[float | None] = mapped_column(Float)
+    cmd_fx: Mapped[float | None] = mapped_column(Float)
+    cmd_fy: Mapped[float | None] = mapped_column(Float)
+    cmd_fz: Mapped[float | None] = mapped_column(Float)
+    cmd_m: Mapped[float | None] = mapped_column(Float)
+    tool_x: Mapped[float | None] = mapped_column(Float)
+    tool_y: Mapped[float | None] = mapped_column(Float)
+    tool_z: Mapped[float | None] = mapped_column(Float)
+    tool_yaw: Mapped[float | None] = mapped_column(Float)
+    j1: Mapped[float | None] = mapped_column(Float)
+    j2: Mapped[float | None] = mapped_column(Float)
+    j3: Mapped[float | None] = mapped_column(Float)
+    j4: Mapped[float | None] = mapped_column(Float)
+    j5: Mapped[float | None] = mapped_column(Float)
+    j6: Mapped[float | None] = mapped_column(Float)
+
+
+class QuestionnaireAnswer(Base):
+    """A3.6 answers of one subject about one interface. Q1-Q3: 1..5 agreement; Q4-Q6: 1..3."""
+
+    __tablename__ = "questionnaire_answers"
+    __table_args__ = (
+        UniqueConstraint("subject_id", "interface", name="uq_questionnaire_answers_subject_id_interface"),
+        CheckConstraint(_in("interface", Interface), name="interface"),
+        CheckConstraint("q1 BETWEEN 1 AND 5 AND q2 BETWEEN 1 AND 5 AND q3 BETWEEN 1 AND 5", name="agree"),
+        CheckConstraint("q4 BETWEEN 1 AND 3 AND q5 BETWEEN 1 AND 3 AND q6 BETWEEN 1 AND 3", name="three"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
+    interface: Mapped[str] = mapped_column(String(8))
+    q1: Mapped[int] = mapped_column(Integer)
+    q2: Mapped[int] = mapped_column(Integer)
+    q3: Mapped[int] = mapped_column(Integer)
+    q4: Mapped[int] = mapped_column(Integer)
+    q4_text: Mapped[str | None] = mapped_column(Text)
+    q5: Mapped[int] = mapped_column(Integer)
+    q6: Mapped[int] = mapped_column(Integer)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class AuditLog(Base):
+    """Who changed what, when, from which value to which, and why. Append-only."""
+
+    __tablename__ = "audit_log"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    who: Mapped[str] = mapped_column(String(60))
+    action: Mapped[str] = mapped_column(String(12))  # "create" or "update"
+    table_name: Mapped[str] = mapped_column(String(40))
+    row_id: Mapped[int | None] = mapped_column(Integer)
+    field: Mapped[str | None] = mapped_column(String(40))
+    old_value: Mapped[str | None] = mapped_column(Text)
+    new_value: Mapped[str | None] = mapped_column(Text)
+    reason: Mapped[str | None] = mapped_column(Text)
+
+
+class AuditLogImmutableError(RuntimeError):
+    """Raised when code tries to change or delete an audit row."""
+
+
+@event.listens_for(AuditLog, "before_update")
+def _refuse_audit_update(mapper: Any, connection: Any, target: AuditLog) -> None:
+    raise AuditLogImmutableError(f"audit_log row {target.id} is append-only; it cannot be updated")
+
+
+@event.listens_for(AuditLog, "before_delete")
+def _refuse_audit_delete(mapper: Any, connection: Any, target: AuditLog) -> None:
+    raise AuditLogImmutableError(f"audit_log row {target.id} is append-only; it cannot be deleted")
+
+
+@event.listens_for(Session, "do_orm_execute")
+def _refuse_audit_changes(state: Any) -> None:
+    """Bulk ``update(AuditLog)`` / ``delete(AuditLog)`` statements bypass the mapper events: refuse them."""
+    if not (state.is_update or state.is_delete):
+        return
+    for mapper in state.all_mappers:
+        if mapper.class_ is AuditLog:
+            raise AuditLogImmutableError("audit_log is append-only; bulk update/delete refused")
+
+
+def audit(
+    session: Session,
+    *,
+    who: str,
+    action: Literal["create", "update"],
+    table_name: str,
+    row_id: int | None,
+    field: str | None = None,
+    old_value: Any = None,
+    new_value: Any = None,
+    reason: str | None = None,
+) -> AuditLog:
+    """Add one audit row to ``session`` (committed with the change it describes)."""
+    entry = AuditLog(
+        who=who,
+        action=action,
+        table_name=table_name,
+        row_id=row_id,
+        field=field,
+        old_value=None if old_value is None else str(old_value),
+        new_value=None if new_value is None else str(new_value),
+        reason=reason,
+    )
+    session.add(entry)
+    return entry

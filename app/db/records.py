@@ -1,0 +1,375 @@
+"""Writes and reads of the study records that the API and the recorder share.
+
+Why a layer under the routes: the routes stay a few lines each (parse, call, shape), the recorder and
+the routes write events through the same idempotent :func:`create_event`, and every correction of an
+existing record leaves an audit row in the same transaction. Functions take a Session and keyword-only
+options; they raise :class:`RecordError` subclasses that the API turns into 404 / 409 / 422.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.db.models import (
+    AuditLog,
+    Base,
+    CalibrationCapture,
+    Event,
+    Subject,
+    Trial,
+    audit,
+    utcnow,
+)
+
+logger = logging.getLogger(__name__)
+M = TypeVar("M", bound=Base)
+
+EYE_CHECK_START = "eye_check_start"
+EYE_CHECK_STOP = "eye_check_stop"
+WRONG_MOVEMENT = "wrong_movement"
+NOTE = "note"
+PERSON_EVENT_TYPES = (EYE_CHECK_START, EYE_CHECK_STOP, WRONG_MOVEMENT, NOTE)
+
+
+class RecordError(Exception):
+    """A request the records cannot satisfy; ``message`` is for the person who sent it."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
+
+
+class NotFoundError(RecordError):
+    pass
+
+
+class ConflictError(RecordError):
+    pass
+
+
+class InvalidError(RecordError):
+    pass
+
+
+def get_or_404(session: Session, model: type[M], row_id: int) -> M:
+    row = session.get(model, row_id)
+    if row is None:
+        raise NotFoundError(f"{model.__tablename__} id {row_id} not found")
+    return row
+
+
+# -- events ---------------------------------------------------------------------------------------------
+def create_event(
+    session: Session,
+    *,
+    type: str,
+    source: str,
+    t_ns: int | None = None,
+    at: dt.datetime | None = None,
+    subject_id: int | None = None,
+    trial_id: int | None = None,
+    capture_id: int | None = None,
+    payload: dict[str, Any] | None = None,
+    idempotency_key: str | None = None,
+) -> tuple[Event, bool]:
+    """Add an event (flushed, not committed); with a known ``idempotency_key`` return the first one.
+
+    Returns ``(event, created)``. A key reused for a different type/source is a conflict.
+    """
+    if idempotency_key is not None:
+        existing = session.scalars(select(Event).where(Event.idempotency_key == idempotency_key)).first()
+        if existing is not None:
+            if existing.type != type or existing.source != source:
+                raise ConflictError(
+                    f"idempotency key {idempotency_key!r} was already used for a {existing.source} "
+                    f"{existing.type!r} event (id {existing.id})"
+                )
+            return existing, False
+    event = Event(
+        type=type,
+        source=source,
+        t_ns=time.monotonic_ns() if t_ns is None else t_ns,
+        at=at or utcnow(),
+        subject_id=subject_id,
+        trial_id=trial_id,
+        capture_id=capture_id,
+        payload=payload,
+        idempotency_key=idempotency_key,
+    )
+    session.add(event)
+    session.flush()
+    return event, True
+
+
+def running_trial(session: Session, *, subject_id: int | None = None) -> Trial | None:
+    """The subject's running trial; without a subject, the station's only running trial (if just one)."""
+    query = select(Trial).where(Trial.status == "running")
+    if subject_id is not None:
+        query = query.where(Trial.subject_id == subject_id)
+    trials = session.scalars(query.limit(2)).all()
+    return trials[0] if len(trials) == 1 else None
+
+
+def running_capture(session: Session, *, subject_id: int | None = None) -> CalibrationCapture | None:
+    """The running calibration capture (of the subject, or the station's only one): samples go to it."""
+    query = select(CalibrationCapture).where(CalibrationCapture.status == "running")
+    if subject_id is not None:
+        query = query.where(CalibrationCapture.subject_id == subject_id)
+    captures = session.scalars(query.limit(2)).all()
+    return captures[0] if len(captures) == 1 else None
+
+
+@dataclass(frozen=True, slots=True)
+class EventSummary:
+    """A trial's figures that people record as events (A3.4: eye checks, wrong movements)."""
+
+    eye_checks_count: int
+    eye_checks_duration_s: float
+    wrong_movements: int
+    eye_check_open: bool  # a start without its stop yet
+
+
+def summarise_events(events: Iterable[Event], *, end_ns: int | None) -> EventSummary:
+    """Count eye checks and wrong movements of one trial from its events, in time order.
+
+    A start opens an eye check, the next stop closes it (a repeated start while one is open is the same
+    look, pressed twice; a stop with nothing open is ignored). A look still open at the trial's end is
+    closed at ``end_ns`` (or left open, unmeasured, when the trial is still running).
+    """
+    count = 0
+    duration_ns = 0
+    wrong = 0
+    open_since: int | None = None
+    for event in sorted(events, key=lambda e: (e.t_ns, e.id or 0)):
+        if event.type == EYE_CHECK_START and open_since is None:
+            count += 1
+            open_since = event.t_ns
+        elif event.type == EYE_CHECK_STOP and open_since is not None:
+            duration_ns += max(0, event.t_ns - open_since)
+            open_since = None
+        elif event.type == WRONG_MOVEMENT:
+            wrong += 1
+    still_open = open_since is not None
+    if open_since is not None and end_ns is not None:
+        duration_ns += max(0, end_ns - open_since)
+        still_open = False
+    return EventSummary(count, duration_ns / 1e9, wrong, still_open)
+
+
+def refresh_trial_summary(session: Session, trial: Trial) -> EventSummary:
+    """Recompute the trial's event-derived figures from its events (live while running, final at the end)."""
+    events = session.scalars(select(Event).where(Event.trial_id == trial.id)).all()
+    summary = summarise_events(events, end_ns=trial.ended_ns)
+    trial.eye_checks_count = summary.eye_checks_count
+    trial.eye_checks_duration_s = summary.eye_checks_duration_s
+    trial.wrong_movements = summary.wrong_movements
+    return summary
+
+
+def record_person_event(
+    session: Session,
+    *,
+    type: str,
+    source: str,
+    subject_id: int | None,
+    trial_id: int | None,
+    text: str | None,
+    payload: dict[str, Any] | None,
+    idempotency_key: str | None,
+) -> tuple[Event, bool]:
+    """An event from the experimenter or the observer, on the server clock, attached to the right trial.
+
+    Without a trial id the event goes to the subject's running trial, or, without a subject, to the
+    station's only running trial (the observer's tablet knows neither). Committed here.
+    """
+    if type not in PERSON_EVENT_TYPES:
+        raise InvalidError(f"event type {type!r} is not one of {', '.join(PERSON_EVENT_TYPES)}")
+    if type == NOTE and not (text and text.strip()):
+        raise InvalidError("a note needs a non-empty 'text'")
+    if idempotency_key is not None:
+        existing = session.scalars(select(Event).where(Event.idempotency_key == idempotency_key)).first()
+        if existing is not None:
+            return create_event(session, type=type, source=source, idempotency_key=idempotency_key)
+    t_ns = time.monotonic_ns()  # the server clock, the same one the samples carry
+    if subject_id is not None:
+        get_or_404(session, Subject, subject_id)
+    trial: Trial | None
+    if trial_id is not None:
+        trial = get_or_404(session, Trial, trial_id)
+        if subject_id is not None and trial.subject_id != subject_id:
+            raise InvalidError(f"trial {trial_id} belongs to subject {trial.subject_id}, not {subject_id}")
+    else:
+        trial = running_trial(session, subject_id=subject_id)
+    if trial is not None:
+        subject_id = trial.subject_id
+    body = dict(payload or {})
+    if text is not None:
+        body["text"] = text
+    try:
+        event, created = create_event(
+            session, type=type, source=source, t_ns=t_ns, subject_id=subject_id,
+            trial_id=trial.id if trial is not None else None, payload=body or None,
+            idempotency_key=idempotency_key,
+        )
+        if created and trial is not None and type != NOTE:
+            refresh_trial_summary(session, trial)
+        session.commit()
+    except IntegrityError:
+        # Two posts with the same key at once: the other one won; answer with its event.
+        session.rollback()
+        if idempotency_key is None:
+            raise
+        return create_event(session, type=type, source=source, idempotency_key=idempotency_key)
+    return event, created
+
+
+# -- trials ---------------------------------------------------------------------------------------------
+def next_trial_index(session: Session, *, subject_id: int, task: str, interface: str, phase: str) -> int:
+    current = session.scalar(
+        select(func.max(Trial.index)).where(
+            Trial.subject_id == subject_id, Trial.task == task, Trial.interface == interface,
+            Trial.phase == phase,
+        )
+    )
+    return int(current or 0) + 1
+
+
+def start_trial(
+    session: Session,
+    *,
+    subject_id: int,
+    task: str,
+    interface: str,
+    phase: str,
+    index: int | None = None,
+    arrangement_index: int | None = None,
+    day: int | None = None,
+    session_id: int | None = None,
+    who: str = "experimenter",
+) -> Trial:
+    """Start a trial now (committed). 409 when the subject already has one running or the slot is taken."""
+    get_or_404(session, Subject, subject_id)
+    current = running_trial(session, subject_id=subject_id)
+    if current is not None:
+        raise ConflictError(
+            f"subject {subject_id} already has trial {current.id} running; finish or interrupt it first"
+        )
+    if index is None:
+        index = next_trial_index(session, subject_id=subject_id, task=task, interface=interface, phase=phase)
+    else:
+        taken = session.scalars(
+            select(Trial).where(
+                Trial.subject_id == subject_id, Trial.task == task, Trial.interface == interface,
+                Trial.phase == phase, Trial.index == index,
+            )
+        ).first()
+        if taken is not None:
+            raise ConflictError(f"trial {task}/{interface}/{phase} #{index} already exists (id {taken.id})")
+    trial = Trial(
+        subject_id=subject_id, session_id=session_id, task=task, interface=interface, phase=phase,
+        index=index, arrangement_index=arrangement_index, day=day, status="running",
+        started_ns=time.monotonic_ns(), started_at=utcnow(),
+    )
+    session.add(trial)
+    session.flush()
+    audit(session, who=who, action="create", table_name="trials", row_id=trial.id, new_value="running")
+    session.commit()
+    return trial
+
+
+def finish_trial(
+    session: Session,
+    trial: Trial,
+    *,
+    outcome: str,
+    completion_time_s: float | None,
+    collisions_count: int | None = None,
+    collisions_duration_s: float | None = None,
+    wrong_movements: int | None = None,
+    who: str = "experimenter",
+) -> Trial:
+    """End a running trial as completed (a success) or failed, with its summary (committed)."""
+    if trial.status != "running":
+        raise ConflictError(f"trial {trial.id} is {trial.status}, not running")
+    trial.ended_ns = time.monotonic_ns()
+    trial.ended_at = utcnow()
+    summary = refresh_trial_summary(session, trial)
+    if wrong_movements is not None and wrong_movements != summary.wrong_movements:
+        # The station's own count (contact detection) wins over the button presses; keep both in the audit.
+        audit(
+            session, who=who, action="update", table_name="trials", row_id=trial.id, field="wrong_movements",
+            old_value=summary.wrong_movements, new_value=wrong_movements, reason="count given at finish",
+        )
+        trial.wrong_movements = wrong_movements
+    trial.status = outcome
+    trial.completion_time_s = completion_time_s
+    if collisions_count is not None:
+        trial.collisions_count = collisions_count
+    if collisions_duration_s is not None:
+        trial.collisions_duration_s = collisions_duration_s
+    audit(
+        session, who=who, action="update", table_name="trials", row_id=trial.id, field="status",
+        old_value="running", new_value=outcome,
+    )
+    session.commit()
+    return trial
+
+
+def interrupt_trial(session: Session, trial: Trial, *, reason: str, who: str = "experimenter") -> Trial:
+    if trial.status != "running":
+        raise ConflictError(f"trial {trial.id} is {trial.status}, not running")
+    trial.ended_ns = time.monotonic_ns()
+    trial.ended_at = utcnow()
+    refresh_trial_summary(session, trial)
+    trial.status = "interrupted"
+    trial.interrupted_reason = reason
+    audit(
+        session, who=who, action="update", table_name="trials", row_id=trial.id, field="status",
+        old_value="running", new_value="interrupted", reason=reason,
+    )
+    session.commit()
+    return trial
+
+
+def correct_fields(
+    session: Session, row: Base, changes: dict[str, Any], *, who: str, reason: str, allowed: Sequence[str]
+) -> list[str]:
+    """Apply corrections to an existing row, one audit entry per changed field (committed)."""
+    unknown = sorted(set(changes) - set(allowed))
+    if unknown:
+        raise InvalidError(f"fields {unknown} cannot be corrected; allowed: {list(allowed)}")
+    if not reason.strip():
+        raise InvalidError("a correction needs a reason")
+    changed = []
+    for name, value in changes.items():
+        old = getattr(row, name)
+        if old == value:
+            continue
+        setattr(row, name, value)
+        audit(
+            session, who=who, action="update", table_name=row.__tablename__, row_id=row.id,  # type: ignore[attr-defined]
+            field=name, old_value=old, new_value=value, reason=reason,
+        )
+        changed.append(name)
+    session.commit()
+    return changed
+
+
+def audit_entries(
+    session: Session, *, table_name: str | None, row_id: int | None, limit: int, offset: int
+) -> Sequence[AuditLog]:
+    query = select(AuditLog).order_by(AuditLog.id)
+    if table_name is not None:
+        query = query.where(AuditLog.table_name == table_name)
+    if row_id is not None:
+        query = query.where(AuditLog.row_id == row_id)
+    return session.scalars(query.offset(offset).limit(limit)).all()

@@ -1,0 +1,67 @@
+"""Engines and sessions for SQLite (WAL) and PostgreSQL (psycopg 3) from one URL.
+
+Why this module: the recorder thread and the web requests write to the same database at once. On
+SQLite that only works well in WAL mode (readers never block the writer) with a busy timeout (a second
+writer waits instead of failing) and foreign keys switched on (SQLite leaves them off by default).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SQLiteOptions:
+    """Pragmas applied to every SQLite connection."""
+
+    # How long a writer waits for another writer's transaction before "database is locked", ms.
+    busy_timeout_ms: int = 10_000
+    # NORMAL is durable across process crashes in WAL mode (only an OS crash can lose the last commit).
+    synchronous: str = "NORMAL"
+
+
+def make_engine(url: str, *, sqlite: SQLiteOptions | None = None, echo: bool = False) -> Engine:
+    """An engine for ``url``: ``sqlite:///path`` or ``postgresql+psycopg://user@host:port/db``."""
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        options = sqlite or SQLiteOptions()
+        database = parsed.database
+        if database and database != ":memory:":
+            Path(database).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(
+            url,
+            echo=echo,
+            connect_args={"check_same_thread": False, "timeout": options.busy_timeout_ms / 1000},
+        )
+
+        @event.listens_for(engine, "connect")
+        def _sqlite_pragmas(dbapi_connection: Any, connection_record: Any) -> None:
+            cursor = dbapi_connection.cursor()
+            cursor.execute("PRAGMA journal_mode=WAL")
+            cursor.execute("PRAGMA foreign_keys=ON")
+            cursor.execute(f"PRAGMA busy_timeout={int(options.busy_timeout_ms)}")
+            cursor.execute(f"PRAGMA synchronous={options.synchronous}")
+            cursor.close()
+
+        return engine
+    if parsed.get_backend_name() == "postgresql":
+        if parsed.get_driver_name() not in ("psycopg", ""):
+            logger.warning("PostgreSQL driver %s; the station is tested with psycopg 3", parsed.drivername)
+        if parsed.get_driver_name() == "":
+            parsed = parsed.set(drivername="postgresql+psycopg")
+        return create_engine(parsed, echo=echo, pool_pre_ping=True)
+    raise ValueError(f"unsupported database URL {url!r}: use sqlite:///... or postgresql+psycopg://...")
+
+
+def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
+    """Sessions that keep loaded values after commit (routes return objects they just committed)."""
+    return sessionmaker(bind=engine, expire_on_commit=False)

@@ -1,0 +1,892 @@
+"""The phase engine: what the experimenter does next, as a pure function of what has been recorded.
+
+Why pure: the A3 protocol spans four days and must survive crashes and restarts. If the next step is
+computed from recorded facts only (no hidden state, no clock), "resume exactly where it stopped" holds by
+construction: rebuild :class:`SubjectFacts` from the database, call :func:`next_action`, done.
+
+How it reads the protocol: :func:`subject_plan` unrolls the definition for one subject's interface order
+into a flat list of steps (dominant leg, each capture, each button round, the fit, one block per task,
+phase and interface, one questionnaire per interface). :func:`next_action` finds the first step that the
+facts do not show complete and says what to do for it; inside a task block it decides between practice,
+trial, break and waiting for the running trial. Around the work it keeps days apart: work happens in an
+open session (``SessionFact``) and a day's session is closed before the next day's is opened.
+
+Rules (A3, SPEC §7) that live here rather than in the definition:
+* a trial counts as successful when ``status == "completed"`` and ``success`` is not False; ``failed``
+  trials do not count and the next action is another trial; ``interrupted`` trials are redone (same
+  layout, reason ``redo_interrupted``); a ``running`` trial anywhere blocks everything else
+  (``wait_trial_running``);
+* the break of a block is due once its success count reaches ``break_after_successes`` and is taken when
+  a ``BreakFact`` for that count has ``ended_at``; the layout (peg arrangement / wire path) changes with
+  the success count, so the break is where the board is rearranged;
+* practice (if the block has ``practice_s``) is asked only before the block's first trial.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Literal
+
+from app.study.definition import (
+    REST,
+    CalibrationPhase,
+    DominantLegPhase,
+    FitMappingPhase,
+    HabituationPhase,
+    QuestionnairePhase,
+    StudyDefinition,
+    TaskBlockPhase,
+)
+from app.study.dominant_leg import dominant_leg
+from app.study.schedule import Assignment, arrangement_for, wire_path_for
+
+logger = logging.getLogger(__name__)
+
+TrialStatus = Literal["running", "completed", "failed", "interrupted"]
+TrialPhase = Literal["practice", "task", "test"]
+ActionKind = Literal[
+    "start_day",
+    "dominant_leg",
+    "capture",
+    "button_round",
+    "fit_mapping",
+    "practice",
+    "trial",
+    "break",
+    "questionnaire",
+    "end_of_day",
+    "done",
+    "wait_trial_running",
+]
+
+DIRECTION_WORDS = {
+    "L": "left",
+    "R": "right",
+    "F": "forward",
+    "B": "backward",
+    "TU": "toe up",
+    "TD": "toe down",
+    "S": "supination",
+    "P": "pronation",
+}
+_DIAGONAL_PARTS = {
+    "LF": ("L", "F"),
+    "RF": ("R", "F"),
+    "LB": ("L", "B"),
+    "RB": ("R", "B"),
+    "LTU": ("L", "TU"),
+    "RTU": ("R", "TU"),
+    "LTD": ("L", "TD"),
+    "RTD": ("R", "TD"),
+    "FTU": ("F", "TU"),
+    "BTU": ("B", "TU"),
+    "FTD": ("F", "TD"),
+    "BTD": ("B", "TD"),
+}
+
+
+def direction_words(code: str) -> str:
+    if code in DIRECTION_WORDS:
+        return DIRECTION_WORDS[code]
+    if code in _DIAGONAL_PARTS:
+        a, b = _DIAGONAL_PARTS[code]
+        return f"{DIRECTION_WORDS[a]} & {DIRECTION_WORDS[b]}"
+    return code
+
+
+# --------------------------------------------------------------------------------------------- facts
+
+
+@dataclass(frozen=True, slots=True)
+class DominantLegFacts:
+    kicks: tuple[str, ...] = ()  # "left"/"right" per kick, in order
+    self_report: str | None = None
+    backup_test: str | None = None  # "step_forward" | "one_leg_balance"
+    backup: str | None = None  # leg the backup test showed
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureFact:
+    """A completed calibration capture (discarded/interrupted ones are left out by the caller)."""
+
+    interface: str
+    direction: str  # "rest", a single or diagonal direction code
+    rep: int  # 1-based
+
+
+@dataclass(frozen=True, slots=True)
+class MappingFact:
+    method: str
+    fitted: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class PracticeFact:
+    """The free practice before a task block was done (or deliberately skipped) on that day."""
+
+    task: str
+    interface: str
+    day: int
+
+
+@dataclass(frozen=True, slots=True)
+class TrialFact:
+    task: str
+    interface: str
+    phase: str  # "task" | "test" | "practice" (practice trials never count)
+    index: int  # 1-based attempt number within (task, interface, phase)
+    status: str  # "running" | "completed" | "failed" | "interrupted"
+    success: bool | None = None  # None with "completed" = successful; False = completed but unsuccessful
+    ended_at: dt.datetime | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class BreakFact:
+    task: str
+    interface: str
+    phase: str
+    after_successes: int
+    started_at: dt.datetime | None = None
+    ended_at: dt.datetime | None = None  # the break is taken once this is set
+
+
+@dataclass(frozen=True, slots=True)
+class SessionFact:
+    day: int
+    started_at: dt.datetime | None = None
+    ended_at: dt.datetime | None = None  # None = the session is open
+
+    @property
+    def open(self) -> bool:
+        return self.ended_at is None
+
+
+@dataclass(frozen=True, slots=True)
+class SubjectFacts:
+    """Everything recorded about one subject that decides the next step."""
+
+    subject_code: str
+    assignment: Assignment
+    dominant_leg: DominantLegFacts | None = None
+    captures: tuple[CaptureFact, ...] = ()
+    diagonals_skipped: bool = False
+    mapping: MappingFact | None = None
+    button_rounds_done: int = 0
+    practices: tuple[PracticeFact, ...] = ()
+    trials: tuple[TrialFact, ...] = ()
+    breaks: tuple[BreakFact, ...] = ()
+    questionnaires_done: tuple[str, ...] = ()  # interface keys
+    sessions: tuple[SessionFact, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe dict (datetimes as ISO 8601)."""
+        return _to_jsonable(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> SubjectFacts:
+        def many(key: str, kind: type) -> tuple[Any, ...]:
+            return tuple(_from_jsonable(kind, x) for x in d.get(key, ()))
+
+        leg = d.get("dominant_leg")
+        mapping = d.get("mapping")
+        return cls(
+            subject_code=str(d["subject_code"]),
+            assignment=Assignment.from_dict(d["assignment"]),
+            dominant_leg=None if leg is None else _from_jsonable(DominantLegFacts, leg),
+            captures=many("captures", CaptureFact),
+            diagonals_skipped=bool(d.get("diagonals_skipped", False)),
+            mapping=None if mapping is None else _from_jsonable(MappingFact, mapping),
+            button_rounds_done=int(d.get("button_rounds_done", 0)),
+            practices=many("practices", PracticeFact),
+            trials=many("trials", TrialFact),
+            breaks=many("breaks", BreakFact),
+            questionnaires_done=tuple(d.get("questionnaires_done", ())),
+            sessions=many("sessions", SessionFact),
+        )
+
+
+def _to_jsonable(obj: Any) -> Any:
+    if isinstance(obj, dt.datetime):
+        return obj.isoformat()
+    if isinstance(obj, Assignment):
+        return obj.to_dict()
+    if hasattr(obj, "__dataclass_fields__"):
+        return {f.name: _to_jsonable(getattr(obj, f.name)) for f in fields(obj)}
+    if isinstance(obj, tuple | list):
+        return [_to_jsonable(x) for x in obj]
+    return obj
+
+
+_DATETIME_FIELDS = {"ended_at", "started_at"}
+
+
+def _from_jsonable(kind: type, d: Mapping[str, Any]) -> Any:
+    kwargs: dict[str, Any] = {}
+    for f in fields(kind):
+        if f.name not in d:
+            continue
+        v = d[f.name]
+        if f.name in _DATETIME_FIELDS and isinstance(v, str):
+            v = dt.datetime.fromisoformat(v)
+        elif f.name == "kicks":
+            v = tuple(v)
+        kwargs[f.name] = v
+    return kind(**kwargs)
+
+
+# --------------------------------------------------------------------------------------------- plan
+
+
+@dataclass(frozen=True, slots=True)
+class PlanStep:
+    """One unit of the subject's protocol, unrolled from the definition."""
+
+    kind: Literal["dominant_leg", "capture", "button_round", "fit_mapping", "task_block", "questionnaire"]
+    day: int
+    # Protocol phase name: dominant_leg, calibration, habituation, fit_mapping, task, test, questionnaire.
+    phase: str
+    interface: str | None = None
+    direction: str | None = None
+    rep: int | None = None
+    capture_kind: Literal["rest", "single", "diagonal"] | None = None
+    optional: bool = False
+    round: int | None = None
+    task: str | None = None
+    definition_ref: Any = field(default=None, compare=False, repr=False)  # the phase model it came from
+
+
+def subject_plan(definition: StudyDefinition, interface_order: Sequence[str]) -> tuple[PlanStep, ...]:
+    """The protocol for one subject in order: every capture, round, block and questionnaire is a step."""
+    order = tuple(interface_order)
+    steps: list[PlanStep] = []
+    for day in definition.days:
+        blocks: list[PlanStep] = []
+        for ph in day.phases:
+            if isinstance(ph, DominantLegPhase):
+                steps.append(PlanStep("dominant_leg", day.day, "dominant_leg", definition_ref=ph))
+            elif isinstance(ph, CalibrationPhase):
+                steps.extend(_capture_steps(day.day, ph))
+            elif isinstance(ph, HabituationPhase):
+                for r in range(1, ph.rounds + 1):
+                    steps.append(
+                        PlanStep(
+                            "button_round",
+                            day.day,
+                            "habituation",
+                            interface=ph.interface,
+                            round=r,
+                            definition_ref=ph,
+                        )
+                    )
+            elif isinstance(ph, FitMappingPhase):
+                steps.append(
+                    PlanStep("fit_mapping", day.day, "fit_mapping", interface=ph.interface, definition_ref=ph)
+                )
+            elif isinstance(ph, TaskBlockPhase):
+                blocks.extend(
+                    PlanStep("task_block", day.day, ph.phase, interface=i, task=ph.task, definition_ref=ph)
+                    for i in order
+                )
+            elif isinstance(ph, QuestionnairePhase):
+                steps.extend(_order_blocks(blocks, order, day.block_order))
+                blocks = []
+                steps.extend(
+                    PlanStep("questionnaire", day.day, "questionnaire", interface=i, definition_ref=ph)
+                    for i in order
+                )
+        steps.extend(_order_blocks(blocks, order, day.block_order))
+    return tuple(steps)
+
+
+def _order_blocks(blocks: list[PlanStep], order: tuple[str, ...], block_order: str) -> list[PlanStep]:
+    if block_order == "interface_major":
+        # Stable sort by interface position keeps the day's task order within each interface.
+        return sorted(blocks, key=lambda s: order.index(s.interface or ""))
+    return blocks
+
+
+def _capture_steps(day: int, ph: CalibrationPhase) -> list[PlanStep]:
+    out = [
+        PlanStep(
+            "capture",
+            day,
+            "calibration",
+            interface=ph.interface,
+            direction=REST,
+            rep=r,
+            capture_kind="rest",
+            definition_ref=ph,
+        )
+        for r in range(1, ph.rest.repetitions + 1)
+    ]
+    # Direction-major (F x3, then B x3, ...): A3.3 "three movements in each direction".
+    for d in ph.single.directions:
+        for r in range(1, ph.single.repetitions + 1):
+            out.append(
+                PlanStep(
+                    "capture",
+                    day,
+                    "calibration",
+                    interface=ph.interface,
+                    direction=d,
+                    rep=r,
+                    capture_kind="single",
+                    definition_ref=ph,
+                )
+            )
+    if ph.diagonal is not None and ph.diagonal.mode != "off":
+        for d in ph.diagonal.directions:
+            for r in range(1, ph.diagonal.repetitions + 1):
+                out.append(
+                    PlanStep(
+                        "capture",
+                        day,
+                        "calibration",
+                        interface=ph.interface,
+                        direction=d,
+                        rep=r,
+                        capture_kind="diagonal",
+                        optional=ph.diagonal.mode == "optional",
+                        definition_ref=ph,
+                    )
+                )
+    return out
+
+
+# --------------------------------------------------------------------------------------------- action
+
+
+@dataclass(frozen=True, slots=True)
+class Action:
+    """What the experimenter console shows and offers next. Fields not relevant to ``kind`` are None."""
+
+    kind: ActionKind
+    day: int | None
+    phase: str
+    instruction: str
+    progress: str | None = None  # e.g. "peg, pedal (task): 6/10 successful"
+    interface: str | None = None
+    task: str | None = None
+    step: str | None = (
+        None  # dominant_leg: kick | self_report | backup_test; capture: rest | single | diagonal
+    )
+    direction: str | None = None
+    rep: int | None = None
+    repetitions: int | None = None
+    hold_s: float | None = None
+    duration_s: float | None = None  # capture/practice/break length
+    round: int | None = None
+    rounds: int | None = None
+    buttons: tuple[str, ...] | None = None
+    backup_tests: tuple[str, ...] | None = None
+    method: str | None = None
+    trial_index: int | None = None  # index the new trial gets (1-based within task/interface/phase)
+    arrangement: int | None = None  # peg arrangement index for the trial (or to set up during a break)
+    wire_path: str | None = None
+    time_limit_s: float | None = None
+    successes: int | None = None
+    successes_required: int | None = None
+    reason: str | None = None
+    optional: bool = False  # the experimenter may skip it (diagonal captures)
+    started_at: dt.datetime | None = None  # a break already running since
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_jsonable(self)
+
+
+@dataclass(frozen=True, slots=True)
+class ProgressLine:
+    key: str
+    label: str
+    day: int
+    done: int
+    required: int
+
+    @property
+    def complete(self) -> bool:
+        return self.done >= self.required
+
+
+@dataclass(frozen=True, slots=True)
+class Progress:
+    subject_code: str
+    lines: tuple[ProgressLine, ...]
+    current: Action
+
+    @property
+    def complete(self) -> bool:
+        return all(line.complete for line in self.lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "subject_code": self.subject_code,
+            "complete": self.complete,
+            "current": self.current.to_dict(),
+            "lines": [
+                {
+                    "key": ln.key,
+                    "label": ln.label,
+                    "day": ln.day,
+                    "done": ln.done,
+                    "required": ln.required,
+                    "complete": ln.complete,
+                }
+                for ln in self.lines
+            ],
+        }
+
+
+# --------------------------------------------------------------------------------------------- engine
+
+
+def is_success(t: TrialFact) -> bool:
+    return t.status == "completed" and t.success is not False
+
+
+def _block_trials(facts: SubjectFacts, task: str, interface: str, phase: str) -> list[TrialFact]:
+    ts = [t for t in facts.trials if t.task == task and t.interface == interface and t.phase == phase]
+    return sorted(ts, key=lambda t: t.index)
+
+
+def block_successes(facts: SubjectFacts, task: str, interface: str, phase: str) -> int:
+    return sum(1 for t in _block_trials(facts, task, interface, phase) if is_success(t))
+
+
+def _leg_state(ph: DominantLegPhase, facts: SubjectFacts) -> tuple[str, str | None]:
+    """(missing step or 'complete', decided leg)."""
+    rec = facts.dominant_leg or DominantLegFacts()
+    if len(rec.kicks) < ph.kicks:
+        return "kick", None
+    if rec.self_report is None:
+        return "self_report", None
+    res = dominant_leg(rec.kicks[: ph.kicks], rec.self_report, rec.backup)  # type: ignore[arg-type]
+    if res.leg is None:
+        return "backup_test", None
+    return "complete", res.leg
+
+
+def _step_complete(step: PlanStep, facts: SubjectFacts) -> bool:
+    if step.kind == "dominant_leg":
+        return _leg_state(step.definition_ref, facts)[0] == "complete"
+    if step.kind == "capture":
+        if step.optional and facts.diagonals_skipped:
+            return True
+        return CaptureFact(step.interface or "", step.direction or "", step.rep or 0) in facts.captures
+    if step.kind == "button_round":
+        return facts.button_rounds_done >= (step.round or 0)
+    if step.kind == "fit_mapping":
+        return facts.mapping is not None and facts.mapping.fitted
+    if step.kind == "task_block":
+        ph: TaskBlockPhase = step.definition_ref
+        return block_successes(facts, ph.task, step.interface or "", ph.phase) >= ph.successes_required
+    if step.kind == "questionnaire":
+        return step.interface in facts.questionnaires_done
+    raise AssertionError(step.kind)
+
+
+def next_action(definition: StudyDefinition, facts: SubjectFacts) -> Action:
+    """The one thing to do next for this subject, from the recorded facts alone."""
+    running = [t for t in facts.trials if t.status == "running"]
+    if running:
+        t = running[0]
+        return Action(
+            kind="wait_trial_running",
+            day=_open_day(facts),
+            phase=t.phase,
+            instruction=f"Trial {t.index} ({t.task}, {_iface(definition, t.interface)}, {t.phase}) "
+            "is running: "
+            "finish it (completed / failed) or stop it (interrupted).",
+            interface=t.interface,
+            task=t.task,
+            trial_index=t.index,
+            progress=_block_progress_text(definition, facts, t.task, t.interface, t.phase),
+        )
+
+    order = facts.assignment.interface_order
+    if sorted(order) != sorted(i.key for i in definition.interfaces):
+        raise ValueError(
+            f"subject {facts.subject_code}: interface order {list(order)} is not an order of the study's "
+            f"interfaces {[i.key for i in definition.interfaces]}"
+        )
+    plan = subject_plan(definition, order)
+    pending = next((s for s in plan if not _step_complete(s, facts)), None)
+    open_sessions = [s for s in facts.sessions if s.open]
+    current = max(open_sessions, key=lambda s: s.day) if open_sessions else None
+
+    if pending is None:
+        if current is not None:
+            return Action(
+                kind="end_of_day",
+                day=current.day,
+                phase="session",
+                instruction=f"The protocol is complete. Close the day {current.day} session.",
+            )
+        return Action(
+            kind="done",
+            day=None,
+            phase="done",
+            instruction=f"Subject {facts.subject_code} has completed the protocol.",
+        )
+    if current is None:
+        return Action(
+            kind="start_day",
+            day=pending.day,
+            phase="session",
+            instruction=f"Start the day {pending.day} session for subject {facts.subject_code} "
+            f"({_day_title(definition, pending.day)}).",
+        )
+    if pending.day > current.day:
+        return Action(
+            kind="end_of_day",
+            day=current.day,
+            phase="session",
+            instruction=f"Day {current.day} is complete. Close the session; day {pending.day} "
+            f"({_day_title(definition, pending.day)}) follows on another day.",
+        )
+    action = _action_for(definition, facts, pending, plan)
+    if pending.day < current.day:
+        # Work left over from an earlier day: the engine still asks for it first, and the console says so.
+        logger.debug(
+            "subject %s: day %d work pending in a day %d session",
+            facts.subject_code,
+            pending.day,
+            current.day,
+        )
+        action = replace(action, instruction=f"(Left over from day {pending.day}.) {action.instruction}")
+    return action
+
+
+def _day_title(definition: StudyDefinition, day: int) -> str:
+    for d in definition.days:
+        if d.day == day:
+            return d.title or f"day {day}"
+    return f"day {day}"
+
+
+def _iface(definition: StudyDefinition, key: str) -> str:
+    try:
+        it = definition.interface(key)
+    except KeyError:
+        return key
+    return f"{key} (interface {it.number})"
+
+
+def _open_day(facts: SubjectFacts) -> int | None:
+    open_sessions = [s for s in facts.sessions if s.open]
+    return max(s.day for s in open_sessions) if open_sessions else None
+
+
+def _count_text(
+    plan: Sequence[PlanStep], facts: SubjectFacts, kind: str, capture_kind: str | None = None
+) -> tuple[int, int]:
+    steps = [s for s in plan if s.kind == kind and (capture_kind is None or s.capture_kind == capture_kind)]
+    return sum(1 for s in steps if _step_complete(s, facts)), len(steps)
+
+
+def _action_for(
+    definition: StudyDefinition, facts: SubjectFacts, step: PlanStep, plan: Sequence[PlanStep]
+) -> Action:
+    if step.kind == "dominant_leg":
+        return _leg_action(step, facts)
+    if step.kind == "capture":
+        ph: CalibrationPhase = step.definition_ref
+        done, total = _count_text(plan, facts, "capture", step.capture_kind)
+        if step.capture_kind == "rest":
+            return Action(
+                kind="capture",
+                day=step.day,
+                phase="calibration",
+                step="rest",
+                interface=step.interface,
+                direction=REST,
+                rep=step.rep,
+                repetitions=ph.rest.repetitions,
+                duration_s=ph.rest.duration_s,
+                instruction=f"Rest capture {step.rep}/{ph.rest.repetitions}: the subject rests the foot "
+                "on the "
+                f"{_iface(definition, step.interface or '')} without pushing for {ph.rest.duration_s:g} s.",
+                progress=f"rest: {done}/{total}",
+            )
+        dset = ph.single if step.capture_kind == "single" else ph.diagonal
+        assert dset is not None
+        view = " The subject does not look at the foot." if ph.without_viewing else ""
+        skip = " (optional: may be skipped)" if step.optional else ""
+        return Action(
+            kind="capture",
+            day=step.day,
+            phase="calibration",
+            step=step.capture_kind,
+            interface=step.interface,
+            direction=step.direction,
+            rep=step.rep,
+            repetitions=dset.repetitions,
+            hold_s=dset.hold_s,
+            optional=step.optional,
+            instruction=f"{(step.capture_kind or '').capitalize()} direction {step.direction} "
+            f"({direction_words(step.direction or '')}), movement {step.rep}/{dset.repetitions}{skip}: "
+            "from neutral to "
+            f"the extreme, hold {dset.hold_s:g} s, back to neutral.{view}",
+            progress=f"{step.capture_kind} captures: {done}/{total}",
+        )
+    if step.kind == "button_round":
+        hph: HabituationPhase = step.definition_ref
+        return Action(
+            kind="button_round",
+            day=step.day,
+            phase="habituation",
+            interface=step.interface,
+            round=step.round,
+            rounds=hph.rounds,
+            buttons=tuple(hph.buttons),
+            instruction=f"Button round {step.round}/{hph.rounds} on "
+            f"{_iface(definition, step.interface or '')}: "
+            f"press {', '.join(hph.buttons)} in sequence.",
+            progress=f"button rounds: {facts.button_rounds_done}/{hph.rounds}",
+        )
+    if step.kind == "fit_mapping":
+        fph: FitMappingPhase = step.definition_ref
+        return Action(
+            kind="fit_mapping",
+            day=step.day,
+            phase="fit_mapping",
+            interface=step.interface,
+            method=fph.method,
+            instruction=f"Fit the subject's {fph.method} mapping from the calibration captures and store its "
+            "accuracy table.",
+        )
+    if step.kind == "task_block":
+        return _block_action(definition, facts, step)
+    if step.kind == "questionnaire":
+        done = sum(1 for i in facts.assignment.interface_order if i in facts.questionnaires_done)
+        return Action(
+            kind="questionnaire",
+            day=step.day,
+            phase="questionnaire",
+            interface=step.interface,
+            instruction=f"Questionnaire (A3.6) about {_iface(definition, step.interface or '')} "
+            "on the subject's screen.",
+            progress=f"questionnaires: {done}/{len(facts.assignment.interface_order)}",
+        )
+    raise AssertionError(step.kind)
+
+
+def _leg_action(step: PlanStep, facts: SubjectFacts) -> Action:
+    ph: DominantLegPhase = step.definition_ref
+    missing, _ = _leg_state(ph, facts)
+    rec = facts.dominant_leg or DominantLegFacts()
+    if missing == "kick":
+        n = len(rec.kicks) + 1
+        return Action(
+            kind="dominant_leg",
+            day=step.day,
+            phase="dominant_leg",
+            step="kick",
+            rep=n,
+            repetitions=ph.kicks,
+            instruction=f"Kick {n}/{ph.kicks}: feet hip-width apart on the tape, ball in front; "
+            "the subject kicks "
+            f"to the target {ph.target_distance_m:g} m away. Record the kicking leg.",
+            progress=f"kicks: {len(rec.kicks)}/{ph.kicks}",
+        )
+    if missing == "self_report":
+        return Action(
+            kind="dominant_leg",
+            day=step.day,
+            phase="dominant_leg",
+            step="self_report",
+            instruction="Ask which leg the subject prefers to use as the dominant leg; record the answer.",
+            progress=f"kicks: {ph.kicks}/{ph.kicks}",
+        )
+    return Action(
+        kind="dominant_leg",
+        day=step.day,
+        phase="dominant_leg",
+        step="backup_test",
+        backup_tests=tuple(ph.backup_tests),
+        instruction="The self-report differs from the kicks: run a backup test "
+        f"({' or '.join(ph.backup_tests)}) and record the leg it shows.",
+        reason="self_report_disagrees",
+    )
+
+
+def _layout(definition: StudyDefinition, ph: TaskBlockPhase, successes: int) -> tuple[int | None, str | None]:
+    if ph.task == "peg":
+        return arrangement_for(
+            successes,
+            sequence=definition.peg_sequence(),
+            change_after=ph.layout_change_after_successes,
+            start=ph.layout_start,
+        ), None
+    wire = definition.tasks.wire
+    return None, wire_path_for(
+        successes,
+        paths=[p.id for p in wire.paths],
+        rule=wire.path_rule,
+        change_after=ph.layout_change_after_successes,
+        start=ph.layout_start,
+    )
+
+
+def _block_progress_text(
+    definition: StudyDefinition, facts: SubjectFacts, task: str, interface: str, phase: str
+) -> str | None:
+    try:
+        ph = definition.block(task, phase)
+    except KeyError:
+        return None
+    n = block_successes(facts, task, interface, phase)
+    return f"{task}, {interface} ({phase}): {n}/{ph.successes_required} successful"
+
+
+def _layout_text(arrangement: int | None, wire_path: str | None) -> str:
+    return f"peg arrangement {arrangement}" if arrangement is not None else f"wire path {wire_path}"
+
+
+def _block_action(definition: StudyDefinition, facts: SubjectFacts, step: PlanStep) -> Action:
+    ph: TaskBlockPhase = step.definition_ref
+    interface = step.interface or ""
+    trials = _block_trials(facts, ph.task, interface, ph.phase)
+    n = sum(1 for t in trials if is_success(t))
+    prog = f"{ph.task}, {interface} ({ph.phase}): {n}/{ph.successes_required} successful"
+    task_def = definition.tasks.peg if ph.task == "peg" else definition.tasks.wire
+    arrangement, wire_path = _layout(definition, ph, n)
+    common: dict[str, Any] = dict(
+        day=step.day,
+        phase=ph.phase,
+        interface=interface,
+        task=ph.task,
+        progress=prog,
+        successes=n,
+        successes_required=ph.successes_required,
+        arrangement=arrangement,
+        wire_path=wire_path,
+    )
+    who = _iface(definition, interface)
+
+    if (
+        not trials
+        and ph.practice_s is not None
+        and PracticeFact(ph.task, interface, step.day) not in facts.practices
+    ):
+        return Action(
+            kind="practice",
+            duration_s=ph.practice_s,
+            instruction=f"Practice before the {ph.task} task with {who}: the subject places the foot "
+            f"comfortably and tries a few movements for {ph.practice_s / 60:g} min. "
+            f"Board: {_layout_text(arrangement, wire_path)}.",
+            **common,
+        )
+
+    b = ph.break_after_successes
+    if b is not None and n >= b:
+        taken = [
+            x
+            for x in facts.breaks
+            if (x.task, x.interface, x.phase, x.after_successes) == (ph.task, interface, ph.phase, b)
+        ]
+        if not any(x.ended_at is not None for x in taken):
+            started = next((x.started_at for x in taken if x.started_at is not None), None)
+            before, _ = _layout(definition, ph, n - 1) if ph.task == "peg" else (None, None)
+            change = (
+                f" Rearrange the pegs to arrangement {arrangement}."
+                if arrangement is not None and arrangement != before
+                else f" Set up wire path {wire_path}."
+                if wire_path is not None
+                else ""
+            )
+            return Action(
+                kind="break",
+                duration_s=ph.break_s,
+                started_at=started,
+                reason=f"after_{b}_successes",
+                instruction=f"Break of {ph.break_s / 60:g} min after {b} successful {ph.task} trials "
+                f"({'running' if started else 'start it now'}).{change}",
+                **common,
+            )
+
+    last = trials[-1] if trials else None
+    next_index = (max(t.index for t in trials) + 1) if trials else 1
+    if last is None:
+        reason = "first"
+    elif last.status == "interrupted":
+        reason = "redo_interrupted"
+    elif is_success(last):
+        reason = "after_success"
+    else:
+        reason = "after_failure"
+    if b is not None and n == b and last is not None and is_success(last):
+        reason = "after_break"
+    limit = task_def.time_limit_s
+    lead = {
+        "first": "First trial",
+        "redo_interrupted": f"Redo the interrupted trial {last.index if last else ''}".rstrip(),
+        "after_success": "Next trial",
+        "after_failure": "Next trial (the last one did not succeed)",
+        "after_break": "Next trial after the break",
+    }[reason]
+    limit_text = f", time limit {limit / 60:g} min" if limit else ""
+    return Action(
+        kind="trial",
+        trial_index=next_index,
+        time_limit_s=limit,
+        reason=reason,
+        instruction=f"{lead}: {ph.task} task with {who}, {ph.phase} phase, trial {next_index}; "
+        f"{_layout_text(arrangement, wire_path)}{limit_text}. {prog}.",
+        **common,
+    )
+
+
+def progress(definition: StudyDefinition, facts: SubjectFacts) -> Progress:
+    """Per-part counters for the console, with the current next action."""
+    plan = subject_plan(definition, facts.assignment.interface_order)
+    lines: list[ProgressLine] = []
+    leg_steps = [s for s in plan if s.kind == "dominant_leg"]
+    for s in leg_steps:
+        lines.append(ProgressLine("dominant_leg", "dominant leg", s.day, int(_step_complete(s, facts)), 1))
+    for ck in ("rest", "single", "diagonal"):
+        steps = [s for s in plan if s.kind == "capture" and s.capture_kind == ck]
+        if steps:
+            done = sum(1 for s in steps if _step_complete(s, facts))
+            lines.append(ProgressLine(f"captures.{ck}", f"{ck} captures", steps[0].day, done, len(steps)))
+    rounds = [s for s in plan if s.kind == "button_round"]
+    if rounds:
+        lines.append(
+            ProgressLine(
+                "button_rounds",
+                "button rounds",
+                rounds[0].day,
+                min(facts.button_rounds_done, len(rounds)),
+                len(rounds),
+            )
+        )
+    for s in plan:
+        if s.kind == "fit_mapping":
+            lines.append(
+                ProgressLine("fit_mapping", "mapping fitted", s.day, int(_step_complete(s, facts)), 1)
+            )
+        elif s.kind == "task_block":
+            ph: TaskBlockPhase = s.definition_ref
+            n = block_successes(facts, ph.task, s.interface or "", ph.phase)
+            lines.append(
+                ProgressLine(
+                    f"{ph.phase}.{ph.task}.{s.interface}",
+                    f"{ph.task}, {s.interface} ({ph.phase}) successful",
+                    s.day,
+                    min(n, ph.successes_required),
+                    ph.successes_required,
+                )
+            )
+        elif s.kind == "questionnaire":
+            lines.append(
+                ProgressLine(
+                    f"questionnaire.{s.interface}",
+                    f"questionnaire, {s.interface}",
+                    s.day,
+                    int(_step_complete(s, facts)),
+                    1,
+                )
+            )
+    return Progress(facts.subject_code, tuple(lines), next_action(definition, facts))

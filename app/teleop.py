@@ -1,0 +1,476 @@
+"""The control loop: pedal or button frame -> mapping -> rate law -> safety -> arm -> contacts -> scoring.
+
+One thread owns the pybullet client (it creates `ArmSim` and is the only one to call it) and ticks by
+absolute deadlines at `rate_hz`. Everything else talks to it through requests queued for the next tick
+(start or stop a run, e-stop, reset the arm, change the mapping), and reads the snapshot it publishes.
+Nothing on the tick blocks: recording goes through callbacks that only enqueue (the recorder's thread
+does the I/O), and the viewer reads snapshots on its own thread.
+
+Safety (SPEC §9) is the gate of `app.control.safety`: stale input (100 ms), lost link, e-stop or leaving
+the workspace zero the command on the tick they are seen; the arm moves again only from neutral input.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from app.control.buttons import ButtonLaw, ButtonLawConfig
+from app.control.ratelaw import ForceRateLaw, RateLaw, ZeroRegion
+from app.control.safety import SafetyConfig, SafetyEvent, SafetyGate
+from app.sim.arm import ArmConfig, ArmSim, ArmState
+from app.sim.boards import load_peg_board, load_wire_boards
+from app.tasks.peg import PegScoring, PegScoringConfig
+from app.tasks.wire import WireScoring
+from hardware.link import SerialLink
+from hardware.pedal.geometry import DEFAULT_GEOMETRY
+from hardware.pedal.statics import command_from_tared, command_matrix
+
+log = logging.getLogger(__name__)
+
+Task = Literal["peg", "wire"]
+Interface = Literal["pedal", "buttons"]
+RunKind = Literal["practice", "trial"]
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    """Loop options; each default says why."""
+
+    rate_hz: float = 1000.0  # SPEC §8: 1 kHz tick (dVRK)
+    publish_every: int = 10  # snapshot at 100 Hz: enough for 30 Hz views, cheap on the tick
+    latency_window: int = 20_000  # frame-arrival -> arm-target latencies kept for the figures
+    button_level: int = 1  # the button box's speed level (ButtonLawConfig.levels_mm_s index)
+    arm: ArmConfig = field(default_factory=ArmConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    buttons: ButtonLawConfig = field(default_factory=ButtonLawConfig)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One practice run or trial: what the experimenter starts."""
+
+    task: Task
+    interface: Interface
+    kind: RunKind = "trial"
+    arrangement: int = 0  # peg: index into the board's arrangement sequence
+    wire_path: str | None = None  # wire: id in experiments/boards/wire_paths.json (default: first)
+    time_limit_s: float = 300.0  # SPEC §7 peg limit
+    trial_id: int | None = None  # the record's id, when the study records it
+    start_plate: Literal["a", "b"] = "a"
+
+
+@dataclass
+class RunResult:
+    spec: RunSpec
+    status: Literal["completed", "stopped", "interrupted"]
+    result: dict[str, Any]
+    started_ns: int
+    ended_ns: int
+    path_length_mm: float
+
+
+class TeleopError(RuntimeError):
+    """A request the loop refused (for example a run while another is running); 409 at the API."""
+
+
+SignalFn = Callable[[np.ndarray], np.ndarray]
+
+
+class Teleop:
+    """The control thread and its requests. Thread-safe public methods; the arm lives on the thread."""
+
+    def __init__(
+        self,
+        *,
+        pedal: SerialLink | None,
+        buttons: SerialLink | None,
+        tared: Callable[[tuple[int, ...]], np.ndarray],
+        config: TeleopConfig | None = None,
+        on_sample: Callable[[dict], None] | None = None,
+        on_event: Callable[[str, dict], None] | None = None,
+        on_finish: Callable[[RunResult], None] | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.config = config or TeleopConfig()
+        self.pedal = pedal
+        self.buttons = buttons
+        self._tared = tared
+        self._on_sample = on_sample
+        self._on_event = on_event
+        self._on_finish = on_finish
+        self._clock = clock
+        self._requests: queue.Queue[tuple[Callable[[ArmSim], Any], concurrent.futures.Future]] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._startup_error: BaseException | None = None
+        self.gate = SafetyGate(self.config.safety)
+        self._button_law = ButtonLaw(self.config.buttons, level=self.config.button_level)
+        self._rate_law: RateLaw = ForceRateLaw()
+        self._signal_fn: SignalFn | None = None  # tared cells -> (Fx, Fy, Fz, M); None = statics
+        self._mapping_name = "statics"
+        self._interface: Interface = "pedal"
+        self._run: RunSpec | None = None
+        self._scoring: PegScoring | WireScoring | None = None
+        self._run_started_ns = 0
+        self._path_mm = 0.0
+        self._last_tcp: np.ndarray | None = None
+        self._state: ArmState | None = None
+        self._snapshot: dict[str, Any] = {}
+        self._events: deque[dict] = deque(maxlen=200)
+        self.results: deque[RunResult] = deque(maxlen=50)
+        self._last_seq: int | None = None
+        self._signal = np.zeros(4)
+        self._cmd = np.zeros(4)
+        self._counts: tuple[int, ...] | None = None
+        self._tared_now: np.ndarray | None = None
+        self._now = 0  # the current tick's time: requests run inside the tick and share it
+        self.errors = 0
+        # figures
+        self.ticks = 0
+        self.missed = 0
+        self._tick_us: deque[float] = deque(maxlen=20_000)
+        self.latency_ns: deque[int] = deque(maxlen=self.config.latency_window)
+        self._geom = DEFAULT_GEOMETRY
+        self._statics_matrix = command_matrix(self._geom)
+        # tared guide forces between slack (-preload) and solid (+k * 20 mm): the elastic region
+        self._elastic_hi = self._geom.solid_force_n - self._geom.preload_n - 0.2
+        self._elastic_lo = -self._geom.preload_n + 0.2
+        self._peg_spec = load_peg_board()
+        self._wire_boards = load_wire_boards()
+
+    # --- lifecycle -------------------------------------------------------------------------------
+    def start(self, timeout: float = 20.0) -> Teleop:
+        self._thread = threading.Thread(target=self._main, name="control", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise TeleopError("the control thread did not start")
+        if self._startup_error is not None:
+            raise TeleopError(f"the control thread failed to start: {self._startup_error}")
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5)
+            self._thread = None
+
+    # --- requests (any thread) -------------------------------------------------------------------
+    def _call(self, fn: Callable[[ArmSim], Any], timeout: float = 5.0) -> Any:
+        if self._thread is None or not self._thread.is_alive():
+            raise TeleopError("the control loop is not running")
+        fut: concurrent.futures.Future = concurrent.futures.Future()
+        self._requests.put((fn, fut))
+        return fut.result(timeout)
+
+    def start_run(self, spec: RunSpec) -> dict:
+        """Load the task's board, put the tool at its start, and start scoring on the next tick."""
+        return self._call(lambda arm: self._do_start(arm, spec))
+
+    def stop_run(self, reason: str = "stopped by the experimenter") -> RunResult | None:
+        return self._call(lambda arm: self._finish(self._now, status="stopped", reason=reason))
+
+    def estop(self, source: str = "experimenter") -> None:
+        self.gate.estop(source=source)  # thread-safe; takes effect at the next tick
+
+    def reset_estop(self, source: str = "experimenter") -> None:
+        self.gate.reset_estop(source=source)
+
+    def reset_arm(self) -> dict:
+        def do(arm: ArmSim) -> dict:
+            if self._run is not None:
+                raise TeleopError("a run is in progress: stop it before resetting the arm")
+            self._state = arm.reset()
+            self._last_tcp = None
+            return {"tcp_mm": list(self._state.tcp_mm)}
+
+        return self._call(do)
+
+    def set_interface(self, interface: Interface) -> None:
+        if interface not in ("pedal", "buttons"):
+            raise ValueError("interface must be pedal or buttons")
+
+        def do(arm: ArmSim) -> None:
+            if self._run is not None:
+                raise TeleopError("a run is in progress: the interface is fixed until it ends")
+            self._interface = interface
+
+        self._call(do)
+
+    def set_mapping(self, signal_fn: SignalFn | None, *, name: str, zero: ZeroRegion | None = None) -> None:
+        """Use a subject's fitted mapping (tared cells -> command); None returns to statics."""
+
+        def do(arm: ArmSim) -> None:
+            self._signal_fn = signal_fn
+            self._mapping_name = name if signal_fn is not None else "statics"
+            self._rate_law = self._rate_law.with_zero(zero) if zero is not None else ForceRateLaw()
+
+        self._call(do)
+
+    def set_button_level(self, level: int) -> None:
+        law = ButtonLaw(self.config.buttons, level=level)  # validates the level here, on the caller
+        self._call(lambda arm: setattr(self, "_button_law", law))
+
+    # --- reading (any thread) --------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        return self._snapshot
+
+    def events(self) -> list[dict]:
+        return list(self._events)
+
+    def figures(self) -> dict[str, Any]:
+        tick = np.asarray(self._tick_us) if self._tick_us else np.zeros(1)
+        lat = np.asarray(self.latency_ns) / 1e6 if self.latency_ns else np.zeros(1)
+        return {
+            "ticks": self.ticks, "missed_deadlines": self.missed,
+            "missed_fraction": self.missed / self.ticks if self.ticks else 0.0,
+            "tick_us_p50": float(np.percentile(tick, 50)), "tick_us_p99": float(np.percentile(tick, 99)),
+            "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p99": float(np.percentile(lat, 99)),
+        }
+
+    # --- the thread ------------------------------------------------------------------------------
+    def _main(self) -> None:
+        try:
+            arm = ArmSim(self.config.arm)
+            arm.load_board(self._peg_spec.board(0))
+            self._state = arm.reset()
+        except BaseException as exc:  # report to start(), never die silently
+            self._startup_error = exc
+            self._ready.set()
+            log.exception("control thread failed to start")
+            return
+        self._ready.set()
+        period = int(1e9 / self.config.rate_hz)
+        deadline = self._clock()
+        last = deadline
+        try:
+            while not self._stop.is_set():
+                deadline += period
+                now = self._clock()
+                dt = min(max((now - last) / 1e9, 0.2 / self.config.rate_hz), 3.0 / self.config.rate_hz)
+                last = now
+                t0 = time.perf_counter()
+                try:
+                    self._tick(arm, now, dt)
+                except Exception as exc:  # a bug must not leave the arm moving or kill the loop
+                    self._tick_failed(exc)
+                self._tick_us.append((time.perf_counter() - t0) * 1e6)
+                self.ticks += 1
+                after = self._clock()
+                if after > deadline:
+                    self.missed += 1
+                    if after - deadline > 20 * period:  # a long stall: resync instead of bursting
+                        deadline = after
+                    continue
+                time.sleep((deadline - after) / 1e9)
+        finally:
+            if self._run is not None:
+                self._finish(self._clock(), status="interrupted", reason="station stopping")
+            arm.close()
+
+    def _tick_failed(self, exc: Exception) -> None:
+        self.errors += 1
+        log.exception("control tick failed; e-stop and the run is interrupted")
+        self.gate.estop(source="control error")
+        self._cmd = np.zeros(4)
+        if self._run is not None:
+            try:
+                self._finish(self._clock(), status="interrupted", reason=f"control error: {exc}")
+            except Exception:
+                log.exception("could not close the run after a control error")
+                self._run, self._scoring = None, None
+        self._emit("control_error", {"error": repr(exc)})
+
+    def _tick(self, arm: ArmSim, now: int, dt: float) -> None:
+        self._now = now
+        while True:
+            try:
+                fn, fut = self._requests.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                fut.set_result(fn(arm))
+            except Exception as exc:
+                fut.set_exception(exc)
+
+        cmd, fresh_ns, connected, neutral, new_frame_ns = self._input(now)
+        prev = self._state
+        in_ws = None if prev is None else not prev.outside_workspace
+        gated = self.gate.filter(now, cmd, input_fresh_ns=fresh_ns, link_connected=connected,
+                                 neutral=neutral, in_workspace=in_ws)
+        for ev in gated.events:
+            self._emit_safety(ev)
+        self._cmd = gated.cmd
+        state = arm.step(gated.cmd, dt)
+        if new_frame_ns is not None:
+            self.latency_ns.append(self._clock() - new_frame_ns)
+        self._state = state
+        tcp = np.asarray(state.tcp_mm)
+        if self._run is not None and self._scoring is not None:
+            if self._last_tcp is not None:
+                self._path_mm += float(np.linalg.norm(tcp - self._last_tcp))
+            self._last_tcp = tcp
+            self._scoring.feed_all(state.events, now)
+            self._scoring.tick(now)
+            if self._on_sample is not None:
+                self._record_sample(now, state)
+            if self._run_done():
+                self._finish(now, status="completed")
+        if self.ticks % self.config.publish_every == 0:
+            self._publish(now, state)
+
+    def _input(self, now: int) -> tuple[np.ndarray, int | None, bool, bool, int | None]:
+        """(command, freshest frame time, link connected, neutral, arrival of a frame new this tick)."""
+        if self._interface == "buttons":
+            link = self.buttons
+            tm = link.latest if link is not None else None
+            if link is None or tm is None:
+                return np.zeros(4), None, link is not None and link.connected, True, None
+            new = tm.t_ns if tm.msg.seq != self._last_seq else None
+            self._last_seq = tm.msg.seq
+            mask = tm.msg.mask
+            self._signal = np.zeros(4)
+            return self._button_law.command(mask), tm.t_ns, link.connected, mask == 0, new
+        link = self.pedal
+        tm = link.latest if link is not None else None
+        if link is None or tm is None:
+            return np.zeros(4), None, link is not None and link.connected, False, None
+        new = None
+        if tm.msg.seq != self._last_seq:  # map each frame once
+            self._last_seq = tm.msg.seq
+            tared = self._tared(tm.msg.adc)
+            self._counts, self._tared_now = tm.msg.adc, tared
+            if self._signal_fn is not None:
+                self._signal = np.asarray(self._signal_fn(tared), float)
+            else:
+                self._signal = self._statics(tared)
+            new = tm.t_ns
+        sig = self._signal
+        return self._rate_law.command(sig), tm.t_ns, link.connected, bool(self._rate_law.is_neutral(sig)), new
+
+    def _statics(self, tared: np.ndarray) -> np.ndarray:
+        """Statics command for the tick: the home linearisation while every guide is elastic (within 1-5%
+        of the exact model there, 2 µs instead of ~120 µs of forward kinematics), exact beyond."""
+        t = np.asarray(tared, float)
+        if np.all(t[:6] < self._elastic_hi) and np.all(t[:6] > self._elastic_lo):
+            return t @ self._statics_matrix
+        return command_from_tared(t, self._geom)
+
+    # --- runs ------------------------------------------------------------------------------------
+    def _do_start(self, arm: ArmSim, spec: RunSpec) -> dict:
+        if self._run is not None:
+            raise TeleopError(f"a {self._run.task} {self._run.kind} is already running; stop it first")
+        if spec.interface not in ("pedal", "buttons"):
+            raise ValueError("interface must be pedal or buttons")
+        now = self._now
+        if spec.task == "peg":
+            board = self._peg_spec.board(spec.arrangement)
+            arm.set_tool("pin")
+            arm.load_board(board)
+            state = arm.reset(tcp_mm=arm.config.home_tcp_mm)
+            scoring: PegScoring | WireScoring = PegScoring(replace(PegScoringConfig(),
+                                                                   time_limit_s=spec.time_limit_s))
+            scoring.start(now)
+        elif spec.task == "wire":
+            name = spec.wire_path or next(iter(self._wire_boards))
+            if name not in self._wire_boards:
+                raise ValueError(f"unknown wire path {name!r}; one of {', '.join(self._wire_boards)}")
+            wboard = self._wire_boards[name]
+            arm.set_tool("ring")
+            arm.load_board(wboard)
+            state = arm.reset(tcp_mm=wboard.start_tcp_mm(spec.start_plate))
+            scoring = WireScoring()
+            scoring.start(now, on_plate=spec.start_plate)
+        else:
+            raise ValueError("task must be peg or wire")
+        self._interface = spec.interface
+        self._state = state
+        self._run, self._scoring = spec, scoring
+        self._run_started_ns = now
+        self._path_mm = 0.0
+        self._last_tcp = np.asarray(state.tcp_mm)
+        self._emit("run_started", {"task": spec.task, "interface": spec.interface, "run_kind": spec.kind,
+                                   "trial_id": spec.trial_id, "arrangement": spec.arrangement,
+                                   "wire_path": spec.wire_path})
+        self._publish(now, state)
+        return {"started_ns": now, "tcp_mm": list(state.tcp_mm)}
+
+    def _run_done(self) -> bool:
+        s = self._scoring
+        return s is not None and s.phase == "completed"
+
+    def _finish(self, now: int, *, status: Literal["completed", "stopped", "interrupted"],
+                reason: str = "") -> RunResult | None:
+        spec, scoring = self._run, self._scoring
+        if spec is None or scoring is None:
+            return None
+        if status != "completed":
+            scoring.abort(max(now, self._now))
+        res = scoring.result().to_dict()
+        if reason:
+            res["stop_reason"] = reason
+        out = RunResult(spec=spec, status=status, result=res, started_ns=self._run_started_ns, ended_ns=now,
+                        path_length_mm=self._path_mm)
+        self._run, self._scoring = None, None
+        self.results.append(out)
+        self._emit("run_finished", {"task": spec.task, "interface": spec.interface, "status": status,
+                                    "trial_id": spec.trial_id, "reason": reason})
+        if self._on_finish is not None:
+            try:
+                self._on_finish(out)
+            except Exception:
+                log.exception("recording the run's result failed")
+        return out
+
+    # --- output ----------------------------------------------------------------------------------
+    def _record_sample(self, now: int, state: ArmState) -> None:
+        try:
+            pedal = self._interface == "pedal"
+            self._on_sample({"t_ns": now, "trial_id": self._run.trial_id if self._run else None,
+                             "seq": self._last_seq, "counts": self._counts if pedal else None,
+                             "tared": self._tared_now if pedal else None, "signal": self._signal.tolist(), "cmd": self._cmd.tolist(),
+                             "tcp_mm": state.tcp_mm, "yaw_rad": state.tool_yaw_rad, "q_rad": state.q_rad})
+        except Exception:
+            log.exception("sample callback failed")
+
+    def _emit(self, kind: str, payload: dict) -> None:
+        ev = {"t_ns": self._clock(), "kind": kind, **payload}
+        self._events.append(ev)
+        if self._on_event is not None:
+            try:
+                self._on_event(kind, ev)
+            except Exception:
+                log.exception("event callback failed")
+
+    def _emit_safety(self, ev: SafetyEvent) -> None:
+        self._emit(f"safety_{ev.kind}", {"reason": ev.reason, "detail": ev.detail})
+
+    def _publish(self, now: int, state: ArmState) -> None:
+        snap: dict[str, Any] = {
+            "t_ns": now, "interface": self._interface, "mapping": self._mapping_name,
+            "tcp_mm": list(state.tcp_mm), "tool_yaw_rad": state.tool_yaw_rad, "q_rad": list(state.q_rad),
+            "tcp_velocity_mm_s": list(state.tcp_velocity_mm_s), "signal": self._signal.tolist(),
+            "command": self._cmd.tolist(),
+            "flags": {"limited": state.limited, "singular": state.singular,
+                      "outside_workspace": state.outside_workspace, "blocked": state.blocked},
+            "safety": {"stopped": self.gate.stopped, "estop": self.gate.estopped,
+                       "reasons": sorted(self.gate.reasons)},
+            "run": None,
+        }
+        if self._run is not None and self._scoring is not None:
+            live = self._scoring.live(now)
+            snap["run"] = {"task": self._run.task, "kind": self._run.kind, "trial_id": self._run.trial_id,
+                           "arrangement": self._run.arrangement, "wire_path": self._run.wire_path,
+                           "elapsed_s": (now - self._run_started_ns) / 1e9, "path_mm": self._path_mm, **live}
+        self._snapshot = snap
+

@@ -1,0 +1,1 @@
+"""Benchmarks: figures printed as ratios against a plain alternative, run by `python -m tests.benchmarks`."""

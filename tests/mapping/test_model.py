@@ -1,0 +1,51 @@
+"""Fitted models: JSON round trip gives identical outputs; one-sample path equals the batch path."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.mapping.fit import FitError, fit_mapping
+from app.mapping.model import METHODS, FittedMapping, ModelError
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_save_load_round_trip(method: str, train, single_test, tmp_path) -> None:
+    rec, _ = single_test
+    model = fit_mapping(train, method)
+    path = tmp_path / "model.json"
+    model.save(path)
+    loaded = FittedMapping.load(path)
+    assert loaded.method == method and loaded.zero == model.zero
+    np.testing.assert_array_equal(loaded.apply(rec.forces), model.apply(rec.forces))
+    np.testing.assert_array_equal(loaded.command(rec.forces), model.command(rec.forces))
+    for i in (0, len(rec) // 2):
+        np.testing.assert_allclose(loaded.apply_one(rec.forces[i]), model.apply(rec.forces[i:i + 1])[0],
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_linear_model_is_small(train, tmp_path) -> None:
+    model = fit_mapping(train, "ica-global")
+    path = tmp_path / "m.json"
+    model.save(path)
+    data = json.loads(path.read_text())
+    assert data["version"] == 1 and len(data["matrix"]) == 4 and len(data["matrix"][0]) == 8
+    assert data["zero_regions"]["config"]["measure"] == "minmax"
+    assert path.stat().st_size < 50_000
+
+
+def test_bad_model_files(tmp_path) -> None:
+    p = tmp_path / "x.json"
+    p.write_text("{not json")
+    with pytest.raises(ModelError, match="not JSON"):
+        FittedMapping.load(p)
+    p.write_text(json.dumps({"format": "foot-station/mapping", "version": 99}))
+    with pytest.raises(ModelError, match="version 99"):
+        FittedMapping.load(p)
+
+
+def test_ica_needs_all_single_directions(train) -> None:
+    with pytest.raises(FitError, match="lacks single-direction trials: S, P"):
+        fit_mapping(train.only(["REST", "L", "R", "F", "B", "TU", "TD"]), "ica-global")
