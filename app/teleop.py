@@ -141,6 +141,7 @@ class Teleop:
         self.missed = 0
         self._tick_us: deque[float] = deque(maxlen=20_000)
         self.latency_ns: deque[int] = deque(maxlen=self.config.latency_window)
+        self._t_fig = clock()
         self._geom = DEFAULT_GEOMETRY
         self._statics_matrix = command_matrix(self._geom)
         # tared guide forces between slack (-preload) and solid (+k * 20 mm): the elastic region
@@ -228,11 +229,22 @@ class Teleop:
     def events(self) -> list[dict]:
         return list(self._events)
 
+    def reset_figures(self) -> None:
+        """Start the tick and latency figures afresh (benchmarks measure a window)."""
+        self._call(lambda arm: self._reset_figures())
+
+    def _reset_figures(self) -> None:
+        self.ticks = self.missed = 0
+        self._tick_us.clear()
+        self.latency_ns.clear()
+        self._t_fig = self._clock()
+
     def figures(self) -> dict[str, Any]:
         tick = np.asarray(self._tick_us) if self._tick_us else np.zeros(1)
         lat = np.asarray(self.latency_ns) / 1e6 if self.latency_ns else np.zeros(1)
+        span_s = max((self._clock() - self._t_fig) / 1e9, 1e-9)
         return {
-            "ticks": self.ticks, "missed_deadlines": self.missed,
+            "ticks": self.ticks, "ticks_per_s": self.ticks / span_s, "missed_deadlines": self.missed,
             "missed_fraction": self.missed / self.ticks if self.ticks else 0.0,
             "tick_us_p50": float(np.percentile(tick, 50)), "tick_us_p99": float(np.percentile(tick, 99)),
             "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p99": float(np.percentile(lat, 99)),

@@ -1,15 +1,19 @@
-"""The 3D view's thread: mirrors the control loop's snapshots into the viser scene at 30 Hz.
+"""The 3D view: mirrors the control loop's snapshots into the viser scene at 30 Hz.
 
-viser's writes hold the GIL for a few milliseconds when much changes, so the view runs on its own
-thread at the 30 Hz the subject's screen needs (SPEC §8), never on the control tick.
+viser's writes hold the GIL for a few milliseconds when much changes (and its server threads more), so
+the scene lives in a process of its own: a thread here turns the loop's snapshots into small
+`VizSnapshot`s at 40 Hz (the subject's screen needs at least 30, SPEC §8) and hands them over a queue; the
+control tick never shares a GIL with viser.
 """
 
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
+import queue
 import threading
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,14 +25,90 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-class Viewer:
-    """Owns the SceneView and its update thread."""
+def _viewer_process(setup: SceneSetup, host: str, port: int, inbox: Any) -> None:
+    """The view process: a SceneView fed from `inbox`; only the newest snapshot is drawn."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    view = SceneView(setup, host=host, port=port)
+    view.start()
+    try:
+        while True:
+            try:
+                msg = inbox.get(timeout=2.0)
+            except queue.Empty:
+                continue
+            latest = None
+            while True:
+                if msg[0] == "stop":
+                    return
+                if msg[0] == "boards":
+                    view.set_boards(board=msg[1], wire=msg[2])
+                elif msg[0] == "snap":
+                    latest = msg[1]
+                try:
+                    msg = inbox.get_nowait()
+                except queue.Empty:
+                    break
+            if latest is not None:
+                view.update(latest)
+    finally:
+        view.stop()
 
-    def __init__(self, station: Station, *, host: str, port: int, rate_hz: float = 30.0) -> None:
+
+class _ViewProxy:
+    """The parent's handle on the view process: the same two calls as SceneView."""
+
+    def __init__(self, setup: SceneSetup, host: str, port: int) -> None:
+        ctx = mp.get_context("spawn")
+        self.host, self.port = host, port
+        self._q = ctx.Queue(maxsize=64)
+        self._proc = ctx.Process(target=_viewer_process, args=(setup, host, port, self._q), name="viewer",
+                                 daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}/"
+
+    def start(self) -> None:
+        self._proc.start()
+
+    def _put(self, msg: tuple) -> None:
+        try:
+            self._q.put_nowait(msg)
+        except queue.Full:
+            pass  # the view is behind: drop this frame, the next one supersedes it
+
+    def set_boards(self, *, board: Any, wire: Any) -> None:
+        self._q.put(("boards", board, wire), timeout=1.0)
+
+    def update(self, snap: VizSnapshot) -> None:
+        self._put(("snap", snap))
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+    def stop(self) -> None:
+        try:
+            self._q.put(("stop",), timeout=1.0)
+        except queue.Full:
+            pass
+        self._proc.join(5)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(2)
+        self._q.close()
+
+
+class Viewer:
+    """Owns the view process and the thread that feeds it."""
+
+    def __init__(self, station: Station, *, host: str, port: int, rate_hz: float = 40.0,
+                 in_process: bool = False) -> None:
         self.station = station
         self.rate_hz = rate_hz
-        self.view = SceneView(SceneSetup(robot_base_yaw_rad=station.teleop.config.arm.base_yaw_rad),
-                              host=host, port=port)
+        setup = SceneSetup(robot_base_yaw_rad=station.teleop.config.arm.base_yaw_rad)
+        self.view: Any = (SceneView(setup, host=host, port=port) if in_process
+                          else _ViewProxy(setup, host, port))
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._boards_key: tuple | None = None

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 from dataclasses import dataclass, field
+from dataclasses import fields as dc_fields
 from pathlib import Path
 from typing import Any, Literal
 
@@ -23,6 +24,8 @@ import numpy as np
 
 from app.mapping.directions import PATTERNS, SIGNALS
 from app.mapping.zero import ZeroRegions
+from hardware.pedal.geometry import PedalGeometry
+from hardware.pedal.statics import command_from_tared
 
 logger = logging.getLogger(__name__)
 
@@ -38,18 +41,15 @@ class ModelError(ValueError):
     """A model file that cannot be loaded (wrong format, version or shape)."""
 
 
-def _geometry_from_dict(data: dict[str, Any] | None) -> Any:
-    from hardware.pedal.geometry import PedalGeometry
-
+def _geometry_from_dict(data: dict[str, Any] | None) -> PedalGeometry:
     if not data:
         return PedalGeometry()
     fields = {k: (tuple(tuple(p) for p in v) if k.endswith("points_mm") else v) for k, v in data.items()}
     return PedalGeometry(**fields)
 
 
-def geometry_to_dict(geom: Any) -> dict[str, Any]:
-    from dataclasses import fields as dc_fields
-
+def geometry_to_dict(geom: PedalGeometry) -> dict[str, Any]:
+    """The geometry's fields as JSON values (so a model records the pedal it was fitted for)."""
     out: dict[str, Any] = {}
     for f in dc_fields(geom):
         if not f.repr:
@@ -61,8 +61,6 @@ def geometry_to_dict(geom: Any) -> dict[str, Any]:
 
 def statics_commands(forces: np.ndarray, geom: Any) -> np.ndarray:
     """The statics model: tared cells (..., 8) -> foot wrench (..., 4) via hardware.pedal."""
-    from hardware.pedal.statics import command_from_tared
-
     return np.asarray(command_from_tared(np.asarray(forces, dtype=float), geom), dtype=float)
 
 
@@ -93,7 +91,8 @@ class FittedMapping:
     method: Method
     zero: ZeroRegions
     rest: np.ndarray = field(default_factory=lambda: np.zeros(8))
-    """Tared cell reading that maps to command 0 (mean of the training REST rows; ~0 when tared)."""
+    """Linear methods: the tared cell reading that maps to command 0 (mean of the training REST rows,
+    ~0 when tared). Statics and kNN use the readings as given (zeros here)."""
     matrix: np.ndarray | None = None
     """Linear methods: (4, 8) so that command = matrix @ (cells - rest)."""
     knn: KnnPart | None = None

@@ -214,7 +214,8 @@ def write_outputs(result: ReportResult, out_dir: Path, *, charts: bool, seed: in
     md += ["", "Cross-talk during the single-direction holds (off-axis over on-axis RMS, unit-free; "
            "median over subjects): " + ", ".join(f"{m} {np.nanmedian(v):.3f}" for m, v in result.crosstalk.items()),
            "", "The same restricted to the couplings the synthetic feet have (L/R -> M, S/P -> Fx, F/B -> Fz): "
-           + ", ".join(f"{m} {np.nanmedian(v):.3f}" for m, v in result.crosstalk_pairs.items()), ""]
+           + ", ".join(f"{m} {np.nanmedian(v):.3f}" for m, v in result.crosstalk_pairs.items())
+           + ". (kNN's 0 is by construction: its command is the predicted class's sign pattern.)", ""]
     for method, dset in RUNS:
         table = result.tables[(method, dset)]
         ref = REPORT_NUMBERS.get((method, dset), {})

@@ -15,10 +15,11 @@ with magnitudes chosen here, not measured.
 
 from __future__ import annotations
 
+import csv
 import logging
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +30,9 @@ from app.mapping.directions import (
     SINGLE_DIRECTIONS,
 )
 from app.mapping.recordings import Recording
+from hardware.pedal.calibration import ADC_MAX, Calibration, Tare
+from hardware.pedal.geometry import PedalGeometry
+from hardware.pedal.statics import Equilibrium, EquilibriumError, FootWrench, equilibrium
 
 logger = logging.getLogger(__name__)
 
@@ -216,14 +220,12 @@ class SyntheticSubject:
                 "phase": np.concatenate(phases).astype(str)}
 
     def record(self, directions: list[str] | tuple[str, ...], *, reps: int = 3, session_seed: int = 0,
-               geometry: Any = None, calibration: Any = None) -> tuple[Recording, dict[str, np.ndarray]]:
+               geometry: PedalGeometry | None = None, calibration: Calibration | None = None
+               ) -> tuple[Recording, dict[str, np.ndarray]]:
         """A labelled recording (tared N) of `directions` x `reps`, opened by a REST trial.
 
         Returns the recording and the session dict of `session_wrench` plus "forces_abs" (N, 8).
         """
-        from hardware.pedal.calibration import Calibration, Tare
-        from hardware.pedal.geometry import PedalGeometry
-
         geom = geometry if geometry is not None else PedalGeometry()
         cal = calibration if calibration is not None else Calibration.default()
         cfg = self.config
@@ -233,7 +235,7 @@ class SyntheticSubject:
         # ADC noise of a few counts, then the calibration's own rounding and 10-bit clipping.
         npc = np.asarray(cal.newtons_per_count, dtype=float)
         counts = cal.to_counts(forces_abs + cfg.count_noise * npc * rng.standard_normal(forces_abs.shape))
-        saturated = float(np.mean((counts <= 0) | (counts >= 1023)))
+        saturated = float(np.mean((counts <= 0) | (counts >= ADC_MAX)))
         if saturated > 0.001:
             logger.warning("%s: %.1f %% of cell readings at the ADC's limits", self.name, 100 * saturated)
         # Tare like the station: the mean reading over the opening rest.
@@ -246,7 +248,7 @@ class SyntheticSubject:
                         session["rep"].astype(np.int64), session["t"], tared)
         return rec, session
 
-    def training_and_test(self, *, geometry: Any = None, calibration: Any = None,
+    def training_and_test(self, *, geometry: PedalGeometry | None = None, calibration: Calibration | None = None,
                           reps: int = 3) -> tuple[Recording, Recording, Recording]:
         """Fig. 30: single-direction modelling data, and fresh single and diagonal test data."""
         train, _ = self.record(SINGLE_DIRECTIONS, reps=reps, session_seed=1, geometry=geometry,
@@ -275,23 +277,20 @@ def _profile(tt: np.ndarray, durs: tuple[float, ...]) -> tuple[np.ndarray, np.nd
     return prof, phase
 
 
-def cells_from_wrench(wrench: np.ndarray, geom: Any, *, rate_hz: float, max_solve_hz: float) -> np.ndarray:
+def cells_from_wrench(wrench: np.ndarray, geom: PedalGeometry, *, rate_hz: float, max_solve_hz: float) -> np.ndarray:
     """Absolute cell forces (N, 8) for a wrench track (N, 4, signal order) through `equilibrium`."""
-    from hardware.pedal.statics import EquilibriumError, FootWrench, equilibrium
-
     n = wrench.shape[0]
     step = max(1, int(math.floor(rate_hz / max_solve_hz)))
     idx = np.arange(0, n, step)
     if idx[-1] != n - 1:
         idx = np.append(idx, n - 1)
     out = np.empty((idx.size, 8))
-    guess: Any = None
+    guess: Equilibrium | None = None
     failures = 0
     for j, i in enumerate(idx):
         w = wrench[i]
         # Signal order (Fx, Fy, Fz as pitch torque, M) -> FootWrench(fx, fy, m (yaw), pitch).
-        eq = _solve(FootWrench, equilibrium, EquilibriumError, (float(w[0]), float(w[1]), float(w[3]),
-                                                                 float(w[2])), geom, guess)
+        eq = _solve((float(w[0]), float(w[1]), float(w[3]), float(w[2])), geom, guess)
         if eq is None:
             failures += 1
             out[j] = out[j - 1] if j else geom.rest_forces_n
@@ -316,10 +315,8 @@ def wrench_script_rows(session: dict[str, np.ndarray]) -> np.ndarray:
     return np.column_stack([session["t"], w[:, 0], w[:, 1], w[:, 3], w[:, 2]])
 
 
-def write_wrench_script(path: str, session: dict[str, np.ndarray]) -> None:
-    import csv
-    from pathlib import Path
-
+def write_wrench_script(path: str | Path, session: dict[str, np.ndarray]) -> None:
+    """The virtual pedal's CSV script `t,fx,fy,m,pitch` for a session from `session_wrench`/`record`."""
     with Path(path).open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
         writer.writerow(["t", "fx", "fy", "m", "pitch"])
@@ -332,13 +329,14 @@ def write_wrench_script(path: str, session: dict[str, np.ndarray]) -> None:
 _NUDGES = (1.0, 1.001, 0.999, 1.003, 0.997, 1.01, 0.99)
 
 
-def _solve(foot_wrench: Any, equilibrium: Any, error: type[Exception], w: tuple[float, float, float, float],
-           geom: Any, guess: Any) -> Any:
+def _solve(w: tuple[float, float, float, float], geom: PedalGeometry,
+           guess: Equilibrium | None) -> Equilibrium | None:
+    """`equilibrium` with a warm start, then from home, then with tiny nudges; None if all fail."""
     for nudge in _NUDGES:
-        ww = tuple(v * nudge for v in w)
+        fw = FootWrench(*(v * nudge for v in w))
         for g in ((guess, None) if guess is not None else (None,)):
             try:
-                return equilibrium(foot_wrench(*ww), geom, guess=g)
-            except error:
+                return equilibrium(fw, geom, guess=g)
+            except EquilibriumError:
                 continue
     return None

@@ -342,7 +342,10 @@ class _VirtualFoot:
 
         if self._last_wrench is not None and np.array_equal(wrench, self._last_wrench):
             return self._last_forces  # type: ignore[return-value]
-        eq = equilibrium(FootWrench(*map(float, wrench)), self.geom, guess=self._guess)
+        # Warm-start along a smooth push (1 kHz ramps); after a jump start cold: the solid-strut model
+        # has more than one equilibrium far from home, and a far-away guess can land in the wrong one.
+        near = self._last_wrench is not None and np.max(np.abs(wrench - self._last_wrench)) < 1.0
+        eq = equilibrium(FootWrench(*map(float, wrench)), self.geom, guess=self._guess if near else None)
         self._guess = eq
         self._last_wrench, self._last_forces = wrench.copy(), np.asarray(eq.forces8, float)
         return self._last_forces

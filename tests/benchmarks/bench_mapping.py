@@ -11,11 +11,15 @@ import time
 import numpy as np
 
 
-def _per_call_us(fn, n: int) -> float:
-    start = time.perf_counter()
-    for _ in range(n):
-        fn()
-    return (time.perf_counter() - start) / n * 1e6
+def _per_call_us(fn, n: int, *, repeats: int = 5) -> float:
+    """Best of `repeats` runs of n calls, in microseconds per call (the machine is shared)."""
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - start) / n)
+    return best * 1e6
 
 
 def main() -> None:
@@ -37,6 +41,19 @@ def main() -> None:
     ica.fit(big)
     fit_s = time.perf_counter() - start
     print(f"FastICA fit, 120000 x 8 -> 4 components: {fit_s:.2f} s (target <= 2 s), {ica.n_iter_} iterations")
+
+    # The whole fit of the station's model on the same size: 4 deterministic FastICA restarts, the
+    # assignment on the labelled holds, the statics scale and the zero regions.
+    from app.mapping.recordings import Recording
+
+    idx = np.resize(np.arange(len(train)), 120_000)
+    big_rec = Recording(train.subject[idx], train.direction[idx], train.rep[idx] + 10 * (np.arange(120_000)
+                        // len(train)), train.t[idx], big)
+    start = time.perf_counter()
+    fit_mapping(big_rec, "ica-global")
+    full_s = time.perf_counter() - start
+    print(f"fit_mapping('ica-global') on 120000 rows (4 restarts, statics scale, zero regions): {full_s:.2f} s "
+          f"({full_s / fit_s:.1f}x one FastICA fit)")
 
     model = fit_mapping(train, "ica-global")
     sample = train.forces[len(train) // 2].copy()

@@ -1,0 +1,156 @@
+"""The station as the study's memory: captures recorded at full rate and fitted, trials run on the loop.
+
+Everything real: the app's lifespan (Alembic on a SQLite file, the recorder thread), the virtual pedal
+and button box processes behind ptys, the control loop with pybullet.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from sqlalchemy import func, select
+
+from app.db.models import SampleRow
+from hardware.virtual.script import DIRECTION_WRENCH
+from tests.app.conftest import wait_for
+
+SINGLES = ("L", "R", "F", "B", "TU", "TD", "S", "P")
+
+
+def _subject(client) -> int:
+    study = client.post("/api/studies", json={"name": f"station test {time.monotonic_ns()}"})
+    assert study.status_code == 201, study.text
+    subject = client.post(f"/api/studies/{study.json()['id']}/subjects", json={"code": "S01", "sex": "male"})
+    assert subject.status_code == 201, subject.text
+    return subject.json()["id"]
+
+
+def _samples(client, **where) -> int:
+    factory = client.app.state.sessionmaker
+    client.app.state.recorder.flush(10)
+    with factory() as s:
+        q = select(func.count()).select_from(SampleRow)
+        for k, v in where.items():
+            q = q.where(getattr(SampleRow, k) == v)
+        return s.scalar(q)
+
+
+def _capture(client, sid: int, direction: str, hold_s: float) -> int:
+    wrench = DIRECTION_WRENCH[direction]
+    client.put("/api/virtual/foot", json=dict(zip(("fx", "fy", "m", "pitch"), map(float, wrench), strict=True)))
+    time.sleep(0.15)  # the foot is at the extreme before the capture starts: the capture is the hold
+    cap = client.post(f"/api/subjects/{sid}/captures",
+                      json={"interface": "pedal", "direction": direction.lower() if direction == "REST" else direction,
+                            "repetition": 1})
+    assert cap.status_code == 201, cap.text
+    time.sleep(hold_s)
+    done = client.post(f"/api/captures/{cap.json()['id']}/finish", json={"status": "completed"})
+    assert done.status_code == 200, done.text
+    return cap.json()["id"]
+
+
+def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping(client):
+    wait_for(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
+    sid = _subject(client)
+    hold = 0.6
+    ids = {d: _capture(client, sid, d, hold) for d in ("REST", *SINGLES)}
+    client.put("/api/virtual/foot", json={})
+    time.sleep(0.5)  # the capture follower writes a capture once its end is known
+    for d, cap_id in ids.items():
+        n = _samples(client, capture_id=cap_id)
+        # tagged by time on the server clock: the hold at the pedal's 1 kHz, nothing lost at the edges
+        assert 0.8 * hold * 1000 <= n <= 1.25 * hold * 1000 + 50, (d, n)
+
+    r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"})
+    assert r.status_code == 201, r.text
+    fit = r.json()
+    rows = {a["direction"]: a for a in fit["accuracy"]}
+    assert set(SINGLES) <= set(rows)
+    # pure single-axis wrenches through the mechanics model: statics recovers each push on its own axis,
+    # and the zero regions (min-max of the other axes' noise) silence the rest (Table 5 criterion)
+    for d in SINGLES:
+        assert rows[d]["n_samples"] > 0
+        assert rows[d]["accuracy"] >= 0.9, (d, rows[d])
+    assert fit["active"] is True
+    snap = client.get("/api/teleop/state").json()["snapshot"]
+    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["mapping"].startswith("statics (model"),
+             2)
+    assert snap["interface"] in ("pedal", "buttons")
+
+    r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "ica_global"})
+    assert r.status_code == 422 and "unknown method" in r.json()["detail"]
+
+
+def test_a_recorded_trial_runs_on_the_loop_records_every_tick_and_an_experimenter_stop_interrupts_it(client):
+    sid = _subject(client)
+    trial = client.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "buttons",
+                                                            "phase": "practice"})
+    assert trial.status_code == 201, trial.text
+    tid = trial.json()["id"]
+    client.put("/api/virtual/buttons", json={"mask": 0})
+    r = client.post(f"/api/trials/{tid}/run", json={})
+    assert r.status_code == 200, r.text
+    again = client.post(f"/api/trials/{tid}/run", json={})
+    assert again.status_code == 409
+    x0 = client.get("/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
+    client.put("/api/virtual/buttons", json={"mask": 0b1000})  # right: +x at the selected speed level
+    time.sleep(1.0)
+    snap = client.get("/api/teleop/state").json()["snapshot"]
+    assert snap["run"]["task"] == "peg" and snap["run"]["trial_id"] == tid
+    assert snap["tcp_mm"][0] - x0 > 10, "a held button moves the tool along its axis"
+    client.put("/api/virtual/buttons", json={"mask": 0})
+    t_run = 1.0
+    stop = client.post("/api/teleop/stop")
+    assert stop.status_code == 200
+    wait_for(lambda: client.get(f"/api/trials/{tid}").json()["status"] != "running", 3)
+    rec = client.get(f"/api/trials/{tid}").json()
+    assert rec["status"] == "interrupted" and "experimenter" in rec["interrupted_reason"]
+    n = _samples(client, trial_id=tid)
+    assert n >= 0.5 * t_run * 1000, f"every control tick of the trial is recorded ({n})"
+    factory = client.app.state.sessionmaker
+    with factory() as s:
+        joints = np.asarray(s.execute(select(SampleRow.j1, SampleRow.j2, SampleRow.j3, SampleRow.j4,
+                                             SampleRow.j5, SampleRow.j6).where(SampleRow.trial_id == tid)).all())
+    lo = np.radians([-165, -110, -110, -160, -120, -400])  # SPEC §2
+    hi = np.radians([165, 110, 70, 160, 120, 400])
+    assert np.all(joints >= lo) and np.all(joints <= hi), "joint limits hold in every recorded tick"
+    assert client.post("/api/teleop/stop").status_code == 409
+
+
+def test_estop_stops_the_arm_within_a_tick_and_it_moves_again_only_from_neutral(client):
+    client.put("/api/teleop/interface", json={"interface": "buttons"})
+    client.put("/api/virtual/buttons", json={"mask": 0b0001})  # forward
+    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["command"][1] > 0, 3)
+    assert client.post("/api/teleop/estop").status_code == 200
+    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["safety"]["estop"], 1)
+    s1 = client.get("/api/teleop/state").json()["snapshot"]
+    assert s1["command"] == [0.0, 0.0, 0.0, 0.0]
+    time.sleep(0.2)
+    s2 = client.get("/api/teleop/state").json()["snapshot"]
+    assert abs(s2["tcp_mm"][1] - s1["tcp_mm"][1]) < 0.1, "the arm stays still under e-stop"
+    client.post("/api/teleop/estop/reset")
+    time.sleep(0.2)
+    s3 = client.get("/api/teleop/state").json()["snapshot"]
+    assert s3["command"] == [0.0, 0.0, 0.0, 0.0], "the button is still held: no motion until neutral"
+    client.put("/api/virtual/buttons", json={"mask": 0})
+    wait_for(lambda: not client.get("/api/teleop/state").json()["snapshot"]["safety"]["stopped"], 2)
+    client.put("/api/virtual/buttons", json={"mask": 0b0001})
+    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["command"][1] > 0, 2)
+    events = [e["kind"] for e in client.get("/api/teleop/events").json()]
+    assert "safety_stop" in events and "safety_resume" in events
+
+
+def test_a_lost_pedal_link_stops_the_arm_and_the_event_is_recorded(client):
+    client.put("/api/teleop/interface", json={"interface": "pedal"})
+    client.put("/api/virtual/foot", json={"fx": 8})
+    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["command"][0] > 0, 3)
+    client.post("/api/virtual/pedal/unplug")
+    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["command"][0] == 0, 1)
+    reasons = client.get("/api/teleop/state").json()["snapshot"]["safety"]["reasons"]
+    assert "link_lost" in reasons or "stale" in reasons
+    client.app.state.recorder.flush(5)
+    ev = client.get("/api/events").json()
+    assert any(e["type"] == "safety_stop" for e in ev)
+    client.post("/api/virtual/pedal/replug")
+    client.put("/api/virtual/foot", json={})

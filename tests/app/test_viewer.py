@@ -1,0 +1,42 @@
+"""The station's 3D view: a viser server in its own process, fed from the control loop at 30 Hz."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.settings import Settings
+from tests.app.conftest import free_port, wait_for
+from tests.viz.conftest import Recorder, _run_client
+
+
+def test_the_view_shows_the_moving_robot_at_30_hz_or_more(tmp_path):
+    port = free_port()
+    settings = Settings(data_dir=tmp_path / "data", viser_port=port, _env_file=None)
+    with TestClient(create_app(settings)) as client:
+        wait_for(lambda: client.get("/api/health").json()["link"]["connected"], 15)
+        rec = Recorder()
+        deadline = time.monotonic() + 20  # the view process imports viser and starts its server
+        while True:
+            t = threading.Thread(target=_run_client, args=(f"ws://127.0.0.1:{port}", rec), daemon=True)
+            t.start()
+            if rec.replay_done.wait(3.0) or time.monotonic() > deadline:
+                break
+            rec.error.clear()
+        assert rec.replay_done.is_set(), f"the station's viser view never answered: {rec.error}"
+        names = {m.get("name") for m in rec.messages() if m.get("name")}
+        assert any("pedal" in n for n in names) and any("peg" in n or "board" in n for n in names), names
+        client.put("/api/virtual/foot", json={"fx": 10.0})  # the arm moves: joint updates stream out
+        time.sleep(0.5)
+        n0 = len(rec.frames)
+        time.sleep(2.0)
+        n = len(rec.frames) - n0
+        client.put("/api/virtual/foot", json={})
+        rec.stop.set()
+        t.join(3)
+    # SPEC §8: at least 30 Hz to the browser (fed at 40 Hz so a late timer tick does not drop below it)
+    print(f"view: {n / 2.0:.1f} frames/s")
+    assert n / 2.0 >= 30, f"{n / 2.0:.1f} scene frames/s reached the browser-side client"
