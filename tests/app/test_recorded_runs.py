@@ -57,10 +57,13 @@ def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping
     ids = {d: _capture(client, sid, d, hold) for d in ("REST", *SINGLES)}
     client.put("/api/virtual/foot", json={})
     time.sleep(0.5)  # the capture follower writes a capture once its end is known
+    caps = {c["id"]: c for c in client.get(f"/api/subjects/{sid}/captures").json()}
     for d, cap_id in ids.items():
         n = _samples(client, capture_id=cap_id)
-        # tagged by time on the server clock: the hold at the pedal's 1 kHz, nothing lost at the edges
-        assert 0.8 * hold * 1000 <= n <= 1.25 * hold * 1000 + 50, (d, n)
+        window_s = (caps[cap_id]["ended_ns"] - caps[cap_id]["started_ns"]) / 1e9
+        assert window_s >= hold
+        # tagged by time on the server clock: every frame of the 1 kHz pedal inside the capture's window
+        assert 0.95 * window_s * 1000 - 5 <= n <= 1.02 * window_s * 1000 + 5, (d, n, window_s)
 
     r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"})
     assert r.status_code == 201, r.text
