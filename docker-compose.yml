@@ -1,6 +1,6 @@
 # The station and its PostgreSQL database. `docker compose up` builds the station image (Dockerfile)
 # and runs the same command as `make run`, with the records in PostgreSQL instead of the SQLite file.
-# The web pages are then at http://localhost:8000 and the 3D view at http://localhost:8080.
+# The station's API and its docs are then at http://localhost:8000 (/docs) and the 3D view at http://localhost:8080.
 services:
   db:
     image: postgres:15

@@ -135,10 +135,13 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: Te
     table = evaluate_mapping(model, rec)
     row = MappingModel(subject_id=subject.id, method=method, model=model.to_dict(), active=False)
     row.accuracy = []
+    undefined = []
     for d in table.directions:
         pc, pt = table.counts.get((subject.code, d), (0, 0))
-        row.accuracy.append(MappingAccuracy(direction=d, n_samples=pt, n_correct=pc,
-                                            accuracy=pc / pt if pt else 0.0))
+        if pt == 0:  # no non-zero command left after the zero regions: undefined, never 0 % (SPEC §6)
+            undefined.append(d)
+            continue
+        row.accuracy.append(MappingAccuracy(direction=d, n_samples=pt, n_correct=pc, accuracy=pc / pt))
     db.add(row)
     db.flush()
     audit(db, who="station", action="create", table_name="mapping_models", row_id=row.id, new_value=method)
@@ -152,7 +155,7 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: Te
         _use_active_mapping(db, teleop, subject.id)
     total = table.total()
     return {"model_id": row.id, "method": method, "active": row.active,
-            "total_accuracy": None if np.isnan(total) else total,
+            "total_accuracy": None if np.isnan(total) else total, "undefined_directions": undefined,
             "accuracy": [{"direction": a.direction, "n_correct": a.n_correct, "n_samples": a.n_samples,
                           "accuracy": a.accuracy} for a in row.accuracy]}
 
