@@ -36,18 +36,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         factory = make_sessionmaker(engine)
         # a trial left running by a crash or a kill is kept, marked interrupted with the reason
         mark_interrupted_trials(factory, "the station stopped while it was running (crash or restart)")
-        recorder = Recorder(factory).start()
-        app.state.sessionmaker = factory
-        app.state.recorder = recorder
-        app.state.study_definition = definition
-        station = Station(settings, recorder=recorder, sessionmaker=factory)
-        app.state.station = station
+        recorder = Recorder(factory)
+        station: Station | None = None
         try:
+            recorder.start()
+            app.state.sessionmaker = factory
+            app.state.recorder = recorder
+            app.state.study_definition = definition
+            station = Station(settings, recorder=recorder, sessionmaker=factory)
+            app.state.station = station
             station.start()
             yield
         finally:
             try:
-                station.stop()
+                if station is not None:
+                    station.stop()
             finally:
                 recorder.stop()
                 engine.dispose()

@@ -25,11 +25,14 @@ from hardware import protocol
 from hardware.link import SerialLink
 from hardware.pedal.calibration import Calibration, Tare
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
+from hardware.pedal.statics import command_matrix
 from hardware.virtual.launcher import VirtualProcess
 
 log = logging.getLogger(__name__)
 
 REST_TARE_SAMPLES = 200  # automatic tare from the first samples after connect (foot off the pedal)
+TARE_MAX_SPREAD_COUNTS = 20  # ADC noise spans ~10 counts over 200 samples: more is a foot moving
+TARE_MAX_OFFSET_N = 3.0  # a rest reading this far from the spring preloads is a foot resting on it
 
 
 @dataclass
@@ -65,6 +68,8 @@ class Station:
         self.tare: Tare | None = None
         self._tare_source = "none"
         self._tare_buf: list[tuple[int, ...]] = []
+        self._tare_rejected = 0
+        self._reading_cache: tuple[Any, PedalReading] | None = None
         self._tare_lock = threading.Lock()
         self.run_dir = Path(settings.data_dir) / "run"
         self.virtual: dict[str, VirtualProcess] = {}
@@ -139,20 +144,36 @@ class Station:
             return
         with self._tare_lock:
             self._tare_buf.append(tm.msg.adc)
-            if len(self._tare_buf) >= REST_TARE_SAMPLES:
-                self.tare = Tare.from_counts(np.asarray(self._tare_buf), self.calibration)
-                self._tare_source = "auto" if self._tare_source == "none" else "requested"
-                self._tare_buf = []
-                log.info("pedal tared from %d rest samples", REST_TARE_SAMPLES)
+            if len(self._tare_buf) < REST_TARE_SAMPLES:
+                return
+            batch = np.asarray(self._tare_buf, float)
+            self._tare_buf = []
+            rest = self.calibration.to_newtons(batch.mean(axis=0))
+            spread = float(np.ptp(batch, axis=0).max())
+            off = float(np.max(np.abs(rest - self.geometry.rest_forces_n)))
+            # a foot resting on or moving the pedal is no rest: its push would read as neutral later
+            if spread > TARE_MAX_SPREAD_COUNTS or off > TARE_MAX_OFFSET_N:
+                self._tare_rejected += 1
+                if self._tare_rejected in (1, 10) or self._tare_rejected % 100 == 0:
+                    log.warning("pedal tare refused (%d so far): spread %.0f counts, %.1f N from the "
+                                "preloads; take the foot off the pedal", self._tare_rejected, spread, off)
+                return
+            self.tare = Tare.from_counts(batch, self.calibration)
+            self._tare_source = "auto" if self._tare_source == "none" else "requested"
+            log.info("pedal tared from %d rest samples", REST_TARE_SAMPLES)
+        if self.teleop is not None:
+            self.teleop.gate.hold(reason="pedal tared")
 
     def request_tare(self) -> None:
-        """Take a new tare from the next samples; the foot must be off the pedal."""
+        """Take a new tare from the next samples; the foot must be off the pedal (not during a run)."""
+        if self.teleop is not None and (self.teleop.snapshot() or {}).get("run"):
+            raise RuntimeError("a run is in progress: tare before or after it, with the foot off the pedal")
         with self._tare_lock:
             self._tare_buf = []
             self._tare_source = "pending"
 
-    def tared(self, counts: tuple[int, ...]) -> np.ndarray:
-        """Tared newtons of one sample (preloads subtracted until the first tare is taken)."""
+    def tared(self, counts: Any) -> np.ndarray:
+        """Tared newtons of samples (..., 8) (preloads subtracted until the first tare is taken)."""
         c = np.asarray(counts, float)
         if self.tare is not None:
             return self.tare.tared(c)
@@ -188,14 +209,14 @@ class Station:
         if link is None or link.latest is None:
             return None
         tm = link.latest
+        cached = self._reading_cache
+        if cached is not None and cached[0] is tm:
+            return cached[1]  # the viewer and every /ws/live client share one conversion per frame
         counts = np.asarray(tm.msg.adc, float)
-        newtons = self.calibration.to_newtons(counts)
-        tared = self.tare.tared(counts) if self.tare is not None else newtons - self.geometry_preloads()
-        return convert_reading(tm.msg.seq, tm.t_ns, counts, newtons, tared, self.geometry,
-                               tared_from=self._tare_source)
-
-    def geometry_preloads(self) -> np.ndarray:
-        return self.geometry.rest_forces_n
+        reading = convert_reading(tm.msg.seq, tm.t_ns, counts, self.calibration.to_newtons(counts),
+                                  self.tared(counts), self.geometry, tared_from=self._tare_source)
+        self._reading_cache = (tm, reading)
+        return reading
 
     def health(self) -> dict:
         links = {}
@@ -327,15 +348,24 @@ class CaptureRecorder:
             self._thread.join(3)
         if self.station.pedal is not None:
             self.station.pedal.unsubscribe(self._q)
+        self._drain()
+        if self._active is not None:  # the station stops during a capture: keep what it recorded
+            try:
+                self._flush(self._active[0], upto_ns=time.monotonic_ns())
+            except Exception:
+                log.exception("could not write the last samples of capture %s", self._active[0])
+
+    def _drain(self) -> None:
+        try:
+            while True:
+                self._buf.append(self._q.get_nowait())
+        except queue.Empty:
+            pass
 
     def _run(self) -> None:
         last_poll = 0.0
         while not self._stop.wait(0.05):
-            try:
-                while True:
-                    self._buf.append(self._q.get_nowait())
-            except queue.Empty:
-                pass
+            self._drain()
             try:
                 if time.monotonic() - last_poll >= self.POLL_S:
                     last_poll = time.monotonic()
@@ -362,14 +392,18 @@ class CaptureRecorder:
                 self._sent_ns = current[1] - 1
 
     def _flush(self, capture_id: int, *, upto_ns: int) -> None:
-        rows = [tm for tm in self._buf if self._sent_ns < tm.t_ns <= upto_ns]
+        buf = self._buf
+        while buf and buf[0].t_ns <= self._sent_ns:
+            buf.popleft()
+        rows = []
+        while buf and buf[0].t_ns <= upto_ns:
+            rows.append(buf.popleft())
         if not rows:
             return
         counts = np.asarray([tm.msg.adc for tm in rows], float)
-        tared = np.vstack([self.station.tared(tuple(c)) for c in counts])
-        from hardware.pedal.statics import command_from_tared
-
-        cmd = command_from_tared(tared, self.station.geometry)
+        tared = self.station.tared(counts)  # vectorised over rows
+        # the statics command column, from the pedal's home linearisation (the fit reads the cells)
+        cmd = tared @ command_matrix(self.station.geometry)
         recorder = self.station.recorder
         assert recorder is not None
         for tm, t, c in zip(rows, tared, cmd, strict=True):

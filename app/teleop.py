@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import logging
-import queue
 import threading
 import time
 from collections import deque
@@ -84,6 +83,7 @@ class TeleopError(RuntimeError):
 
 
 SignalFn = Callable[[np.ndarray], np.ndarray]
+MappingChoice = tuple[SignalFn | None, str, ZeroRegion | None]
 
 
 class Teleop:
@@ -109,7 +109,7 @@ class Teleop:
         self._on_event = on_event
         self._on_finish = on_finish
         self._clock = clock
-        self._requests: queue.Queue[tuple[Callable[[ArmSim], Any], concurrent.futures.Future]] = queue.Queue()
+        self._requests: deque[tuple[Callable[[ArmSim], Any], concurrent.futures.Future]] = deque()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._ready = threading.Event()
@@ -136,6 +136,11 @@ class Teleop:
         self._tared_now: np.ndarray | None = None
         self._now = 0  # the current tick's time: requests run inside the tick and share it
         self.errors = 0
+        self._last_err: str | None = None
+        self._last_err_ns = 0
+        self._last_tm: Any = None  # the input frame mapped last (identity: new frame or not)
+        self._neutral = False
+        self._vel = np.zeros(4)
         # figures
         self.ticks = 0
         self.missed = 0
@@ -152,6 +157,8 @@ class Teleop:
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self, timeout: float = 20.0) -> Teleop:
+        if self._thread is not None:
+            return self
         self._thread = threading.Thread(target=self._main, name="control", daemon=True)
         self._thread.start()
         if not self._ready.wait(timeout):
@@ -171,15 +178,42 @@ class Teleop:
         if self._thread is None or not self._thread.is_alive():
             raise TeleopError("the control loop is not running")
         fut: concurrent.futures.Future = concurrent.futures.Future()
-        self._requests.put((fn, fut))
-        return fut.result(timeout)
+        self._requests.append((fn, fut))
+        try:
+            return fut.result(timeout)
+        except concurrent.futures.TimeoutError:
+            fut.cancel()  # a late tick must not still perform it
+            raise TeleopError("the control loop did not answer in time") from None
 
-    def start_run(self, spec: RunSpec) -> dict:
-        """Load the task's board, put the tool at its start, and start scoring on the next tick."""
-        return self._call(lambda arm: self._do_start(arm, spec))
+    def start_run(self, spec: RunSpec, *, mapping: MappingChoice | None = None) -> dict:
+        """Load the task's board, put the tool at its start, and start scoring on the next tick.
 
-    def stop_run(self, reason: str = "stopped by the experimenter") -> RunResult | None:
-        return self._call(lambda arm: self._finish(self._now, status="stopped", reason=reason))
+        `mapping` (signal function, name, zero region) is applied in the same tick as the start, so a
+        refused start changes nothing and a running trial's mapping never changes under it."""
+
+        def do(arm: ArmSim) -> dict:
+            if self._run is not None:
+                raise TeleopError(f"a {self._run.task} {self._run.kind} is already running; stop it first")
+            if mapping is not None:
+                self._apply_mapping(*mapping)
+            return self._do_start(arm, spec)
+
+        return self._call(do)
+
+    def stop_run(self, reason: str = "stopped by the experimenter", *, trial_id: int | None = None,
+                 detach: bool = False) -> RunResult | None:
+        """Stop the run in progress (only if it is `trial_id`'s, when given); None when none was.
+
+        `detach`: the trial's record is being ended elsewhere, so the result is not written to it."""
+
+        def do(arm: ArmSim) -> RunResult | None:
+            if trial_id is not None and (self._run is None or self._run.trial_id != trial_id):
+                return None
+            if detach and self._run is not None:
+                self._run = replace(self._run, trial_id=None)
+            return self._finish(self._now, status="stopped", reason=reason)
+
+        return self._call(do)
 
     def estop(self, source: str = "experimenter") -> None:
         self.gate.estop(source=source)  # thread-safe; takes effect at the next tick
@@ -193,6 +227,7 @@ class Teleop:
                 raise TeleopError("a run is in progress: stop it before resetting the arm")
             self._state = arm.reset()
             self._last_tcp = None
+            self.gate.hold(reason="arm reset")
             return {"tcp_mm": list(self._state.tcp_mm)}
 
         return self._call(do)
@@ -204,7 +239,10 @@ class Teleop:
         def do(arm: ArmSim) -> None:
             if self._run is not None:
                 raise TeleopError("a run is in progress: the interface is fixed until it ends")
-            self._interface = interface
+            if interface != self._interface:
+                self._interface = interface
+                self._last_tm = None
+                self.gate.hold(reason=f"interface changed to {interface}")
 
         self._call(do)
 
@@ -212,15 +250,30 @@ class Teleop:
         """Use a subject's fitted mapping (tared cells -> command); None returns to statics."""
 
         def do(arm: ArmSim) -> None:
-            self._signal_fn = signal_fn
-            self._mapping_name = name if signal_fn is not None else "statics"
-            self._rate_law = self._rate_law.with_zero(zero) if zero is not None else ForceRateLaw()
+            if self._run is not None:
+                raise TeleopError("a run is in progress: the mapping is fixed until it ends "
+                                  "(it applies from the next run)")
+            self._apply_mapping(signal_fn, name, zero)
 
         self._call(do)
 
+    def _apply_mapping(self, signal_fn: SignalFn | None, name: str, zero: ZeroRegion | None) -> None:
+        self._signal_fn = signal_fn
+        self._mapping_name = name if signal_fn is not None else "statics"
+        self._rate_law = ForceRateLaw().with_zero(zero) if zero is not None else ForceRateLaw()
+        self._last_tm = None  # map the next frame afresh
+        self.gate.hold(reason=f"mapping changed to {self._mapping_name}")
+
     def set_button_level(self, level: int) -> None:
         law = ButtonLaw(self.config.buttons, level=level)  # validates the level here, on the caller
-        self._call(lambda arm: setattr(self, "_button_law", law))
+
+        def do(arm: ArmSim) -> None:
+            if self._run is not None:
+                raise TeleopError("a run is in progress: the speed level is chosen before it (SPEC §2)")
+            self._button_law = law
+            self._last_tm = None
+
+        self._call(do)
 
     # --- reading (any thread) --------------------------------------------------------------------
     def snapshot(self) -> dict[str, Any]:
@@ -286,30 +339,39 @@ class Teleop:
                     continue
                 time.sleep((deadline - after) / 1e9)
         finally:
-            if self._run is not None:
-                self._finish(self._clock(), status="interrupted", reason="station stopping")
-            arm.close()
+            try:
+                if self._run is not None:
+                    self._finish(self._clock(), status="interrupted", reason="station stopping")
+            finally:
+                arm.close()
+                while self._requests:
+                    _, fut = self._requests.popleft()
+                    if fut.set_running_or_notify_cancel():
+                        fut.set_exception(TeleopError("the control loop stopped"))
 
     def _tick_failed(self, exc: Exception) -> None:
         self.errors += 1
-        log.exception("control tick failed; e-stop and the run is interrupted")
         self.gate.estop(source="control error")
         self._cmd = np.zeros(4)
+        key = repr(exc)
+        now = self._clock()
+        if key != self._last_err or now - self._last_err_ns > 1_000_000_000:  # at most 1/s per error
+            log.exception("control tick failed; e-stop and the run is interrupted")
+            self._emit("control_error", {"error": key})
+            self._last_err, self._last_err_ns = key, now
         if self._run is not None:
             try:
                 self._finish(self._clock(), status="interrupted", reason=f"control error: {exc}")
             except Exception:
                 log.exception("could not close the run after a control error")
                 self._run, self._scoring = None, None
-        self._emit("control_error", {"error": repr(exc)})
 
     def _tick(self, arm: ArmSim, now: int, dt: float) -> None:
         self._now = now
-        while True:
-            try:
-                fn, fut = self._requests.get_nowait()
-            except queue.Empty:
-                break
+        while self._requests:
+            fn, fut = self._requests.popleft()
+            if not fut.set_running_or_notify_cancel():
+                continue  # its caller gave up waiting
             try:
                 fut.set_result(fn(arm))
             except Exception as exc:
@@ -342,33 +404,34 @@ class Teleop:
             self._publish(now, state)
 
     def _input(self, now: int) -> tuple[np.ndarray, int | None, bool, bool, int | None]:
-        """(command, freshest frame time, link connected, neutral, arrival of a frame new this tick)."""
-        if self._interface == "buttons":
-            link = self.buttons
-            tm = link.latest if link is not None else None
-            if link is None or tm is None:
-                return np.zeros(4), None, link is not None and link.connected, True, None
-            new = tm.t_ns if tm.msg.seq != self._last_seq else None
-            self._last_seq = tm.msg.seq
-            mask = tm.msg.mask
-            self._signal = np.zeros(4)
-            return self._button_law.command(mask), tm.t_ns, link.connected, mask == 0, new
-        link = self.pedal
+        """(command, freshest frame time, link connected, neutral, arrival of a frame new this tick).
+
+        Mapping and rate law run once per new frame (frames come at the device rate, ticks at the
+        loop's); between frames the last command is held, and the gate sees the frame's age."""
+        link = self.buttons if self._interface == "buttons" else self.pedal
         tm = link.latest if link is not None else None
         if link is None or tm is None:
-            return np.zeros(4), None, link is not None and link.connected, False, None
+            self._last_tm = None
+            return np.zeros(4), None, link is not None and link.connected, self._interface == "buttons", None
         new = None
-        if tm.msg.seq != self._last_seq:  # map each frame once
+        if tm is not self._last_tm:
+            self._last_tm = tm
             self._last_seq = tm.msg.seq
-            tared = self._tared(tm.msg.adc)
-            self._counts, self._tared_now = tm.msg.adc, tared
-            if self._signal_fn is not None:
-                self._signal = np.asarray(self._signal_fn(tared), float)
-            else:
-                self._signal = self._statics(tared)
             new = tm.t_ns
-        sig = self._signal
-        return self._rate_law.command(sig), tm.t_ns, link.connected, bool(self._rate_law.is_neutral(sig)), new
+            if self._interface == "buttons":
+                mask = tm.msg.mask
+                self._signal = np.zeros(4)
+                self._vel, self._neutral = self._button_law.command(mask), mask == 0
+            else:
+                tared = self._tared(tm.msg.adc)
+                self._counts, self._tared_now = tm.msg.adc, tared
+                if self._signal_fn is not None:
+                    self._signal = np.asarray(self._signal_fn(tared), float)
+                else:
+                    self._signal = self._statics(tared)
+                self._vel = self._rate_law.command(self._signal)
+                self._neutral = bool(self._rate_law.is_neutral(self._signal))
+        return self._vel, tm.t_ns, link.connected, self._neutral, new
 
     def _statics(self, tared: np.ndarray) -> np.ndarray:
         """Statics command for the tick: the home linearisation while every guide is elastic (within 1-5%
@@ -384,6 +447,8 @@ class Teleop:
             raise TeleopError(f"a {self._run.task} {self._run.kind} is already running; stop it first")
         if spec.interface not in ("pedal", "buttons"):
             raise ValueError("interface must be pedal or buttons")
+        if (self.pedal if spec.interface == "pedal" else self.buttons) is None:
+            raise TeleopError(f"the station has no {spec.interface} (its port is 'none')")
         now = self._now
         if spec.task == "peg":
             board = self._peg_spec.board(spec.arrangement)
@@ -405,7 +470,10 @@ class Teleop:
             scoring.start(now, on_plate=spec.start_plate)
         else:
             raise ValueError("task must be peg or wire")
+        if spec.interface != self._interface:
+            self._last_tm = None
         self._interface = spec.interface
+        self.gate.hold(reason=f"{spec.task} {spec.kind} starting")  # the tool was just put at its start
         self._state = state
         self._run, self._scoring = spec, scoring
         self._run_started_ns = now
@@ -456,7 +524,8 @@ class Teleop:
             log.exception("sample callback failed")
 
     def _emit(self, kind: str, payload: dict) -> None:
-        ev = {"t_ns": self._clock(), "kind": kind, **payload}
+        ev = {"t_ns": self._clock(), "kind": kind, "trial_id": self._run.trial_id if self._run else None,
+              **payload}
         self._events.append(ev)
         if self._on_event is not None:
             try:

@@ -58,12 +58,7 @@ class LinkStatus:
 
 @dataclass
 class _Counters:
-    frames: int = 0
-    lost: int = 0
-    crc_errors: int = 0
-    decode_errors: int = 0
-    unknown_types: int = 0
-    # frames seen before this connection's decoder was created, so counters survive reconnects
+    # counts of the connections before this one's decoder was created, so counters survive reconnects
     base: dict[str, int] = field(default_factory=dict)
 
 
@@ -95,7 +90,7 @@ class SerialLink:
         self.latest: TimedMessage | None = None
         self.device: protocol.Info | None = None
         self._lock = threading.Lock()
-        self._subs: list[queue.Queue[TimedMessage]] = []
+        self._subs: tuple[queue.Queue[TimedMessage], ...] = ()  # replaced whole: the reader never locks
         self._sub_drops = 0
         self._ser: serial.SerialBase | None = None
         self._thread: threading.Thread | None = None
@@ -108,6 +103,7 @@ class SerialLink:
         self._arrivals: deque[int] = deque(maxlen=4096)
         self._listeners: list = []
         self._since_ns: int | None = None
+        self._listener_errors = 0
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> SerialLink:
@@ -136,13 +132,12 @@ class SerialLink:
         """A queue receiving every frame of the device kind (and INFO); full queues drop, never block."""
         q: queue.Queue[TimedMessage] = queue.Queue(maxsize)
         with self._lock:
-            self._subs.append(q)
+            self._subs = (*self._subs, q)
         return q
 
     def unsubscribe(self, q: queue.Queue[TimedMessage]) -> None:
         with self._lock:
-            with contextlib.suppress(ValueError):
-                self._subs.remove(q)
+            self._subs = tuple(x for x in self._subs if x is not q)
 
     def add_listener(self, fn) -> None:
         """Call `fn(TimedMessage)` on the reader thread for each data frame; keep it quick."""
@@ -288,10 +283,13 @@ class SerialLink:
                 self.latest = tm
                 self._arrivals.append(now)
                 for fn in self._listeners:
-                    fn(tm)
-                with self._lock:
-                    subs = list(self._subs)
-                for q in subs:
+                    try:
+                        fn(tm)
+                    except Exception:  # a consumer's bug must not disconnect the device
+                        self._listener_errors += 1
+                        if self._listener_errors == 1:
+                            log.exception("%s link listener failed (logged once)", self.name)
+                for q in self._subs:
                     try:
                         q.put_nowait(tm)
                     except queue.Full:

@@ -90,3 +90,16 @@ EngineDep = Annotated[Engine, Depends(get_engine)]
 DefinitionDep = Annotated[StudyDefinition, Depends(get_definition)]
 RecorderDep = Annotated[Recorder | None, Depends(get_recorder)]
 WhoDep = Annotated[str, Depends(get_who)]
+
+
+def stop_run_of_trial(request: Request, trial_id: int, reason: str) -> None:
+    """When the study API ends a trial that the loop is running, the run stops with it; the route's own
+    outcome is the record (the run is detached from the trial first, so it writes no result of its own)."""
+    station = getattr(request.app.state, "station", None)
+    teleop = getattr(station, "teleop", None)
+    if teleop is None:
+        return
+    try:
+        teleop.stop_run(reason, trial_id=trial_id, detach=True)  # a no-op unless it is this trial's run
+    except Exception as exc:  # the loop refused or is gone: the record is ended all the same
+        logger.warning("could not stop the run of trial %s: %s", trial_id, exc)

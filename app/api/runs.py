@@ -26,7 +26,7 @@ from app.mapping.fit import FitConfig, fit_mapping
 from app.mapping.model import FittedMapping
 from app.mapping.recordings import Recording
 from app.mapping.zero import ZeroRegionConfig
-from app.teleop import RunSpec, Teleop, TeleopError
+from app.teleop import MappingChoice, RunSpec, TeleopError
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api", route_class=RecordErrorRoute)
@@ -41,16 +41,18 @@ class RunTrialIn(BaseModel):
     start_plate: Literal["a", "b"] = Field("a", description="wire task: the plate the ring starts on")
 
 
-def _use_active_mapping(db: Session, teleop: Teleop, subject_id: int) -> str:
+def active_mapping(db: Session, subject_id: int) -> MappingChoice:
+    """The subject's active mapping as the loop takes it: (signal function, name, zero region)."""
     row = db.scalars(select(MappingModel).where(MappingModel.subject_id == subject_id,
                                                 MappingModel.active.is_(True))).first()
     if row is None:
-        teleop.set_mapping(None, name="statics")
-        return "statics"
-    model = FittedMapping.from_dict(row.model)
-    teleop.set_mapping(model.apply_one, name=f"{model.method} (model {row.id})",
-                       zero=ZeroRegion.from_bands(model.zero))
-    return model.method
+        return (None, "statics", None)
+    try:
+        model = FittedMapping.from_dict(row.model)
+        zero = ZeroRegion.from_bands(model.zero)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise HTTPException(422, f"stored mapping model {row.id} is unreadable ({exc}); fit a new one") from None
+    return (model.apply_one, f"{model.method} (model {row.id})", zero)
 
 
 @router.post("/trials/{trial_id}/run", tags=["trials"],
@@ -63,22 +65,23 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
     trial = get_or_404(db, Trial, trial_id)
     if trial.status != "running":
         raise HTTPException(409, f"trial {trial_id} is {trial.status}; start a new trial to run one")
-    mapping = _use_active_mapping(db, teleop, trial.subject_id) if trial.interface == "pedal" else "buttons"
-    limit = 300.0
+    choice = active_mapping(db, trial.subject_id) if trial.interface == "pedal" else None
+    limit = 300.0  # SPEC §7
     try:
         block = definition.block(trial.task, trial.phase if trial.phase != "practice" else "task")
         limit = float(getattr(block, "time_limit_s", None) or limit)
-    except Exception:
-        pass
+    except (KeyError, ValueError, AttributeError) as exc:
+        log.warning("no time limit in the study definition for %s %s (%s): using %.0f s",
+                    trial.task, trial.phase, exc, limit)
     spec = RunSpec(task=trial.task, interface=trial.interface,  # type: ignore[arg-type]
                    kind="practice" if trial.phase == "practice" else "trial",
                    arrangement=trial.arrangement_index or 0, wire_path=body.wire_path,
                    start_plate=body.start_plate, time_limit_s=limit, trial_id=trial.id)
     try:
-        started = teleop.start_run(spec)
+        started = teleop.start_run(spec, mapping=choice)
     except (TeleopError, ValueError) as exc:
         raise HTTPException(409 if isinstance(exc, TeleopError) else 422, str(exc)) from None
-    return {"trial_id": trial.id, "mapping": mapping, **started}
+    return {"trial_id": trial.id, "mapping": choice[1] if choice else "buttons", **started}
 
 
 class FitIn(BaseModel):
@@ -151,10 +154,16 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: Te
             other.active = False
         row.active = True
     db.commit()
+    in_use = False
     if body.activate:
-        _use_active_mapping(db, teleop, subject.id)
+        try:
+            fn, name, zero = active_mapping(db, subject.id)
+            teleop.set_mapping(fn, name=name, zero=zero)
+            in_use = True
+        except TeleopError as exc:  # a run is going on: the new model applies from the next run
+            log.info("mapping %s stored, not applied now: %s", row.id, exc)
     total = table.total()
-    return {"model_id": row.id, "method": method, "active": row.active,
+    return {"model_id": row.id, "method": method, "active": row.active, "in_use_now": in_use,
             "total_accuracy": None if np.isnan(total) else total, "undefined_directions": undefined,
             "accuracy": [{"direction": a.direction, "n_correct": a.n_correct, "n_samples": a.n_samples,
                           "accuracy": a.accuracy} for a in row.accuracy]}

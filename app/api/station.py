@@ -10,6 +10,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSo
 from pydantic import BaseModel, Field
 
 from app.station import Station
+from hardware.virtual.launcher import VirtualDeviceError
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="")
@@ -46,7 +47,10 @@ def pedal_tare(station: StationDep) -> dict:
     """Take the foot off the pedal first: the next samples become the zero of the tared newtons."""
     if station.pedal is None or not station.pedal.connected:
         raise HTTPException(409, "the pedal is not connected")
-    station.request_tare()
+    try:
+        station.request_tare()
+    except RuntimeError as exc:
+        raise HTTPException(409, str(exc)) from None
     return {"ok": True, "samples": 200}
 
 
@@ -70,16 +74,23 @@ def _virtual(station: Station, kind: str):
     return vp
 
 
+def _command(station: Station, kind: str, **cmd: object) -> dict:
+    try:
+        return _virtual(station, kind).command(**cmd)
+    except ValueError as exc:  # the device refused the command
+        raise HTTPException(422, f"virtual {kind}: {exc}") from None
+    except VirtualDeviceError as exc:
+        raise HTTPException(503, str(exc)) from None
+
+
 @router.put("/api/virtual/foot", tags=["virtual devices"], summary="Push the virtual foot now")
 def virtual_foot(body: FootWrenchIn, station: StationDep) -> dict:
-    vp = _virtual(station, "pedal")
-    return vp.command(wrench=[body.fx, body.fy, body.m, body.pitch])
+    return _command(station, "pedal", wrench=[body.fx, body.fy, body.m, body.pitch])
 
 
 @router.put("/api/virtual/buttons", tags=["virtual devices"], summary="Hold virtual buttons now")
 def virtual_buttons(body: ButtonsIn, station: StationDep) -> dict:
-    vp = _virtual(station, "buttons")
-    return vp.command(mask=body.mask)
+    return _command(station, "buttons", mask=body.mask)
 
 
 @router.post("/api/virtual/{kind}/{action}", tags=["virtual devices"],
@@ -89,7 +100,7 @@ def virtual_plug(kind: str, action: str, station: StationDep) -> dict:
         raise HTTPException(404, f"no virtual device {kind!r}; use pedal or buttons")
     if action not in ("unplug", "replug"):
         raise HTTPException(404, f"unknown action {action!r}; use unplug or replug")
-    return _virtual(station, kind).command(action=action)
+    return _command(station, kind, action=action)
 
 
 @router.websocket("/ws/live")

@@ -16,12 +16,12 @@ import time
 from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Header, Query, Response, status
+from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import func, select
 
-from app.api.deps import DefinitionDep, EngineDep, RecordErrorRoute, SessionDep, WhoDep
+from app.api.deps import DefinitionDep, EngineDep, RecordErrorRoute, SessionDep, WhoDep, stop_run_of_trial
 from app.db import export, records
 from app.db.facts import BUTTON_ROUND, DIAGONALS_SKIPPED, kicks_of, subject_facts
 from app.db.models import (
@@ -692,8 +692,10 @@ def get_trial(trial_id: int, db: SessionDep) -> Trial:
 
 @router.post("/trials/{trial_id}/finish", response_model=TrialOut, tags=["trials"],
              summary="End a running trial as completed (successful) or failed, with its summary")
-def finish_trial(trial_id: int, body: TrialFinishIn, db: SessionDep, who: WhoDep) -> Trial:
+def finish_trial(trial_id: int, body: TrialFinishIn, db: SessionDep, who: WhoDep, request: Request) -> Trial:
     trial = get_or_404(db, Trial, trial_id)
+    if trial.status == "running":
+        stop_run_of_trial(request, trial_id, f"trial finished as {body.outcome} by the {who}")
     return records.finish_trial(
         db, trial, outcome=body.outcome, completion_time_s=body.completion_time_s,
         collisions_count=body.collisions_count, collisions_duration_s=body.collisions_duration_s,
@@ -703,8 +705,11 @@ def finish_trial(trial_id: int, body: TrialFinishIn, db: SessionDep, who: WhoDep
 
 @router.post("/trials/{trial_id}/interrupt", response_model=TrialOut, tags=["trials"],
              summary="Stop a running trial as interrupted, with the reason (it will be redone)")
-def interrupt_trial(trial_id: int, body: TrialInterruptIn, db: SessionDep, who: WhoDep) -> Trial:
-    return records.interrupt_trial(db, get_or_404(db, Trial, trial_id), reason=body.reason, who=who)
+def interrupt_trial(trial_id: int, body: TrialInterruptIn, db: SessionDep, who: WhoDep, request: Request) -> Trial:
+    trial = get_or_404(db, Trial, trial_id)
+    if trial.status == "running":
+        stop_run_of_trial(request, trial_id, f"trial interrupted by the {who}: {body.reason}")
+    return records.interrupt_trial(db, trial, reason=body.reason, who=who)
 
 
 @router.patch("/trials/{trial_id}", response_model=TrialOut, tags=["trials"],

@@ -55,15 +55,22 @@ def start_run(body: RunIn, teleop: TeleopDep) -> dict:
 
 @router.post("/stop", summary="Stop the current run (its result is kept as stopped)")
 def stop_run(teleop: TeleopDep) -> dict:
-    res = teleop.stop_run()
+    try:
+        res = teleop.stop_run()
+    except TeleopError as exc:
+        raise _refuse(exc) from None
     if res is None:
         raise HTTPException(409, "no run is in progress")
     return {"status": res.status, "result": res.result}
 
 
 @router.post("/estop", summary="Emergency stop: the arm stops on the next tick")
-def estop(teleop: TeleopDep) -> dict:
-    teleop.estop()
+async def estop(request: Request) -> dict:
+    """On the event loop itself (not the worker pool), so slow requests cannot queue in front of it."""
+    teleop = request.app.state.station.teleop
+    if teleop is None:
+        raise HTTPException(503, "the control loop is not running")
+    teleop.estop()  # takes a lock and appends: safe here
     return {"ok": True}
 
 
@@ -111,7 +118,7 @@ def set_button_level(body: LevelIn, teleop: TeleopDep) -> dict:
 def results(teleop: TeleopDep) -> list[dict]:
     return [{"task": r.spec.task, "interface": r.spec.interface, "kind": r.spec.kind, "status": r.status,
              "trial_id": r.spec.trial_id, "path_length_mm": r.path_length_mm, "result": r.result}
-            for r in teleop.results]
+            for r in list(teleop.results)]
 
 
 @router.get("/events", summary="Recent control events: safety stops and resumes, runs")

@@ -112,13 +112,19 @@ class SafetyGate:
         self._estop = False
         self._was_outside = False
         self._lock = threading.Lock()
-        self._pending: list[tuple[Literal["estop", "reset"], str]] = []
+        self._pending: list[tuple[Literal["estop", "reset", "hold"], str]] = []
 
     # -- called from any thread -------------------------------------------------------------------------
     def estop(self, *, source: str = "operator") -> None:
         """Emergency stop: latched until :meth:`reset_estop`; effective at the next tick."""
         with self._lock:
             self._pending.append(("estop", source))
+
+    def hold(self, *, reason: str) -> None:
+        """Latch the gate until the input is seen neutral (a new input source, mapping, tare or pose:
+        whatever the subject is pushing now must not start the arm); effective at the next tick."""
+        with self._lock:
+            self._pending.append(("hold", reason))
 
     def reset_estop(self, *, source: str = "operator") -> None:
         """Release the e-stop (the arm still waits for neutral before moving)."""
@@ -209,6 +215,10 @@ class SafetyGate:
         for what, source in pending:
             if what == "estop":
                 self._estop = True
+            elif what == "hold":
+                if not self._latched:
+                    events.append(SafetyEvent(now_ns, "stop", None, f"hold: {source}"))
+                self._latched = True
             elif self._estop:
                 self._estop = False
                 events.append(SafetyEvent(now_ns, "estop_reset", "estop", f"by {source}"))

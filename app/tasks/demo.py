@@ -24,10 +24,10 @@ The operator, per interface:
   The speed level is the station's default (``TeleopConfig.button_level``) unless ``--level`` is given.
 
 Peg: buttons in nearest-neighbour order from the tool's start; for each one rise to a safe height above
-every cap, travel over the button centre, descend onto it (aim 1.5 mm into its 2 mm travel: the press
-needs 0.5 mm for 30 ms) until its LED changes, then the next. Lateral motion happens only above every cap,
-so the pin never meets a peg side or the board. Wire: follow the wire's centreline from plate a with a
-feed-forward along its tangent (15 mm/s) plus a pull onto the nearest centreline point, holding the
+every cap near the leg, travel over the button centre, descend onto it (aim 1.5 mm into its 2 mm travel: the press
+needs 0.5 mm for 30 ms) until its LED changes, then the next. Lateral motion happens only above those
+caps, so the pin never meets a peg side or the board. Wire: follow the wire's centreline from plate a with a
+feed-forward along its tangent (20 mm/s) plus a pull onto the nearest centreline point, holding the
 wire's plane and the tool yaw, and run on past the end into plate b.
 """
 
@@ -37,6 +37,7 @@ import argparse
 import json
 import logging
 import math
+import queue
 import sys
 import time
 from collections.abc import Callable
@@ -89,12 +90,20 @@ class OperatorConfig:
     """Travel height above that clearance, so P control hovering around it never dips below."""
     peg_press_depth_mm: float = 1.5
     """Aim this far into the 2 mm button travel: past the 0.5 mm press depth, short of bottoming out."""
+    peg_press_speed_mm_s: float = 20.0
+    """Speed through the button top: a push, and the cap bottoms out at 2 mm (no wrong hit)."""
+    peg_stuck_s: float = 0.25
+    """Held on a cap top this long without the LED changing: back off and push again."""
+    peg_back_off_mm: float = 2.0
+    """How far above the top to back off before pushing again."""
     peg_align_mm: float = 1.0
     """Start descending once the tip is this close to the button axis (12 mm cap: ±6 mm)."""
     peg_realign_mm: float = 3.0
     """Give up a descent (rise again) only beyond this: tip plus pin radius stays inside the cap."""
-    wire_speed_mm_s: float = 15.0
-    """Along the wire: slow enough to keep the 14 mm ring centred on the 2.5 mm wire."""
+    wire_speed_mm_s: float = 20.0
+    """Along the wire: slow enough to keep the 14 mm ring centred on the 2.5 mm wire (5.75 mm of play
+    all round); measured: no collisions at 20 or 25 mm/s with either interface, 20 leaves the buttons'
+    25 mm/s level room for corrections."""
     wire_gain_per_s: float = 6.0
     """Pull onto the nearest centreline point (1/s): a 1 mm offset is corrected at 6 mm/s."""
     wire_overrun_mm: float = 10.0
@@ -219,6 +228,9 @@ class PegOperator:
     order: list[int] = field(init=False)
     _i: int = field(init=False, default=0)
     _descending: bool = field(init=False, default=False)
+    _backing_off: bool = field(init=False, default=False)
+    _stuck_since: float | None = field(init=False, default=None)
+    retries: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         start = np.asarray(self.start_tcp_mm, float)
@@ -250,11 +262,15 @@ class PegOperator:
     def finished(self) -> bool:
         return self._i >= len(self.order)
 
-    def step(self, tcp_mm: np.ndarray, done: list[bool]) -> np.ndarray:
+    def step(self, tcp_mm: np.ndarray, done: list[bool], *, blocked: bool = False,
+             now_s: float = 0.0) -> np.ndarray:
+        """Desired (vx, vy, vz) for the tip at ``tcp_mm``; ``done`` per button (its LED changed);
+        ``blocked``: the arm reported a contact holding the tool back (the snapshot's flag)."""
         cfg = self.config
         while not self.finished and done[self.order[self._i]]:
             self._i += 1
-            self._descending = False
+            self._descending = self._backing_off = False
+            self._stuck_since = None
         tcp = np.asarray(tcp_mm, float)
         if self.finished:  # lift off the last button and wait for the result
             z_off = self.board.pegs[self.order[-1]].button_top_z_mm + cfg.peg_clearance_mm
@@ -262,19 +278,38 @@ class PegOperator:
                                cfg.max_speed_mm_s)
         pg = self.board.pegs[self.order[self._i]]
         z_clear = self.z_clear[self._i]
+        top = pg.button_top_z_mm
         exy = np.array([pg.x_mm - tcp[0], pg.y_mm - tcp[1]])
         dxy = float(np.linalg.norm(exy))
         if self._descending and dxy > cfg.peg_realign_mm:
             self._descending = False
         elif not self._descending and dxy < cfg.peg_align_mm and tcp[2] > z_clear - 1.0:
             self._descending = True
-        if self._descending:
-            err = np.array([exy[0], exy[1], pg.button_top_z_mm - cfg.peg_press_depth_mm - tcp[2]])
-        else:
+        if not self._descending:
             lateral_ok = tcp[2] >= z_clear
             err = np.array([exy[0] if lateral_ok else 0.0, exy[1] if lateral_ok else 0.0,
                             z_clear + cfg.peg_travel_extra_mm - tcp[2]])
-        return _p_velocity(err, cfg.position_gain_per_s, cfg.max_speed_mm_s)
+            return _p_velocity(err, cfg.position_gain_per_s, cfg.max_speed_mm_s)
+        # Held on the cap's top surface without going in (see docs/demo.md: the sim can stop the pin
+        # within Bullet's 1 µm margin above the top): back off and push again.
+        if blocked and top - 0.1 < tcp[2] < top + 0.1:
+            if self._stuck_since is None:
+                self._stuck_since = now_s
+            elif now_s - self._stuck_since > cfg.peg_stuck_s:
+                self._backing_off, self._stuck_since = True, None
+                self.retries += 1
+        else:
+            self._stuck_since = None
+        if self._backing_off:
+            if tcp[2] >= top + cfg.peg_back_off_mm - 0.3:
+                self._backing_off = False
+            err = np.array([exy[0], exy[1], top + cfg.peg_back_off_mm - tcp[2]])
+            return _p_velocity(err, cfg.position_gain_per_s, cfg.max_speed_mm_s)
+        v = _p_velocity(np.array([exy[0], exy[1], top - cfg.peg_press_depth_mm - tcp[2]]),
+                        cfg.position_gain_per_s, cfg.max_speed_mm_s)
+        if tcp[2] > top - cfg.peg_press_depth_mm:  # a firm push through the top, not a creep onto it
+            v[2] = min(v[2], -cfg.peg_press_speed_mm_s)
+        return v
 
 
 @dataclass
@@ -350,7 +385,7 @@ def _tare(link: SerialLink, calibration: Calibration, samples: int = 200) -> Tar
                 raise DemoError(f"only {len(rows)} of {samples} rest samples for the tare in 10 s")
             try:
                 rows.append(q.get(timeout=0.5).msg.adc)
-            except Exception:  # queue.Empty: keep waiting until the deadline
+            except queue.Empty:
                 continue
         return Tare.from_counts(np.asarray(rows, float), calibration)
     finally:
@@ -401,12 +436,12 @@ def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
         started = teleop.start_run(spec)
         start_tcp = np.asarray(started["tcp_mm"], float)
         log.info("%s trial started with the %s at %s", opts.task, opts.interface, start_tcp.round(1).tolist())
-        result, timed_out = _operate(teleop, hand, opts, start_tcp, t_wall)
+        stats: dict[str, int] = {}
+        result, timed_out = _operate(teleop, hand, opts, start_tcp, t_wall, stats)
         hand.neutral()
         report = _report(opts, result, rate=rate, timed_out=timed_out, wall_s=time.monotonic() - t_wall,
-                         level=getattr(hand, "speed_mm_s", None))
-        if report["figures"] is None:
-            report["figures"] = teleop.figures()
+                         level=getattr(hand, "speed_mm_s", None), retries=stats.get("press_retries", 0))
+        report["figures"] = teleop.figures()
         code = EXIT_COMPLETED if result is not None and result.status == "completed" else EXIT_NOT_COMPLETED
         return code, report
     finally:
@@ -423,9 +458,11 @@ def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
             device.stop()
 
 
-def _operate(teleop: Teleop, hand: Hand, opts: DemoOptions, start_tcp: np.ndarray,
-             t_wall: float) -> tuple[RunResult | None, bool]:
-    """The operator's loop at ``rate_hz`` until the run finishes or the wall clock runs out."""
+def _operate(teleop: Teleop, hand: Hand, opts: DemoOptions, start_tcp: np.ndarray, t_wall: float,
+             stats: dict[str, int]) -> tuple[RunResult | None, bool]:
+    """The operator's loop at ``rate_hz`` until the run finishes or the wall clock runs out.
+
+    Returns (the run's result, timed out); ``stats`` receives the operator's own counts."""
     cfg = opts.operator
     if opts.task == "peg":
         peg_op = PegOperator(load_peg_board().board(opts.arrangement), start_tcp, cfg)
@@ -435,6 +472,7 @@ def _operate(teleop: Teleop, hand: Hand, opts: DemoOptions, start_tcp: np.ndarra
         wire_op = WireOperator(boards[opts.wire_path or next(iter(boards))], cfg)
         peg_op = None
     led_start = None
+    next_log = 0.0
     period = 1.0 / cfg.rate_hz
     deadline = time.monotonic()
     while True:
@@ -457,13 +495,19 @@ def _operate(teleop: Teleop, hand: Hand, opts: DemoOptions, start_tcp: np.ndarra
             if peg_op is not None:
                 leds = list(run["leds"])
                 led_start = led_start or leds
-                v3 = peg_op.step(tcp, [a != b for a, b in zip(leds, led_start, strict=True)])
+                v3 = peg_op.step(tcp, [a != b for a, b in zip(leds, led_start, strict=True)],
+                                 blocked=bool(snap["flags"]["blocked"]), now_s=time.monotonic())
+                stats["press_retries"] = peg_op.retries
             else:
                 assert wire_op is not None
                 v3 = wire_op.step(tcp)
             yaw = float(snap["tool_yaw_rad"])
             wz = -cfg.yaw_gain_per_s * yaw if abs(yaw) > 0.005 else 0.0
             hand.drive(np.array([v3[0], v3[1], v3[2], wz]))
+            if time.monotonic() >= next_log:
+                next_log = time.monotonic() + 1.0
+                log.debug("tcp %s v %s flags %s run %s", tcp.round(2).tolist(), np.round(v3, 1).tolist(),
+                          snap["flags"], {k: run.get(k) for k in ("phase", "leds", "collisions", "clock_s")})
         deadline += period
         delay = deadline - time.monotonic()
         if delay > 0:
@@ -485,7 +529,7 @@ def _jsonable(v: Any) -> Any:
 
 
 def _report(opts: DemoOptions, res: RunResult | None, *, rate: int, timed_out: bool, wall_s: float,
-            level: float | None) -> dict[str, Any]:
+            level: float | None, retries: int = 0) -> dict[str, Any]:
     status = "timed_out" if timed_out else (res.status if res is not None else "no_result")
     out: dict[str, Any] = {
         "task": opts.task, "interface": opts.interface, "status": status, "seed": opts.seed,
@@ -505,6 +549,7 @@ def _report(opts: DemoOptions, res: RunResult | None, *, rate: int, timed_out: b
     out["completion_time_s"] = r.get("completion_time_s")
     out["path_length_mm"] = round(res.path_length_mm, 3)
     if opts.task == "peg":
+        out["press_retries"] = retries
         out["presses"] = sum(1 for p in r.get("presses", ()) if not p.get("repeat"))
         out["order"] = r.get("order")
         out["n_wrong_hits"] = r.get("n_wrong_hits", len(r.get("wrong_hits", ())))

@@ -89,6 +89,7 @@ class VirtualDevice:
         self._t_boot = time.monotonic()
         self._foot = _VirtualFoot(calibration_file) if kind == "pedal" else None
         self._retime = False
+        self._last_frame = b""
 
     # --- pty -------------------------------------------------------------------------------------
     def plug(self) -> str:
@@ -302,8 +303,15 @@ class VirtualDevice:
                 if behind > MAX_CATCH_UP_FRAMES:  # the process was stopped: resume, don't flood
                     n += behind
                     continue
+                self._poll_control()  # every pass: a busy machine must not make commands time out
+                self._read_host()
                 if self.state.plugged:
-                    frame = self._next_frame(now)
+                    try:
+                        frame = self._next_frame(now)
+                    except Exception:  # a bad script row or a model failure: hold, never exit
+                        log.exception("frame %d could not be made; sending the last one again", n)
+                        frame = self._last_frame
+                    self._last_frame = frame
                     if frame:
                         if self._write(frame):
                             self.state.frames_sent += 1

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any, Literal
@@ -57,6 +58,7 @@ class VirtualProcess:
         self.proc: subprocess.Popen[str] | None = None
         self.port: str | None = None
         self._sock: socket.socket | None = None
+        self._cmd_lock = threading.Lock()
         self._reply_path: Path | None = None
 
     def start(self) -> VirtualProcess:
@@ -103,19 +105,30 @@ class VirtualProcess:
         return str(self.link)
 
     def command(self, **cmd: Any) -> dict:
-        """Send one JSON command and return the device's reply; raises on bad input or no answer."""
-        if self._sock is None:
-            self._reply_path = self.run_dir / f"{self.kind}.{os.getpid()}.{id(self)}.rep"
-            with contextlib.suppress(FileNotFoundError):
-                self._reply_path.unlink()
-            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-            self._sock.bind(str(self._reply_path))
-            self._sock.settimeout(2.0)
-        self._sock.sendto(json.dumps(cmd).encode(), str(self.control_path))
-        try:
-            reply = json.loads(self._sock.recv(65536))
-        except TimeoutError:
-            raise VirtualDeviceError(f"virtual {self.kind} did not answer a command") from None
+        """Send one JSON command and return the device's reply (thread-safe).
+
+        Raises ValueError when the device refuses the command (bad input) and VirtualDeviceError when
+        it is not running or does not answer."""
+        with self._cmd_lock:
+            if self._sock is None:
+                self._reply_path = self.run_dir / f"{self.kind}.{os.getpid()}.{id(self)}.rep"
+                with contextlib.suppress(FileNotFoundError):
+                    self._reply_path.unlink()
+                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+                self._sock.bind(str(self._reply_path))
+            sock = self._sock
+            sock.setblocking(False)
+            with contextlib.suppress(BlockingIOError):
+                while True:  # a reply that came after an earlier timeout belongs to nobody now
+                    sock.recv(65536)
+            sock.settimeout(2.0)
+            try:
+                sock.sendto(json.dumps(cmd).encode(), str(self.control_path))
+                reply = json.loads(sock.recv(65536))
+            except TimeoutError:
+                raise VirtualDeviceError(f"virtual {self.kind} did not answer a command") from None
+            except OSError as exc:
+                raise VirtualDeviceError(f"virtual {self.kind} is not running ({exc})") from None
         if not reply.get("ok"):
             raise ValueError(reply.get("error", "rejected"))
         return reply

@@ -113,8 +113,8 @@ def segments_to_track(segments: list[dict], *, source: str = "<segments>", loop:
             release, rest = float(seg.get("release_s", 0.0)), float(seg.get("rest_s", 0.0))
         except (TypeError, ValueError) as exc:
             raise ScriptError(f"{where}: durations must be numbers ({exc})") from None
-        if min(ramp, hold, release, rest) < 0:
-            raise ScriptError(f"{where}: durations must not be negative")
+        if not all(np.isfinite(x) and x >= 0 for x in (ramp, hold, release, rest)):
+            raise ScriptError(f"{where}: durations must be finite and not negative")
         start = knots_v[-1]
         if ramp > 0:
             knots_t.append(t)
@@ -205,15 +205,18 @@ def _load_csv_track(path: Path) -> Track:
         raise ScriptError(f"{path}: cannot read ({exc})") from None
     if not ts:
         raise ScriptError(f"{path}: no rows")
-    t = np.asarray(ts)
+    t, v = np.asarray(ts), np.asarray(vs)
+    bad = ~np.isfinite(np.column_stack([t, v]))
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise ScriptError(f"{path}: row {r + 2}, column {need[c]}: not a finite number")
     if np.any(np.diff(t) < 0):
         raise ScriptError(f"{path}: column t must not decrease")
-    return Track(t - t[0], np.asarray(vs))
+    return Track(t - t[0], v)
 
 
 def _is_number(v: object) -> bool:
     try:
-        float(v)  # type: ignore[arg-type]
+        return bool(np.isfinite(float(v)))  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return False
-    return True

@@ -58,12 +58,19 @@ def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping
     client.put("/api/virtual/foot", json={})
     time.sleep(0.5)  # the capture follower writes a capture once its end is known
     caps = {c["id"]: c for c in client.get(f"/api/subjects/{sid}/captures").json()}
+    client.app.state.recorder.flush(10)
     for d, cap_id in ids.items():
-        n = _samples(client, capture_id=cap_id)
-        window_s = (caps[cap_id]["ended_ns"] - caps[cap_id]["started_ns"]) / 1e9
+        cap = caps[cap_id]
+        with client.app.state.sessionmaker() as s:
+            t, seq = np.asarray(s.execute(select(SampleRow.t_ns, SampleRow.seq).where(
+                SampleRow.capture_id == cap_id).order_by(SampleRow.t_ns)).all()).T
+        window_s = (cap["ended_ns"] - cap["started_ns"]) / 1e9
         assert window_s >= hold
-        # tagged by time on the server clock: every frame of the 1 kHz pedal inside the capture's window
-        assert 0.95 * window_s * 1000 - 5 <= n <= 1.02 * window_s * 1000 + 5, (d, n, window_s)
+        # tagged by arrival on the server clock: only frames inside the capture's window, and every one
+        # of them (consecutive seq: none lost at the edges or in between), at about the pedal's 1 kHz
+        assert t[0] >= cap["started_ns"] and t[-1] <= cap["ended_ns"], d
+        assert np.all(np.diff(seq) == 1), d
+        assert len(t) >= 0.8 * window_s * 1000, (d, len(t), window_s)
 
     r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"})
     assert r.status_code == 201, r.text
@@ -157,3 +164,24 @@ def test_a_lost_pedal_link_stops_the_arm_and_the_event_is_recorded(client):
     assert any(e["type"] == "safety_stop" for e in ev)
     client.post("/api/virtual/pedal/replug")
     client.put("/api/virtual/foot", json={})
+
+
+def test_while_a_trial_runs_its_interface_mapping_tare_and_level_stay_fixed_and_the_study_api_ends_it(client):
+    sid = _subject(client)
+    tid = client.post(f"/api/subjects/{sid}/trials", json={"task": "wire", "interface": "buttons",
+                                                          "phase": "practice"}).json()["id"]
+    assert client.post(f"/api/trials/{tid}/run", json={"wire_path": "w120x70"}).status_code == 200
+    assert client.get("/api/teleop/state").json()["snapshot"]["run"]["task"] == "wire"
+    assert client.put("/api/teleop/interface", json={"interface": "pedal"}).status_code == 409
+    assert client.put("/api/teleop/button-level", json={"level": 2}).status_code == 409
+    assert client.post("/api/pedal/tare").status_code == 409
+    other = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"})
+    assert other.status_code == 409  # no captures yet: refused before anything changes
+    # the experimenter ends the trial through the study API: the loop's run stops with it, and the
+    # record is what the experimenter said (the run writes no result of its own)
+    done = client.post(f"/api/trials/{tid}/finish", json={"outcome": "failed"})
+    assert done.status_code == 200 and done.json()["status"] == "failed"
+    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["run"] is None, 2)
+    client.app.state.recorder.flush(5)
+    assert client.get(f"/api/trials/{tid}").json()["status"] == "failed"
+    assert client.put("/api/teleop/button-level", json={"level": 2}).status_code == 200

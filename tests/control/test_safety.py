@@ -162,3 +162,21 @@ def test_several_faults_at_once_each_reported_once(clock) -> None:
     clock.tick()
     _, events = gate.filter(clock.now_ns, PUSH, input_fresh_ns=None, link_connected=False, neutral=False)
     assert events == [] and gate.reasons == {"estop", "link_lost", "stale"}
+
+
+def test_hold_latches_until_neutral_is_seen():
+    """A new input source or mapping must not start the arm with whatever is pushed now (SPEC §9)."""
+    gate = SafetyGate(SafetyConfig(start_latched=False))
+    push = np.array([10.0, 0.0, 0.0, 0.0])
+    out, _ = gate.filter(0, push, input_fresh_ns=0, link_connected=True, neutral=False)
+    assert out[0] > 0
+    gate.hold(reason="interface changed")
+    out, events = gate.filter(1_000_000, push, input_fresh_ns=1_000_000, link_connected=True, neutral=False)
+    assert np.all(out == 0) and [e.kind for e in events] == ["stop"]
+    out, _ = gate.filter(2_000_000, push, input_fresh_ns=2_000_000, link_connected=True, neutral=False)
+    assert np.all(out == 0), "still pushing: still held"
+    out, events = gate.filter(3_000_000, np.zeros(4), input_fresh_ns=3_000_000, link_connected=True,
+                              neutral=True)
+    assert [e.kind for e in events] == ["resume"]
+    out, _ = gate.filter(4_000_000, push, input_fresh_ns=4_000_000, link_connected=True, neutral=False)
+    assert out[0] > 0

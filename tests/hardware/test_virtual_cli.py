@@ -113,3 +113,33 @@ def test_button_box_script_and_control_channel(tmp_path):
             assert "0..63" in str(exc)
         else:
             raise AssertionError("a mask beyond six buttons is refused")
+
+
+def test_commands_from_many_threads_each_get_their_own_reply():
+    import threading
+
+    with VirtualProcess("buttons", rate_hz=50) as vp:
+        got: dict[int, int] = {}
+
+        def send(m: int) -> None:
+            got[m] = vp.command(mask=m)["mask"]
+
+        threads = [threading.Thread(target=send, args=(m,)) for m in range(1, 17)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(10)
+    assert got == {m: m for m in range(1, 17)}
+
+
+def test_a_script_with_a_non_finite_value_is_refused_with_its_row(tmp_path):
+    from hardware.virtual.script import ScriptError
+
+    bad = tmp_path / "nan.csv"
+    bad.write_text("t,fx,fy,m,pitch\n0,0,0,0,0\n1,nan,0,0,0\n")
+    try:
+        load_pedal_script(str(bad))
+    except ScriptError as exc:
+        assert "row 3" in str(exc) and "fx" in str(exc)
+    else:
+        raise AssertionError("a NaN push is refused")
