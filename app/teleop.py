@@ -119,7 +119,9 @@ class Teleop:
         self._rate_law: RateLaw = ForceRateLaw()
         self._signal_fn: SignalFn | None = None  # tared cells -> (Fx, Fy, Fz, M); None = statics
         self._mapping_name = "statics"
-        self._interface: Interface = "pedal"
+        # drive from the pedal when there is one, else the button box (no stale alarms from a device
+        # the station does not have)
+        self._interface: Interface = "pedal" if pedal is not None or buttons is None else "buttons"
         self._run: RunSpec | None = None
         self._scoring: PegScoring | WireScoring | None = None
         self._run_started_ns = 0

@@ -46,6 +46,9 @@ class ContactConfig:
 
     touch_mm: float = 0.0  # a surface distance <= this is a contact
     release_mm: float = 0.2  # a contact ends only beyond this distance (no chatter when resting on it)
+    # Bullet reports a contact ~1 µm before the surfaces meet, and that contact's blocking normal stops
+    # the tool there: a tip this close above a cap top is on it, or a slow descent would never press
+    settle_mm: float = 0.01
     side_normal_max_z: float = 0.7  # a button-cap contact whose normal has |z| below this hits its side
     ring_samples: int = 64  # points on the ring's centre circle
     query_distance_mm: float = 1.0  # pybullet closest-point search radius (>= release_mm)
@@ -112,7 +115,7 @@ class PegContacts:
             if (tx - bx) ** 2 + (ty - by) ** 2 > r2:
                 continue
             d = top - tz
-            limit = -cfg.release_mm if i in self._on else -cfg.touch_mm
+            limit = -cfg.release_mm if i in self._on else -(cfg.touch_mm + cfg.settle_mm)
             if limit <= d <= self._travel + 1.0:
                 on_now.add(i)
                 depth[i] = d

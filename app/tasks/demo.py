@@ -93,7 +93,8 @@ class OperatorConfig:
     peg_press_speed_mm_s: float = 20.0
     """Speed through the button top: a push, and the cap bottoms out at 2 mm (no wrong hit)."""
     peg_stuck_s: float = 0.25
-    """Held on a cap top this long without the LED changing: back off and push again."""
+    """Within 0.1 mm of a cap top this long without going in (a push takes ~0.1 s through it): back off
+    and push again."""
     peg_back_off_mm: float = 2.0
     """How far above the top to back off before pushing again."""
     peg_align_mm: float = 1.0
@@ -262,10 +263,8 @@ class PegOperator:
     def finished(self) -> bool:
         return self._i >= len(self.order)
 
-    def step(self, tcp_mm: np.ndarray, done: list[bool], *, blocked: bool = False,
-             now_s: float = 0.0) -> np.ndarray:
-        """Desired (vx, vy, vz) for the tip at ``tcp_mm``; ``done`` per button (its LED changed);
-        ``blocked``: the arm reported a contact holding the tool back (the snapshot's flag)."""
+    def step(self, tcp_mm: np.ndarray, done: list[bool], *, now_s: float = 0.0) -> np.ndarray:
+        """Desired (vx, vy, vz) for the tip at ``tcp_mm``; ``done`` per button (its LED changed)."""
         cfg = self.config
         while not self.finished and done[self.order[self._i]]:
             self._i += 1
@@ -291,8 +290,9 @@ class PegOperator:
                             z_clear + cfg.peg_travel_extra_mm - tcp[2]])
             return _p_velocity(err, cfg.position_gain_per_s, cfg.max_speed_mm_s)
         # Held on the cap's top surface without going in (see docs/demo.md: the sim can stop the pin
-        # within Bullet's 1 µm margin above the top): back off and push again.
-        if blocked and top - 0.1 < tcp[2] < top + 0.1:
+        # within Bullet's 1 µm margin above the top): back off and push again. Judged by position, not
+        # by the arm's "blocked" flag, which is off on every tick the operator is not pushing down.
+        if top - 0.1 < tcp[2] < top + 0.1:
             if self._stuck_since is None:
                 self._stuck_since = now_s
             elif now_s - self._stuck_since > cfg.peg_stuck_s:
@@ -496,7 +496,7 @@ def _operate(teleop: Teleop, hand: Hand, opts: DemoOptions, start_tcp: np.ndarra
                 leds = list(run["leds"])
                 led_start = led_start or leds
                 v3 = peg_op.step(tcp, [a != b for a, b in zip(leds, led_start, strict=True)],
-                                 blocked=bool(snap["flags"]["blocked"]), now_s=time.monotonic())
+                                 now_s=time.monotonic())
                 stats["press_retries"] = peg_op.retries
             else:
                 assert wire_op is not None

@@ -69,9 +69,11 @@ def main() -> None:
     print(f"one sample, statics (forward kinematics each call): {st:.0f} us ({st / ours:.0f}x the ICA path)")
 
     batch = np.tile(train.forces, (10, 1))
-    start = time.perf_counter()
-    model.apply(batch)
-    vec_s = time.perf_counter() - start
+    vec_s = float("inf")
+    for _ in range(5):  # best of 5: the machine is shared
+        start = time.perf_counter()
+        model.apply(batch)
+        vec_s = min(vec_s, time.perf_counter() - start)
     start = time.perf_counter()
     for x in batch[:5000]:
         model.apply_one(x)

@@ -44,6 +44,19 @@ def test_pin_pressing_a_button_from_above(pin_sim: ArmSim, peg_spec: PegBoardSpe
     assert offs == [PinOffButton(button_id=2)]
 
 
+@pytest.mark.parametrize("peg_id", range(5))
+def test_a_descent_that_ends_a_micron_above_the_cap_still_presses(pin_sim: ArmSim, peg_spec: PegBoardSpec,
+                                                                  peg_id: int) -> None:
+    """Bullet reports contact ~1 µm early; its blocking normal must not hold the pin just above the
+    cap top (from 8 mm at 20 mm/s the tick lands there on every peg)."""
+    board = peg_spec.board(0)
+    pin_sim.load_board(board)
+    pin_sim.reset(tcp_mm=board.above_button_mm(peg_id, 8.0))
+    ticks = int((8.0 + 3.0) / 20.0 * 1000)
+    presses = [e for _, e in _run(pin_sim, [0.0, 0.0, -20.0, 0.0], ticks) if isinstance(e, PinOnButton)]
+    assert presses and max(e.depth_mm for e in presses) == pytest.approx(peg_spec.button_travel_mm, abs=0.02)
+
+
 def test_pin_into_a_peg_side_is_one_wrong_hit(pin_sim: ArmSim, peg_spec: PegBoardSpec, tools: ToolSet) -> None:
     board = peg_spec.board(0)
     pin_sim.load_board(board)
