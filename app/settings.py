@@ -43,6 +43,10 @@ class Settings(BaseSettings):
         None, description="Pedal calibration JSON; default the shipped hardware/calibration/pedal_v1.json."
     )
     control_rate_hz: int = Field(1000, ge=100, le=2000, description="Control tick rate of the arm loop.")
+    control_process: bool = Field(
+        False, description="Run the control loop in a process of its own (its tick then never waits for the "
+        "web server's GIL; frames reach it one queue hop later). Default: a thread of the station process, "
+        "which measured better on a 2-core machine (README, benchmarks).")
     study_file: Path | None = Field(None, description="Study definition JSON; default experiments/a3.json.")
     environment: Literal["development", "production"] = Field(
         "development", description="'production' refuses the virtual pedal and an open bind address."

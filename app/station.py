@@ -75,7 +75,7 @@ class Station:
         self.virtual: dict[str, VirtualProcess] = {}
         self.pedal: SerialLink | None = None
         self.buttons: SerialLink | None = None
-        self.teleop: Teleop | None = None
+        self.teleop: Any = None  # Teleop, or TeleopProcess with the same interface
         self.viewer = None
 
     # --- lifecycle -------------------------------------------------------------------------------
@@ -100,10 +100,19 @@ class Station:
         # the reader threads and the web server share the GIL with the control thread: switch often
         # enough that a 1 kHz tick is not kept waiting for the default 5 ms
         sys.setswitchinterval(0.001)
-        self.teleop = Teleop(pedal=self.pedal, buttons=self.buttons, tared=self.tared,
-                             config=TeleopConfig(rate_hz=s.control_rate_hz),
-                             on_sample=self._on_sample, on_event=self._on_event, on_finish=self._on_finish)
-        self.teleop.start()
+        config = TeleopConfig(rate_hz=s.control_rate_hz)
+        if s.control_process:
+            from app.control_process import TeleopProcess
+
+            self.teleop = TeleopProcess(pedal=self.pedal, buttons=self.buttons, config=config,
+                                        on_sample=self._on_sample, on_event=self._on_event,
+                                        on_finish=self._on_finish)
+            self.teleop.start()
+            self._send_tare()
+        else:
+            self.teleop = Teleop(pedal=self.pedal, buttons=self.buttons, tared=self.tared, config=config,
+                                 on_sample=self._on_sample, on_event=self._on_event, on_finish=self._on_finish)
+            self.teleop.start()
         if self.pedal is not None and self.recorder is not None and self.sessionmaker is not None:
             self.captures = CaptureRecorder(self).start()
         if s.viser_port:
@@ -162,7 +171,14 @@ class Station:
             self._tare_source = "auto" if self._tare_source == "none" else "requested"
             log.info("pedal tared from %d rest samples", REST_TARE_SAMPLES)
         if self.teleop is not None:
-            self.teleop.gate.hold(reason="pedal tared")
+            self._send_tare()
+            self.teleop.hold("pedal tared")
+
+    def _send_tare(self) -> None:
+        """The control process computes its own tared newtons: give it the rest reading in use."""
+        if hasattr(self.teleop, "set_tare"):
+            rest = self.tare.rest_newtons if self.tare is not None else self.geometry.rest_forces_n
+            self.teleop.set_tare(self.calibration, rest)  # type: ignore[union-attr]
 
     def request_tare(self) -> None:
         """Take a new tare from the next samples; the foot must be off the pedal (not during a run)."""

@@ -99,6 +99,8 @@ class Teleop:
         on_sample: Callable[[dict], None] | None = None,
         on_event: Callable[[str, dict], None] | None = None,
         on_finish: Callable[[RunResult], None] | None = None,
+        on_snapshot: Callable[[dict], None] | None = None,
+        pre_tick: Callable[[], None] | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.config = config or TeleopConfig()
@@ -108,6 +110,10 @@ class Teleop:
         self._on_sample = on_sample
         self._on_event = on_event
         self._on_finish = on_finish
+        self._on_snapshot = on_snapshot
+        self._pre_tick = pre_tick  # runs first in every tick, on the control thread (the control process
+        # feeds its frames and requests from here, so that thread is the only one busy)
+        self._arm: ArmSim | None = None
         self._clock = clock
         self._requests: deque[tuple[Callable[[ArmSim], Any], concurrent.futures.Future]] = deque()
         self._thread: threading.Thread | None = None
@@ -179,6 +185,8 @@ class Teleop:
     def _call(self, fn: Callable[[ArmSim], Any], timeout: float = 5.0) -> Any:
         if self._thread is None or not self._thread.is_alive():
             raise TeleopError("the control loop is not running")
+        if threading.get_ident() == self._thread.ident and self._arm is not None:
+            return fn(self._arm)  # asked from the tick itself (a pre_tick hook): perform it now
         fut: concurrent.futures.Future = concurrent.futures.Future()
         self._requests.append((fn, fut))
         try:
@@ -216,6 +224,18 @@ class Teleop:
             return self._finish(self._now, status="stopped", reason=reason)
 
         return self._call(do)
+
+    def hold(self, reason: str) -> None:
+        """Keep the arm still until the input has been neutral (thread-safe; next tick)."""
+        self.gate.hold(reason=reason)
+
+    @property
+    def peg_spec(self) -> Any:
+        return self._peg_spec
+
+    @property
+    def wire_boards(self) -> dict[str, Any]:
+        return self._wire_boards
 
     def estop(self, source: str = "experimenter") -> None:
         self.gate.estop(source=source)  # thread-safe; takes effect at the next tick
@@ -311,6 +331,7 @@ class Teleop:
             arm = ArmSim(self.config.arm)
             arm.load_board(self._peg_spec.board(0))
             self._state = arm.reset()
+            self._arm = arm
         except BaseException as exc:  # report to start(), never die silently
             self._startup_error = exc
             self._ready.set()
@@ -370,6 +391,8 @@ class Teleop:
 
     def _tick(self, arm: ArmSim, now: int, dt: float) -> None:
         self._now = now
+        if self._pre_tick is not None:
+            self._pre_tick()
         while self._requests:
             fn, fut = self._requests.popleft()
             if not fut.set_running_or_notify_cancel():
@@ -556,4 +579,6 @@ class Teleop:
                            "arrangement": self._run.arrangement, "wire_path": self._run.wire_path,
                            "elapsed_s": (now - self._run_started_ns) / 1e9, "path_mm": self._path_mm, **live}
         self._snapshot = snap
+        if self._on_snapshot is not None:
+            self._on_snapshot(snap)
 

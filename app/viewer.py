@@ -140,10 +140,10 @@ class Viewer:
         self._boards_key = key
         tele = self.station.teleop
         if run.get("task") == "wire":
-            name = run.get("wire_path") or next(iter(tele._wire_boards))
-            self.view.set_boards(board=None, wire=wire_viz(tele._wire_boards[name]))
+            name = run.get("wire_path") or next(iter(tele.wire_boards))
+            self.view.set_boards(board=None, wire=wire_viz(tele.wire_boards[name]))
         else:
-            self.view.set_boards(board=board_viz(tele._peg_spec.board(int(run.get("arrangement") or 0))),
+            self.view.set_boards(board=board_viz(tele.peg_spec.board(int(run.get("arrangement") or 0))),
                                  wire=None)
 
     def _run(self) -> None:

@@ -104,6 +104,7 @@ class SerialLink:
         self._listeners: list = []
         self._since_ns: int | None = None
         self._listener_errors = 0
+        self._state_listeners: list = []
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> SerialLink:
@@ -138,6 +139,17 @@ class SerialLink:
     def unsubscribe(self, q: queue.Queue[TimedMessage]) -> None:
         with self._lock:
             self._subs = tuple(x for x in self._subs if x is not q)
+
+    def add_state_listener(self, fn) -> None:
+        """Call `fn(connected: bool)` on the reader thread whenever the link connects or closes."""
+        self._state_listeners.append(fn)
+
+    def _state_changed(self, connected: bool) -> None:
+        for fn in self._state_listeners:
+            try:
+                fn(connected)
+            except Exception:
+                log.exception("%s link state listener failed", self.name)
 
     def add_listener(self, fn) -> None:
         """Call `fn(TimedMessage)` on the reader thread for each data frame; keep it quick."""
@@ -227,6 +239,7 @@ class SerialLink:
             with contextlib.suppress(Exception):
                 ser.close()
         if was:
+            self._state_changed(False)
             level = logging.INFO if reason == "stopped" else logging.WARNING
             log.log(level, "%s link to %s closed: %s", self.name, self.url, reason)
 
@@ -311,5 +324,6 @@ class SerialLink:
         if first:
             self._since_ns = time.monotonic_ns()
             self._connected = True
+            self._state_changed(True)
             self._last_error = None
             log.info("%s connected on %s: %s at %d Hz", self.name, self.url, info.firmware, info.rate_hz)

@@ -185,3 +185,32 @@ def test_while_a_trial_runs_its_interface_mapping_tare_and_level_stay_fixed_and_
     client.app.state.recorder.flush(5)
     assert client.get(f"/api/trials/{tid}").json()["status"] == "failed"
     assert client.put("/api/teleop/button-level", json={"level": 2}).status_code == 200
+
+
+def test_the_control_loop_in_its_own_process_runs_and_records_a_trial_and_stops_on_estop(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.settings import Settings
+
+    settings = Settings(data_dir=tmp_path / "data", viser_port=0, control_process=True, _env_file=None)
+    with TestClient(create_app(settings)) as c:
+        wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 15)
+        wait_for(lambda: c.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
+        assert type(c.app.state.station.teleop).__name__ == "TeleopProcess"
+        sid = _subject(c)
+        tid = c.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "pedal",
+                                                         "phase": "practice"}).json()["id"]
+        assert c.post(f"/api/trials/{tid}/run", json={}).status_code == 200
+        x0 = c.get("/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
+        c.put("/api/virtual/foot", json={"fx": 8.0})  # right
+        wait_for(lambda: c.get("/api/teleop/state").json()["snapshot"]["tcp_mm"][0] > x0 + 5, 3)
+        assert c.post("/api/teleop/estop").status_code == 200
+        wait_for(lambda: c.get("/api/teleop/state").json()["snapshot"]["safety"]["estop"], 1)
+        assert c.get("/api/teleop/state").json()["snapshot"]["command"] == [0.0, 0.0, 0.0, 0.0]
+        c.put("/api/virtual/foot", json={})
+        assert c.post("/api/teleop/stop").status_code == 200
+        wait_for(lambda: c.get(f"/api/trials/{tid}").json()["status"] == "interrupted", 3)
+        assert _samples(c, trial_id=tid) > 100, "the child's ticks are recorded by the station"
+        figures = c.get("/api/teleop/state").json()["figures"]
+        assert figures["ticks"] > 0
