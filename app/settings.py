@@ -35,10 +35,11 @@ class Settings(BaseSettings):
         None, description="SQLAlchemy URL; default sqlite:///<data_dir>/station.db."
     )
     pedal_rate_hz: int = Field(
-        1000, ge=1, le=2000, description="Sample rate asked of the pedal (SET_RATE) and of the virtual pedal."
+        1000, ge=1, le=1700, description="Sample rate asked of the pedal (SET_RATE) and of the virtual pedal; "
+        "500 kbaud carries about 1 700 frames/s (SPEC §8)."
     )
     buttons_rate_hz: int = Field(200, ge=1, le=2000, description="Frame rate of the (virtual) button box.")
-    baudrate: int = Field(500_000, description="Serial baud rate (SPEC §5: 500 000 on the Mega).")
+    baudrate: int = Field(500_000, gt=0, description="Serial baud rate (SPEC §5: 500 000 on the Mega).")
     calibration_file: Path | None = Field(
         None, description="Pedal calibration JSON; default the shipped hardware/calibration/pedal_v1.json."
     )
@@ -49,7 +50,7 @@ class Settings(BaseSettings):
         "which measured better on a 2-core machine (README, benchmarks).")
     study_file: Path | None = Field(None, description="Study definition JSON; default experiments/a3.json.")
     environment: Literal["development", "production"] = Field(
-        "development", description="'production' refuses the virtual pedal and an open bind address."
+        "development", description="'production' refuses virtual devices."
     )
 
     @field_validator("pedal_port", "buttons_port")

@@ -137,7 +137,6 @@ class Viewer:
         key = (run.get("task"), run.get("arrangement"), run.get("wire_path"))
         if key == self._boards_key:
             return
-        self._boards_key = key
         tele = self.station.teleop
         if run.get("task") == "wire":
             name = run.get("wire_path") or next(iter(tele.wire_boards))
@@ -145,6 +144,7 @@ class Viewer:
         else:
             self.view.set_boards(board=board_viz(tele.peg_spec.board(int(run.get("arrangement") or 0))),
                                  wire=None)
+        self._boards_key = key  # only once the view has it: a full queue retries on the next frame
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz

@@ -90,6 +90,7 @@ class VirtualDevice:
         self._foot = _VirtualFoot(calibration_file) if kind == "pedal" else None
         self._retime = False
         self._last_frame = b""
+        self._plug_request: str | None = None
 
     # --- pty -------------------------------------------------------------------------------------
     def plug(self) -> str:
@@ -130,7 +131,13 @@ class VirtualDevice:
         if self.master is None:
             return False
         try:
-            os.write(self.master, data)
+            n = os.write(self.master, data)
+            if n < len(data):  # the buffer took part of it: finish the frame, or the host sees it torn
+                os.set_blocking(self.master, True)
+                try:
+                    os.write(self.master, data[n:])
+                finally:
+                    os.set_blocking(self.master, False)
             return True
         except BlockingIOError:
             return False
@@ -282,13 +289,20 @@ class VirtualDevice:
         print(f"PORT {self.port}", flush=True)
         signal.signal(signal.SIGTERM, self._stop)
         signal.signal(signal.SIGINT, self._stop)
-        signal.signal(signal.SIGUSR1, lambda *_: self.unplug())
-        signal.signal(signal.SIGUSR2, lambda *_: None if self.state.plugged else self.plug())
+        # the handlers only ask: the loop unplugs and replugs between frames, never mid-write
+        signal.signal(signal.SIGUSR1, lambda *_: setattr(self, "_plug_request", "unplug"))
+        signal.signal(signal.SIGUSR2, lambda *_: setattr(self, "_plug_request", "replug"))
         self._retime = False
         t0 = time.monotonic()
         n = 0
         try:
             while self._running:
+                if self._plug_request is not None:
+                    req, self._plug_request = self._plug_request, None
+                    if req == "unplug":
+                        self.unplug()
+                    elif not self.state.plugged:
+                        self.plug()
                 period = 1.0 / self.state.rate_hz
                 due = t0 + n * period
                 now = time.monotonic()
