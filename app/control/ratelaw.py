@@ -183,44 +183,40 @@ class PowerConfig:
         _check_max(self.max_speed)
 
 
-class ForceRateLaw:
+class _LinearLaw:
+    """v = gain · (signal beyond the zero region), saturated: the shape both linear laws share."""
+
+    def __init__(self, config: ForceRateConfig | PositionRateConfig) -> None:
+        self.config = config
+        self._gain = np.asarray(self.config.gain)
+
+    def command(self, signal4: ArrayLike) -> NDArray[np.float64]:
+        e = self.config.zero.excess(signal4, deadband=self.config.deadband)
+        return _saturate(self._gain * e, self.config.max_speed)
+
+    def is_neutral(self, signal4: ArrayLike) -> NDArray[np.bool_] | bool:
+        return _scalar(self.config.zero.contains(signal4))
+
+    def with_zero(self, zero: ZeroRegion) -> _LinearLaw:  # the same law with another zero region
+        return type(self)(replace(self.config, zero=zero))
+
+
+class ForceRateLaw(_LinearLaw):
     """The report's linear force-rate law (SPEC §6)."""
 
     kind: RateLawKind = "force_rate"
 
     def __init__(self, config: ForceRateConfig | None = None) -> None:
-        self.config = config or ForceRateConfig()
-        self._gain = np.asarray(self.config.gain)
-
-    def command(self, signal4: ArrayLike) -> NDArray[np.float64]:
-        e = self.config.zero.excess(signal4, deadband=self.config.deadband)
-        return _saturate(self._gain * e, self.config.max_speed)
-
-    def is_neutral(self, signal4: ArrayLike) -> NDArray[np.bool_] | bool:
-        return _scalar(self.config.zero.contains(signal4))
-
-    def with_zero(self, zero: ZeroRegion) -> ForceRateLaw:
-        return ForceRateLaw(replace(self.config, zero=zero))
+        super().__init__(config or ForceRateConfig())
 
 
-class PositionRateLaw:
+class PositionRateLaw(_LinearLaw):
     """Speed proportional to the pedal's displacement from home (an alternative of 5.2.3 (4))."""
 
     kind: RateLawKind = "position_rate"
 
     def __init__(self, config: PositionRateConfig | None = None) -> None:
-        self.config = config or PositionRateConfig()
-        self._gain = np.asarray(self.config.gain)
-
-    def command(self, signal4: ArrayLike) -> NDArray[np.float64]:
-        e = self.config.zero.excess(signal4, deadband=self.config.deadband)
-        return _saturate(self._gain * e, self.config.max_speed)
-
-    def is_neutral(self, signal4: ArrayLike) -> NDArray[np.bool_] | bool:
-        return _scalar(self.config.zero.contains(signal4))
-
-    def with_zero(self, zero: ZeroRegion) -> PositionRateLaw:
-        return PositionRateLaw(replace(self.config, zero=zero))
+        super().__init__(config or PositionRateConfig())
 
 
 class PowerLaw:
