@@ -462,7 +462,8 @@ class Teleop:
         """Statics command for the tick: the home linearisation while every guide is elastic (within 1-5%
         of the exact model there, 2 µs instead of ~120 µs of forward kinematics), exact beyond."""
         t = np.asarray(tared, float)
-        if np.all(t[:6] < self._elastic_hi) and np.all(t[:6] > self._elastic_lo):
+        t6 = t[:6]
+        if t6.max() < self._elastic_hi and t6.min() > self._elastic_lo:
             return t @ self._statics_matrix
         return command_from_tared(t, self._geom)
 

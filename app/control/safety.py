@@ -29,6 +29,7 @@ next :meth:`filter` (the next control tick) and their events are returned from i
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -176,7 +177,7 @@ class SafetyGate:
             faults.add("link_lost")
         if input_fresh_ns is None or now_ns - input_fresh_ns >= self._stale_ns:
             faults.add("stale")
-        if not np.all(np.isfinite(cmd)):
+        if not math.isfinite(float(cmd.sum())):  # any NaN or inf makes the sum non-finite (cheap per tick)
             faults.add("invalid_command")
         # Leaving the workspace stops on the tick it happens and holds until the subject is in neutral;
         # after that, staying outside is allowed so that the arm can be driven back (inward only).

@@ -116,18 +116,22 @@ def _orientation_error(R: np.ndarray, R_d: np.ndarray) -> np.ndarray:
 
 
 def _quat_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    """Rotation matrix -> quaternion (x, y, z, w), on plain floats: it runs every control tick."""
+    (a, b, c), (d, e, f), (g, h, k) = R.tolist()
+    tr = a + e + k
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        return ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s)
-    i = int(np.argmax(np.diag(R)))
-    j, k = (i + 1) % 3, (i + 2) % 3
-    s = math.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k]) * 2
+        return ((h - f) / s, (c - g) / s, (d - b) / s, 0.25 * s)
+    m = [[a, b, c], [d, e, f], [g, h, k]]
+    diag = (a, e, k)
+    i = diag.index(max(diag))
+    j, n = (i + 1) % 3, (i + 2) % 3
+    s = math.sqrt(1.0 + m[i][i] - m[j][j] - m[n][n]) * 2
     q = [0.0, 0.0, 0.0, 0.0]
     q[i] = 0.25 * s
-    q[j] = (R[j, i] + R[i, j]) / s
-    q[k] = (R[k, i] + R[i, k]) / s
-    q[3] = (R[k, j] - R[j, k]) / s
+    q[j] = (m[j][i] + m[i][j]) / s
+    q[n] = (m[n][i] + m[i][n]) / s
+    q[3] = (m[n][j] - m[j][n]) / s
     return (q[0], q[1], q[2], q[3])
 
 
@@ -438,7 +442,7 @@ class ArmSim:
         """One control tick: ``cmd`` = (vx, vy, vz mm/s, wz rad/s) in the world frame, ``dt`` seconds."""
         self._check_thread()
         c = np.asarray(cmd, dtype=float)
-        if c.shape != (4,) or not np.all(np.isfinite(c)):
+        if c.shape != (4,) or not math.isfinite(float(c.sum())):
             raise ValueError(f"cmd must be 4 finite values (vx, vy, vz mm/s, wz rad/s), got {cmd!r}")
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")

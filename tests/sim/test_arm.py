@@ -180,3 +180,17 @@ def test_two_sims_on_two_threads_are_independent() -> None:
         t.join()
     assert results["a"][0] == pytest.approx(10.0, abs=0.05)
     assert results["b"][0] == pytest.approx(-10.0, abs=0.05)
+
+
+def test_tool_quaternion_matches_pybullets_rotation_for_random_orientations() -> None:
+    import pybullet as pb
+
+    from app.sim.arm import _quat_xyzw
+
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        R = np.array(pb.getMatrixFromQuaternion(q.tolist())).reshape(3, 3)
+        got = np.array(_quat_xyzw(R))
+        assert min(np.abs(got - q).max(), np.abs(got + q).max()) < 1e-12  # q and -q are one rotation
