@@ -454,8 +454,13 @@ class Teleop:
                     self._signal = np.asarray(self._signal_fn(tared), float)
                 else:
                     self._signal = self._statics(tared)
-                self._vel = self._rate_law.command(self._signal)
-                self._neutral = bool(self._rate_law.is_neutral(self._signal))
+                one = getattr(self._rate_law, "command_one", None)
+                if one is not None:  # the linear laws' scalar path (same numbers, a fraction of the cost)
+                    vel, self._neutral = one(self._signal.tolist())
+                    self._vel = np.asarray(vel)
+                else:
+                    self._vel = self._rate_law.command(self._signal)
+                    self._neutral = bool(self._rate_law.is_neutral(self._signal))
         return self._vel, tm.t_ns, link.connected, self._neutral, new
 
     def _statics(self, tared: np.ndarray) -> np.ndarray:

@@ -189,6 +189,29 @@ class _LinearLaw:
     def __init__(self, config: ForceRateConfig | PositionRateConfig) -> None:
         self.config = config
         self._gain = np.asarray(self.config.gain)
+        # the per-tick path works on four plain floats: numpy's per-call overhead on 4-vectors is most
+        # of a tick's input cost (command() stays the vectorised reference; a test holds them equal)
+        z = self.config.zero
+        self._one = tuple(zip(z.low, z.high, self.config.gain, self.config.max_speed, strict=True))
+        self._shift = self.config.deadband == "shift"
+
+    def command_one(self, signal4: tuple[float, float, float, float] | list[float]
+                    ) -> tuple[tuple[float, ...], bool]:
+        """(velocity, neutral) of one signal: the same numbers as command() and is_neutral()."""
+        out = []
+        neutral = True
+        for s, (lo, hi, g, m) in zip(signal4, self._one, strict=True):
+            if s > hi:
+                e = s - hi if self._shift else s
+            elif s < lo:
+                e = s - lo if self._shift else s
+            else:
+                out.append(0.0)
+                continue
+            neutral = False
+            v = g * e
+            out.append(m if v > m else -m if v < -m else v)
+        return tuple(out), neutral
 
     def command(self, signal4: ArrayLike) -> NDArray[np.float64]:
         e = self.config.zero.excess(signal4, deadband=self.config.deadband)

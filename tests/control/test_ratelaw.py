@@ -109,3 +109,17 @@ def test_make_rate_law_by_name() -> None:
         make_rate_law("telepathy")  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         make_rate_law("force_rate", gains=(1, 1, 1, 1))
+
+
+@pytest.mark.parametrize("deadband", ["shift", "cut"])
+def test_the_per_tick_scalar_path_gives_the_vectorised_numbers(deadband):
+    from app.control.ratelaw import ForceRateConfig, PositionRateConfig, PositionRateLaw
+
+    rng = np.random.default_rng(3)
+    zero = ZeroRegion(low=(-0.4, -0.6, -0.5, -0.03), high=(0.7, 0.5, 0.2, 0.01))
+    for law in (ForceRateLaw(ForceRateConfig(zero=zero, deadband=deadband)),
+                PositionRateLaw(PositionRateConfig(zero=zero, deadband=deadband))):
+        for s in rng.normal(scale=[8, 8, 8, 0.4], size=(2000, 4)):
+            vel, neutral = law.command_one(s.tolist())
+            assert np.allclose(vel, law.command(s), rtol=0, atol=1e-12)
+            assert neutral == law.is_neutral(s)
