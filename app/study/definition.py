@@ -5,7 +5,7 @@ report fixes (or the project chose where it is silent). Keeping them in one JSON
 means a pilot or a demo is a second file (experiments/tiny.json), not a code change, and a typo fails at
 start-up with the file, the JSON path and what is wrong, instead of mid-study.
 
-Shape (see docs/study.md): ``days[]`` hold ``phases[]``; a phase is one of ``dominant_leg``,
+Shape (README, "Definition files"): ``days[]`` hold ``phases[]``; a phase is one of ``dominant_leg``,
 ``calibration``, ``habituation``, ``fit_mapping``, ``task_block`` (one task in one trial phase, run once
 per interface in the subject's order) and ``questionnaire`` (one per interface). ``tasks`` describe the
 peg and wire tasks (board, time limit, layouts); ``questionnaire`` holds the A3.6 items.

@@ -289,7 +289,7 @@ class PegOperator:
             err = np.array([exy[0] if lateral_ok else 0.0, exy[1] if lateral_ok else 0.0,
                             z_clear + cfg.peg_travel_extra_mm - tcp[2]])
             return _p_velocity(err, cfg.position_gain_per_s, cfg.max_speed_mm_s)
-        # Held on the cap's top surface without going in (see docs/demo.md: the sim can stop the pin
+        # Held on the cap's top surface without going in (the sim used to stop the pin
         # within Bullet's 1 µm margin above the top): back off and push again. Judged by position, not
         # by the arm's "blocked" flag, which is off on every tick the operator is not pushing down.
         if top - 0.1 < tcp[2] < top + 0.1:

@@ -145,7 +145,7 @@ def command_matrix(geom: PedalGeometry = DEFAULT_GEOMETRY) -> np.ndarray:
     Small cell changes dF move the pedal by dq = -pinv(J0) dF / k and turn the springs, so the
     resultant changes by J0^T dF + Kg dq, with Kg = sum F0 H_i the preload's geometric stiffness (the
     F0/l terms). Exact to first order; use it for bulk conversion of recordings that stay near home.
-    Its error grows with the squared displacement (see docs/mechanics.md for figures).
+    Its error grows with the squared displacement (figures in the README, "Pedal mechanics").
     """
     jac = guide_jacobian(np.zeros(3), geom)
     k_geo = _geometric_stiffness(np.zeros(3), np.full(6, geom.preload_n), geom)
