@@ -493,15 +493,21 @@ def _solve_kkt(
                 out.append(_det3([list(r) for r in zip(*mj, strict=True)]) / det)
             return out, []
     n = 3 + m
-    a = [[0.0] * (n + 1) for _ in range(n)]
-    for r in range(3):
-        a[r][:3] = h[r]
+
+    def kkt() -> list[list[float]]:
+        """The augmented KKT system [[H, -Rᵀ | -g], [R, 0 | -gaps]] (elimination works in place)."""
+        aug = [[0.0] * (n + 1) for _ in range(n)]
+        for r in range(3):
+            aug[r][:3] = h[r]
+            for c in range(m):
+                aug[r][3 + c] = -rows[c][r]
+            aug[r][n] = -grad[r]
         for c in range(m):
-            a[r][3 + c] = -rows[c][r]
-        a[r][n] = -grad[r]
-    for c in range(m):
-        a[3 + c][:3] = rows[c]
-        a[3 + c][n] = -gaps[c]
+            aug[3 + c][:3] = rows[c]
+            aug[3 + c][n] = -gaps[c]
+        return aug
+
+    a = kkt()
     if m <= 3:
         scale = max(abs(v) for row in a for v in row[:n]) or 1.0
         ok = True
@@ -523,15 +529,7 @@ def _solve_kkt(
             for r in range(n - 1, -1, -1):
                 x[r] = (a[r][n] - sum(a[r][c] * x[c] for c in range(r + 1, n))) / a[r][r]
             return x[:3], x[3:]
-        a = [[0.0] * (n + 1) for _ in range(n)]  # rebuild for the least-squares fallback
-        for r in range(3):
-            a[r][:3] = h[r]
-            for c in range(m):
-                a[r][3 + c] = -rows[c][r]
-            a[r][n] = -grad[r]
-        for c in range(m):
-            a[3 + c][:3] = rows[c]
-            a[3 + c][n] = -gaps[c]
+        a = kkt()  # elimination spoilt it: afresh for the least-squares fallback
     mat = np.array([row[:n] for row in a])
     rhs = np.array([row[n] for row in a])
     x = np.linalg.lstsq(mat, rhs, rcond=1e-12)[0]
