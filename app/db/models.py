@@ -46,6 +46,9 @@ TrialPhase = Literal["practice", "task", "test"]
 TrialStatus = Literal["running", "completed", "failed", "interrupted"]
 CaptureStatus = Literal["running", "completed", "discarded", "interrupted"]
 EventSource = Literal["experimenter", "observer", "station", "subject"]
+# Which data a mapping accuracy row was scored on (app.mapping.evaluation): only held_out and
+# diagonal_test are the report's accuracy; training is the model on its own fitting data.
+Evaluation = Literal["held_out", "diagonal_test", "training"]
 
 # Deterministic constraint names: Alembic can drop/compare them, and PostgreSQL and SQLite agree.
 NAMING_CONVENTION = {
@@ -224,6 +227,9 @@ class MappingModel(Base):
     method: Mapped[str] = mapped_column(String(40))
     model: Mapped[dict[str, Any]] = mapped_column(JSON)
     active: Mapped[bool] = mapped_column(Boolean, default=False)
+    # The rate the captures were decimated to before fitting and scoring (report: 50 Hz); None = the
+    # recorded rate (and every model stored before revision 0003).
+    rate_hz: Mapped[float | None] = mapped_column(Float)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
     accuracy: Mapped[list[MappingAccuracy]] = relationship(
@@ -236,12 +242,16 @@ class MappingAccuracy(Base):
 
     __tablename__ = "mapping_accuracy"
     __table_args__ = (
-        UniqueConstraint("model_id", "direction", name="uq_mapping_accuracy_model_id_direction"),
+        UniqueConstraint("model_id", "evaluation", "direction",
+                         name="uq_mapping_accuracy_model_id_evaluation_direction"),
         CheckConstraint("n_correct >= 0 AND n_correct <= n_samples", name="counts"),
+        CheckConstraint(_in("evaluation", Evaluation), name="evaluation"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     model_id: Mapped[int] = mapped_column(ForeignKey("mapping_models.id"), index=True)
+    # Rows stored before revision 0003 scored the model on its own fitting data: "training".
+    evaluation: Mapped[str] = mapped_column(String(14), default="training", server_default="training")
     direction: Mapped[str] = mapped_column(String(40))
     n_samples: Mapped[int] = mapped_column(Integer)
     n_correct: Mapped[int] = mapped_column(Integer)
@@ -264,6 +274,7 @@ class Trial(Base):
         CheckConstraint(_in("interface", Interface), name="interface"),
         CheckConstraint(_in("phase", TrialPhase), name="phase"),
         CheckConstraint(_in("status", TrialStatus), name="status"),
+        CheckConstraint(f"foot IS NULL OR {_in('foot', Leg)}", name="foot"),
         # One running trial per subject, enforced by the database, not only by the API's 409.
         Index(
             "uq_trials_one_running",
@@ -283,6 +294,8 @@ class Trial(Base):
     index: Mapped[int] = mapped_column(Integer)  # 1-based attempt number in (task, interface, phase)
     day: Mapped[int | None] = mapped_column(Integer)  # protocol day (A3: 2-3 task, 4 test)
     arrangement_index: Mapped[int | None] = mapped_column(Integer)  # peg arrangement, None for wire
+    # The foot on the interface (A3.1: the dominant one); None when no dominant leg was decided yet.
+    foot: Mapped[str | None] = mapped_column(String(5))
     status: Mapped[str] = mapped_column(String(12), default="running")
     completion_time_s: Mapped[float | None] = mapped_column(Float)
     wrong_movements: Mapped[int] = mapped_column(Integer, default=0)
