@@ -2,8 +2,9 @@
 
 The study API (`app/api/study.py`) keeps the records; these routes make the station act on them: a
 trial started there is run here on the control loop (its samples and result go to that trial), and the
-calibration captures recorded at full rate are fitted here into the subject's mapping (Chapter 4), whose
-accuracy table is stored with it and which the control loop then uses.
+calibration captures recorded at full rate are fitted here into the subject's mapping (Chapter 4), at the
+report's rate and scored on held-out captures; that accuracy table is stored with it, and the control loop
+then uses the mapping.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from app.api.teleop import TeleopDep
 from app.control.ratelaw import ZeroRegion
 from app.db.models import CalibrationCapture, MappingAccuracy, MappingModel, SampleRow, Subject, Trial, audit
 from app.db.records import get_or_404
-from app.mapping.fit import FitConfig, fit_mapping
+from app.mapping.evaluation import EVALUATION_KINDS, REPORT_RATE_HZ, evaluate_subject
+from app.mapping.fit import FitConfig
 from app.mapping.model import FittedMapping
 from app.mapping.recordings import Recording
 from app.mapping.zero import ZeroRegionConfig
@@ -91,6 +93,9 @@ class FitIn(BaseModel):
     zero_measure: Literal["minmax", "percentile"] = "minmax"
     zero_margin: float = Field(1.0, gt=0, le=5, description="multiplier on both ends of the band")
     activate: bool = Field(True, description="make it the subject's mapping in use")
+    rate_hz: float | None = Field(REPORT_RATE_HZ, gt=0, le=1000, description=(
+        "fit and score at this rate, decimated from the recorded captures (the report's 50 Hz); "
+        "null: at the recorded rate"))
     seed: int = 0
 
 
@@ -118,33 +123,37 @@ def capture_recording(db: Session, subject: Subject) -> Recording:
 
 
 @router.post("/subjects/{subject_id}/mapping/fit", status_code=201, tags=["calibration"],
-             summary="Fit the subject's mapping from their captures and store it with its accuracy table")
+             summary="Fit the subject's mapping from their captures and store it with its held-out accuracy")
 def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: TeleopDep) -> dict:
+    """Fitted and scored at `rate_hz` (the captures stay recorded at full rate). The accuracy stored is
+    held out (leave-one-repetition-out) and, when diagonals were captured, the diagonal test; the score on
+    the training data is stored too, labelled `training` (app/mapping/evaluation.py)."""
     subject = get_or_404(db, Subject, subject_id)
     method = METHOD_NAMES.get(body.method)
     if method is None:
         raise HTTPException(422, f"unknown method {body.method!r}; one of {', '.join(sorted(METHOD_NAMES))}")
     rec = capture_recording(db, subject)
-    singles = [d for d in rec.directions() if d in ("L", "R", "F", "B", "TU", "TD", "S", "P", "REST")]
-    train = rec.only(singles)
     cfg = FitConfig(seed=body.seed, zero=ZeroRegionConfig(source=body.zero_source or "noise",
                                                           measure=body.zero_measure, margin=body.zero_margin))
     try:
-        model = fit_mapping(train, method, config=cfg)  # type: ignore[arg-type]
+        ev = evaluate_subject(rec, method, config=cfg, rate_hz=body.rate_hz)  # type: ignore[arg-type]
     except ValueError as exc:
         raise HTTPException(422, f"cannot fit {method}: {exc}") from None
-    from app.mapping.fit import evaluate_mapping
-
-    table = evaluate_mapping(model, rec)
-    row = MappingModel(subject_id=subject.id, method=method, model=model.to_dict(), active=False)
+    row = MappingModel(subject_id=subject.id, method=method, model=ev.model.to_dict(), active=False,
+                       rate_hz=ev.rate_hz)
     row.accuracy = []
-    undefined = []
-    for d in table.directions:
-        pc, pt = table.counts.get((subject.code, d), (0, 0))
-        if pt == 0:  # no non-zero command left after the zero regions: undefined, never 0 % (SPEC §6)
-            undefined.append(d)
+    undefined: dict[str, list[str]] = {}
+    for kind in EVALUATION_KINDS:
+        table = ev.tables.get(kind)
+        if table is None:
             continue
-        row.accuracy.append(MappingAccuracy(direction=d, n_samples=pt, n_correct=pc, accuracy=pc / pt))
+        for d in table.directions:
+            pc, pt = table.counts.get((subject.code, d), (0, 0))
+            if pt == 0:  # no non-zero command left after the zero regions: undefined, never 0 % (SPEC §6)
+                undefined.setdefault(kind, []).append(d)
+                continue
+            row.accuracy.append(MappingAccuracy(evaluation=kind, direction=d, n_samples=pt, n_correct=pc,
+                                                accuracy=pc / pt))
     db.add(row)
     db.flush()
     audit(db, who="station", action="create", table_name="mapping_models", row_id=row.id, new_value=method)
@@ -162,10 +171,11 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: Te
             in_use = True
         except TeleopError as exc:  # a run is going on: the new model applies from the next run
             log.info("mapping %s stored, not applied now: %s", row.id, exc)
-    total = table.total()
     return {"model_id": row.id, "method": method, "active": row.active, "in_use_now": in_use,
-            "total_accuracy": None if np.isnan(total) else total, "undefined_directions": undefined,
-            "accuracy": [{"direction": a.direction, "n_correct": a.n_correct, "n_samples": a.n_samples,
-                          "accuracy": a.accuracy} for a in row.accuracy]}
-
-
+            "rate_hz": ev.rate_hz, "recorded_rate_hz": ev.recorded_rate_hz, "held_out_folds": ev.folds,
+            # the report's figure: held out when there is one, never the training score
+            "total_accuracy": ev.total("held_out"),
+            "totals": {kind: ev.total(kind) for kind in ev.tables}, "notes": ev.notes,
+            "undefined_directions": undefined,
+            "accuracy": [{"evaluation": a.evaluation, "direction": a.direction, "n_correct": a.n_correct,
+                          "n_samples": a.n_samples, "accuracy": a.accuracy} for a in row.accuracy]}

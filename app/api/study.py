@@ -28,6 +28,7 @@ from app.db.models import (
     Break,
     CalibrationCapture,
     DominantLegResult,
+    Evaluation,
     Event,
     EventSource,
     Interface,
@@ -505,6 +506,9 @@ def skip_diagonals(subject_id: int, body: SkipIn, db: SessionDep) -> Event:
 
 # -- mapping models ---------------------------------------------------------------------------------------
 class AccuracyRow(_Out):
+    evaluation: Evaluation = Field("training", description=(
+        "what the row was scored on: held_out or diagonal_test (the report's accuracy) or training (the "
+        "model on its own fitting data, ~100 % by construction)"))
     direction: str = Field(min_length=1, max_length=40)
     n_samples: int = Field(ge=0)
     n_correct: int = Field(ge=0)
@@ -524,6 +528,7 @@ class MappingModelOut(_Out):
     subject_id: int
     method: str
     active: bool
+    rate_hz: float | None = Field(None, description="rate the model was fitted and scored at; null = recorded")
     created_at: dt.datetime
     accuracy: list[AccuracyRow]
 
@@ -546,17 +551,17 @@ def _activate(db: SessionDep, row: MappingModel, who: str) -> None:
              tags=["calibration"], summary="Store a fitted mapping model and its accuracy table")
 def create_mapping_model(subject_id: int, body: MappingModelIn, db: SessionDep, who: WhoDep) -> MappingModel:
     get_or_404(db, Subject, subject_id)
-    seen: set[str] = set()
+    seen: set[tuple[str, str]] = set()
     for r in body.accuracy:
         if r.n_correct > r.n_samples:
             raise InvalidError(f"accuracy row {r.direction!r}: n_correct {r.n_correct} > n_samples {r.n_samples}")
-        if r.direction in seen:
-            raise InvalidError(f"accuracy row {r.direction!r} appears twice")
-        seen.add(r.direction)
+        if (r.evaluation, r.direction) in seen:
+            raise InvalidError(f"accuracy row {r.direction!r} ({r.evaluation}) appears twice")
+        seen.add((r.evaluation, r.direction))
     row = MappingModel(subject_id=subject_id, method=body.method, model=body.model, active=False)
     row.accuracy = [
         MappingAccuracy(
-            direction=r.direction, n_samples=r.n_samples, n_correct=r.n_correct,
+            evaluation=r.evaluation, direction=r.direction, n_samples=r.n_samples, n_correct=r.n_correct,
             accuracy=r.accuracy if r.accuracy is not None else (r.n_correct / r.n_samples if r.n_samples else 0.0),
             mean_error_rad=r.mean_error_rad,
         )

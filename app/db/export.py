@@ -146,10 +146,14 @@ EXPORTS: dict[str, tuple[Table, dict[str, tuple[str, str]]]] = {
     "mapping_models": (MappingModel.__table__, _cols(
         id=_ID, subject_id=("", "subjects.id"), method=("", "mapping method (Ch. 4)"),
         model=("JSON", "the fitted model's parameters"), active=("", "true for the model in use"),
+        rate_hz=("Hz", "rate the captures were decimated to for fitting and scoring (report: 50); empty = recorded rate"),
         created_at=_at("when fitted"),
     )),
     "mapping_accuracy": (MappingAccuracy.__table__, _cols(
-        id=_ID, model_id=("", "mapping_models.id"), direction=("", "tested direction"),
+        id=_ID, model_id=("", "mapping_models.id"),
+        evaluation=("", "scored on: held_out (leave-one-repetition-out) or diagonal_test, the report's accuracy; "
+                        "training = the model on its own fitting data, not an accuracy the report gives"),
+        direction=("", "tested direction"),
         n_samples=("samples", "samples tested"), n_correct=("samples", "samples mapped to this direction"),
         accuracy=("fraction 0-1", "n_correct / n_samples"),
         mean_error_rad=("rad", "mean angle between mapped and intended direction"),
@@ -159,6 +163,7 @@ EXPORTS: dict[str, tuple[Table, dict[str, tuple[str, str]]]] = {
         index=("", "1-based attempt number within (subject, task, interface, phase)"),
         day=("day", "protocol day"),
         arrangement_index=("", "peg arrangement index (peg task only)"),
+        foot=("", "the foot on the interface (A3.1: the dominant leg); empty when none was decided"),
         status=("", "completed (successful), failed, interrupted, or running"),
         completion_time_s=("s", "peg: first to last light; wire: leaving start plate to touching finish"),
         wrong_movements=("count", "wrong-area hits (A3.4.1)"),

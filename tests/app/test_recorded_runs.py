@@ -75,6 +75,9 @@ def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping
     r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"})
     assert r.status_code == 201, r.text
     fit = r.json()
+    # one movement per direction: nothing to hold out, so the only table is the training score, labelled so
+    assert {a["evaluation"] for a in fit["accuracy"]} == {"training"}
+    assert fit["total_accuracy"] is None and fit["rate_hz"] == 50.0
     rows = {a["direction"]: a for a in fit["accuracy"]}
     assert set(SINGLES) <= set(rows)
     # pure single-axis wrenches through the mechanics model: statics recovers each push on its own axis,
