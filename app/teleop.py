@@ -63,9 +63,11 @@ class RunSpec:
     kind: RunKind = "trial"
     arrangement: int = 0  # peg: index into the board's arrangement sequence
     wire_path: str | None = None  # wire: id in experiments/boards/wire_paths.json (default: first)
-    time_limit_s: float = 300.0  # SPEC §7 peg limit
+    time_limit_s: float | None = 300.0  # peg: the study definition's (SPEC §7: 5 min); wire: none (A3.4.2)
     trial_id: int | None = None  # the record's id, when the study records it
     start_plate: Literal["a", "b"] = "a"
+    led_start: Literal["off", "on"] = "off"  # peg: the LEDs' state at the start (study definition)
+    wrong_areas: tuple[Literal["peg_side", "board"], ...] = ("peg_side",)  # peg: what a wrong hit is
 
 
 @dataclass
@@ -486,8 +488,11 @@ class Teleop:
             arm.set_tool("pin")
             arm.load_board(board)
             state = arm.reset(tcp_mm=arm.config.home_tcp_mm)
-            scoring: PegScoring | WireScoring = PegScoring(replace(PegScoringConfig(),
-                                                                   time_limit_s=spec.time_limit_s))
+            if spec.time_limit_s is None:
+                raise ValueError("a peg run needs a time limit (the study definition's tasks.peg.time_limit_s)")
+            scoring: PegScoring | WireScoring = PegScoring(replace(
+                PegScoringConfig(), time_limit_s=spec.time_limit_s, led_start=spec.led_start,
+                wrong_areas=spec.wrong_areas))
             scoring.start(now)
         elif spec.task == "wire":
             name = spec.wire_path or next(iter(self._wire_boards))
@@ -583,6 +588,7 @@ class Teleop:
             live = self._scoring.live(now)
             snap["run"] = {"task": self._run.task, "kind": self._run.kind, "trial_id": self._run.trial_id,
                            "arrangement": self._run.arrangement, "wire_path": self._run.wire_path,
+                           "time_limit_s": self._run.time_limit_s if self._run.task == "peg" else None,
                            "elapsed_s": (now - self._run_started_ns) / 1e9, "path_mm": self._path_mm, **live}
         self._snapshot = snap
         if self._on_snapshot is not None:

@@ -68,17 +68,12 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
     if trial.status != "running":
         raise HTTPException(409, f"trial {trial_id} is {trial.status}; start a new trial to run one")
     choice = active_mapping(db, trial.subject_id) if trial.interface == "pedal" else None
-    limit = 300.0  # SPEC §7
-    try:
-        block = definition.block(trial.task, trial.phase if trial.phase != "practice" else "task")
-        limit = float(getattr(block, "time_limit_s", None) or limit)
-    except (KeyError, ValueError, AttributeError) as exc:
-        log.warning("no time limit in the study definition for %s %s (%s): using %.0f s",
-                    trial.task, trial.phase, exc, limit)
+    peg = definition.tasks.peg
     spec = RunSpec(task=trial.task, interface=trial.interface,  # type: ignore[arg-type]
                    kind="practice" if trial.phase == "practice" else "trial",
                    arrangement=trial.arrangement_index or 0, wire_path=body.wire_path,
-                   start_plate=body.start_plate, time_limit_s=limit, trial_id=trial.id)
+                   start_plate=body.start_plate, time_limit_s=definition.time_limit_s(trial.task),
+                   led_start=peg.led_start, wrong_areas=tuple(peg.wrong_areas), trial_id=trial.id)
     try:
         started = teleop.start_run(spec, mapping=choice)
     except (TeleopError, ValueError) as exc:

@@ -29,7 +29,9 @@ TaskKey = Literal["peg", "wire"]
 BlockPhase = Literal["task", "test"]
 Leg = Literal["left", "right"]
 BackupTest = Literal["step_forward", "one_leg_balance"]
-FitMethod = Literal["statics", "global_ica", "local_ica", "knn"]
+# The names the fit route takes (app/api/runs.py METHOD_NAMES): a definition can only ask for a method the
+# station can fit. kNN is one of two (on the cells or on the forces, report A2), never a bare "knn".
+FitMethod = Literal["statics", "global_ica", "local_ica", "knn_cells", "knn_forces"]
 
 # SPEC §3 / Ch. 4.1.1: the eight single directions, Table 4 codes.
 SINGLE_DIRECTIONS: tuple[str, ...] = ("L", "R", "F", "B", "TU", "TD", "S", "P")
@@ -180,6 +182,11 @@ class PegTaskDef(_Model):
     peg_heights_mm: list[float] = Field(min_length=1)
     button_diameter_mm: float = Field(gt=0)
     time_limit_s: float = Field(gt=0, description="A trial succeeds only when finished within this time")
+    led_start: Literal["off", "on"] = Field(
+        "off", description='The LEDs\' state when a trial starts; a press switches it (A3.4.1: "lightened/closed")')
+    wrong_areas: list[Literal["peg_side", "board"]] = Field(
+        ["peg_side"], min_length=1,
+        description="What a wrong hit is: A3.4.1's text names the pegs; add board for Fig. A12's plate")
     arrangements: int = Field(
         ge=1, description="How many arrangements of the shared sequence are used (A3: 2)"
     )
@@ -292,6 +299,10 @@ class StudyDefinition(_Model):
             if p.task == task and p.phase == phase:
                 return p
         raise KeyError((task, phase))
+
+    def time_limit_s(self, task: str) -> float | None:
+        """The task's time limit (peg: A3.4.1's 5 minutes in a3.json; wire: none, A3.4.2)."""
+        return self.tasks.peg.time_limit_s if task == "peg" else self.tasks.wire.time_limit_s
 
     def calibration(self) -> CalibrationPhase:
         return next(p for _, p in self.phases() if isinstance(p, CalibrationPhase))

@@ -15,8 +15,11 @@ The rules, from A3.4.1 and SPEC §7:
   first :class:`~app.sim.events.PinOnButton` to the :class:`~app.sim.events.PinOffButton` - counts at most
   once, however long it is held.
 - The clock: time 0 at the first light (first counted press), end at the last light (A3.4.1 (1)).
-- A wrong hit is any pin contact with a peg side or the board (Fig. A12); the sim emits one
-  :class:`~app.sim.events.PinHitWrong` per contact onset. Contact flicker (the physics engine losing and
+- A wrong hit is a pin contact with a wrong area. A3.4.1's text names the pegs only ("without wrongly
+  hitting the peg", "movements which hit the pegs"); Figure A12's "wrong and correct area" is not in the
+  text, so the board plate is a wrong area only when :attr:`PegScoringConfig.wrong_areas` (from the study
+  definition) says so. The sim emits one :class:`~app.sim.events.PinHitWrong` per contact onset with
+  either. Contact flicker (the physics engine losing and
   regaining one touching contact over a few ticks) is merged by a per-body debounce, so a hit while
   touching continuously counts once. Wrong hits count from :meth:`PegScoring.start` (a hit before the first
   light is still a wrong movement) until the last light.
@@ -93,6 +96,8 @@ class PegScoringConfig:
     """What the limit is measured from: the report's clock starts at the first light (A3.4.1 (1))."""
     wrong_hit_debounce_ms: float = 50.0
     """A new hit on the same body this soon after the previous one is the same contact flickering."""
+    wrong_areas: tuple[WrongKind, ...] = ("peg_side",)
+    """What a wrong hit is: the pegs (A3.4.1's text); add "board" for the plate too (Fig. A12's reading)."""
 
     def __post_init__(self) -> None:
         if self.n_buttons < 1:
@@ -105,6 +110,8 @@ class PegScoringConfig:
             raise ValueError(f"time_limit_from must be 'first_light' or 'trial_start', got {self.time_limit_from!r}")
         if self.wrong_hit_debounce_ms < 0:
             raise ValueError(f"wrong_hit_debounce_ms must be >= 0, got {self.wrong_hit_debounce_ms}")
+        if not self.wrong_areas or not set(self.wrong_areas) <= {"peg_side", "board"}:
+            raise ValueError(f"wrong_areas must be peg_side and/or board, got {self.wrong_areas!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -339,6 +346,9 @@ class PegScoring:
             self._phase = "completed"
 
     def _on_wrong(self, ev: PinHitWrong, now_ns: int) -> None:
+        if ev.kind not in self.config.wrong_areas:
+            logger.debug("pin touched %s (%s): not a wrong area in this study", ev.body, ev.kind)
+            return
         last = self._last_wrong_ns.get(ev.body)
         self._last_wrong_ns[ev.body] = now_ns  # sliding: a continuously flickering contact stays one hit
         if last is not None and now_ns - last <= s_to_ns(self.config.wrong_hit_debounce_ms / 1000):

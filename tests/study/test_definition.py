@@ -211,3 +211,56 @@ def test_calibration_phase_models_are_typed(a3: StudyDefinition) -> None:
     assert isinstance(a3.calibration(), CalibrationPhase)
     with pytest.raises(KeyError):
         a3.interface("joystick")
+
+
+def test_every_limit_the_loop_uses_is_the_definitions(a3: StudyDefinition, tiny: StudyDefinition) -> None:
+    """A3.4.1: five minutes for the peg task; A3.4.2: no limit for the wire; tiny.json's own 60 s."""
+    assert a3.time_limit_s("peg") == 300.0 and a3.time_limit_s("wire") is None
+    assert tiny.time_limit_s("peg") == 60.0
+    data = _raw("tiny.json")
+    data["tasks"]["peg"]["time_limit_s"] = 1.5
+    assert parse_study(data, base_dir=EXPERIMENTS).time_limit_s("peg") == 1.5
+
+
+def test_a_trial_runs_past_a_short_limit_from_a_definition_and_fails() -> None:
+    from app.sim.events import PinOffButton, PinOnButton
+    from app.tasks import PegScoring, PegScoringConfig
+
+    data = _raw("tiny.json")
+    data["tasks"]["peg"]["time_limit_s"] = 1.5
+    limit = parse_study(data, base_dir=EXPERIMENTS).time_limit_s("peg")
+    assert limit is not None
+    m = PegScoring(PegScoringConfig(time_limit_s=limit))
+    s = 1_000_000_000
+    m.start(0)
+    for k, button in enumerate(range(5)):  # one press every 0.5 s: the last light 2 s after the first
+        t = s + k * s // 2
+        for ms in range(0, 60):
+            m.feed(PinOnButton(button, 2.0, 3.0), t + ms * 1_000_000)
+        m.feed(PinOffButton(button), t + 60 * 1_000_000)
+    r = m.result()
+    assert r.completed and not r.success and r.failure_reason == "time_limit"
+
+
+def test_peg_led_start_and_wrong_areas_are_fields_defaulting_to_the_text(a3: StudyDefinition) -> None:
+    assert a3.tasks.peg.led_start == "off"
+    assert a3.tasks.peg.wrong_areas == ["peg_side"], "A3.4.1's text names the pegs only"
+    data = _raw()
+    del data["tasks"]["peg"]["led_start"], data["tasks"]["peg"]["wrong_areas"]
+    bare = parse_study(data, base_dir=EXPERIMENTS)
+    assert bare.tasks.peg.led_start == "off" and bare.tasks.peg.wrong_areas == ["peg_side"]
+    data["tasks"]["peg"]["wrong_areas"] = ["pegs"]
+    assert _problems(data)[0][0] == "$.tasks.peg.wrong_areas[0]"
+
+
+def test_the_fit_method_is_one_the_fit_route_can_map() -> None:
+    from typing import get_args
+
+    from app.api.runs import METHOD_NAMES
+    from app.study.definition import FitMethod
+
+    assert set(get_args(FitMethod)) <= set(METHOD_NAMES)
+    data = _raw()
+    data["days"][0]["phases"][3]["method"] = "knn"
+    [(path, _msg)] = _problems(data)
+    assert path == "$.days[0].phases[3].method"

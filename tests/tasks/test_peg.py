@@ -101,7 +101,7 @@ def test_held_press_counts_once_and_repeat_press_changes_nothing() -> None:
 
 
 def test_wrong_hits_count_onsets_and_fail_but_the_trial_runs_to_the_last_light() -> None:
-    m = started()
+    m = started(PegScoringConfig(wrong_areas=("peg_side", "board")))  # Fig. A12's reading: the plate too
     m.feed(PinHitWrong("board", "board"), T0 + S // 2)  # before the first light: still a wrong movement
     t = T0 + S
     for button in range(3):
@@ -191,3 +191,15 @@ def test_abort_is_a_failure_and_result_serialises() -> None:
     assert r.failure_reason == "aborted"
     d = r.to_dict()
     assert d["n_wrong_hits"] == 0 and d["presses"][0]["button_id"] == 0
+
+
+def test_by_default_only_the_pegs_are_wrong_areas_as_the_text_of_a3_4_1_says() -> None:
+    """"without wrongly hitting the peg"; "movements which hit the pegs": a plate touch is not one."""
+    m = started()
+    assert m.config.wrong_areas == ("peg_side",)
+    m.feed(PinHitWrong("board", "board"), T0 + S)
+    assert not m.failed and m.result().n_wrong_hits == 0
+    m.feed(PinHitWrong("peg_side", "peg1"), T0 + 2 * S)
+    assert m.failed and m.result().n_wrong_hits == 1
+    with pytest.raises(ValueError, match="wrong_areas"):
+        PegScoringConfig(wrong_areas=())
