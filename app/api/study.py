@@ -648,6 +648,7 @@ class TrialOut(_Out):
     index: int
     day: int | None
     arrangement_index: int | None
+    foot: str | None = Field(None, description="the foot on the interface (A3.1: the dominant leg)")
     status: str
     completion_time_s: float | None
     wrong_movements: int
@@ -678,7 +679,7 @@ def start_trial(subject_id: int, body: TrialIn, db: SessionDep, definition: Defi
     return records.start_trial(
         db, subject_id=subject_id, task=body.task, interface=body.interface, phase=body.phase, index=index,
         arrangement_index=arrangement, day=body.day or (opened.day if opened else None),
-        session_id=body.session_id or (opened.id if opened else None), who=who,
+        session_id=body.session_id or (opened.id if opened else None), foot=subject.dominant_leg, who=who,
     )
 
 

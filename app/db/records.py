@@ -254,9 +254,12 @@ def start_trial(
     arrangement_index: int | None = None,
     day: int | None = None,
     session_id: int | None = None,
+    foot: str | None = None,
     who: str = "experimenter",
 ) -> Trial:
-    """Start a trial now (committed). 409 when the subject already has one running or the slot is taken."""
+    """Start a trial now (committed). 409 when the subject already has one running or the slot is taken.
+
+    ``foot``: the foot on the interface (A3.1: the subject's dominant leg), kept with the trial."""
     get_or_404(session, Subject, subject_id)
     current = running_trial(session, subject_id=subject_id)
     if current is not None:
@@ -276,7 +279,7 @@ def start_trial(
             raise ConflictError(f"trial {task}/{interface}/{phase} #{index} already exists (id {taken.id})")
     trial = Trial(
         subject_id=subject_id, session_id=session_id, task=task, interface=interface, phase=phase,
-        index=index, arrangement_index=arrangement_index, day=day, status="running",
+        index=index, arrangement_index=arrangement_index, day=day, status="running", foot=foot,
         started_ns=time.monotonic_ns(), started_at=utcnow(),
     )
     session.add(trial)

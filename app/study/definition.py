@@ -218,6 +218,9 @@ class WireTaskDef(_Model):
     # (during the break, so the board is swapped while the subject rests); alternate: path i % n for the
     # trial that would be success number i+1 (a failed or interrupted trial is redone on the same path).
     path_rule: Literal["layout", "alternate"] = "layout"
+    # A3.4.2: "Both sides of plate can be start/end points"; the project starts every trial on one plate so
+    # trials compare, and next-action names it.
+    start_plate: Literal["a", "b"] = "a"
 
 
 class TasksDef(_Model):

@@ -386,6 +386,8 @@ class Action:
     trial_index: int | None = None  # index the new trial gets (1-based within task/interface/phase)
     arrangement: int | None = None  # peg arrangement index for the trial (or to set up during a break)
     wire_path: str | None = None
+    start_plate: str | None = None  # wire: the plate the ring starts on (the run route takes it)
+    foot: str | None = None  # the foot on the interface (A3.1: the dominant leg), once decided
     time_limit_s: float | None = None
     successes: int | None = None
     successes_required: int | None = None
@@ -593,6 +595,7 @@ def _action_for(
         return _leg_action(step, facts)
     if step.kind == "capture":
         ph: CalibrationPhase = step.definition_ref
+        foot = subject_foot(definition, facts)
         done, total = _count_text(plan, facts, "capture", step.capture_kind)
         if step.capture_kind == "rest":
             return Action(
@@ -605,10 +608,11 @@ def _action_for(
                 rep=step.rep,
                 repetitions=ph.rest.repetitions,
                 duration_s=ph.rest.duration_s,
-                instruction=f"Rest capture {step.rep}/{ph.rest.repetitions}: the subject rests the foot "
-                "on the "
+                instruction=f"Rest capture {step.rep}/{ph.rest.repetitions}: the subject rests the "
+                f"{foot + ' ' if foot else ''}foot on the "
                 f"{_iface(definition, step.interface or '')} without pushing for {ph.rest.duration_s:g} s.",
                 progress=f"rest: {done}/{total}",
+                foot=foot,
             )
         dset = ph.single if step.capture_kind == "single" else ph.diagonal
         assert dset is not None
@@ -628,11 +632,14 @@ def _action_for(
             instruction=f"{(step.capture_kind or '').capitalize()} direction {step.direction} "
             f"({direction_words(step.direction or '')}), movement {step.rep}/{dset.repetitions}{skip}: "
             "from neutral to "
-            f"the extreme, hold {dset.hold_s:g} s, back to neutral.{view}",
+            f"the extreme, hold {dset.hold_s:g} s, back to neutral.{view}"
+            f"{_foot_text(foot, step.interface or '')}",
             progress=f"{step.capture_kind} captures: {done}/{total}",
+            foot=foot,
         )
     if step.kind == "button_round":
         hph: HabituationPhase = step.definition_ref
+        foot = subject_foot(definition, facts)
         return Action(
             kind="button_round",
             day=step.day,
@@ -643,8 +650,9 @@ def _action_for(
             buttons=tuple(hph.buttons),
             instruction=f"Button round {step.round}/{hph.rounds} on "
             f"{_iface(definition, step.interface or '')}: "
-            f"press {', '.join(hph.buttons)} in sequence.",
+            f"press {', '.join(hph.buttons)} in sequence.{_foot_text(foot, step.interface or '')}",
             progress=f"button rounds: {facts.button_rounds_done}/{hph.rounds}",
+            foot=foot,
         )
     if step.kind == "fit_mapping":
         fph: FitMappingPhase = step.definition_ref
@@ -712,6 +720,21 @@ def _leg_action(step: PlanStep, facts: SubjectFacts) -> Action:
     )
 
 
+def subject_foot(definition: StudyDefinition, facts: SubjectFacts) -> str | None:
+    """The dominant leg decided from the recorded A3.2 tests (None until decided): the foot to use."""
+    ph = next((p for _, p in definition.phases() if isinstance(p, DominantLegPhase)), None)
+    return None if ph is None else _leg_state(ph, facts)[1]
+
+
+def _foot_text(foot: str | None, interface: str) -> str:
+    """A3.1: the dominant foot on the pedal; on the buttons only the dominant leg, the other behind a partition."""
+    if foot is None:
+        return ""
+    if interface == "buttons":
+        return f" The subject uses the {foot} foot on the buttons; the other leg stays behind the partition."
+    return f" The subject puts the {foot} foot on the {interface}."
+
+
 def _layout(definition: StudyDefinition, ph: TaskBlockPhase, successes: int) -> tuple[int | None, str | None]:
     if ph.task == "peg":
         return arrangement_for(
@@ -763,8 +786,11 @@ def _block_action(definition: StudyDefinition, facts: SubjectFacts, step: PlanSt
         successes_required=ph.successes_required,
         arrangement=arrangement,
         wire_path=wire_path,
+        start_plate=definition.tasks.wire.start_plate if ph.task == "wire" else None,
+        foot=subject_foot(definition, facts),
     )
     who = _iface(definition, interface)
+    foot = _foot_text(common["foot"], interface)
 
     if (
         not trials
@@ -776,7 +802,7 @@ def _block_action(definition: StudyDefinition, facts: SubjectFacts, step: PlanSt
             duration_s=ph.practice_s,
             instruction=f"Practice before the {ph.task} task with {who}: the subject places the foot "
             f"comfortably and tries a few movements for {ph.practice_s / 60:g} min. "
-            f"Board: {_layout_text(arrangement, wire_path)}.",
+            f"Board: {_layout_text(arrangement, wire_path)}.{foot}",
             **common,
         )
 
@@ -828,13 +854,14 @@ def _block_action(definition: StudyDefinition, facts: SubjectFacts, step: PlanSt
         "after_break": "Next trial after the break",
     }[reason]
     limit_text = f", time limit {limit / 60:g} min" if limit else ""
+    start_text = f", ring on plate {common['start_plate']}" if common["start_plate"] else ""
     return Action(
         kind="trial",
         trial_index=next_index,
         time_limit_s=limit,
         reason=reason,
         instruction=f"{lead}: {ph.task} task with {who}, {ph.phase} phase, trial {next_index}; "
-        f"{_layout_text(arrangement, wire_path)}{limit_text}. {prog}.",
+        f"{_layout_text(arrangement, wire_path)}{start_text}{limit_text}. {prog}.{foot}",
         **common,
     )
 

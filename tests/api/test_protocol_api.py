@@ -39,6 +39,11 @@ class Console:
         assert trial["index"] == action["trial_index"]
         assert trial["arrangement_index"] == action["arrangement"]
         assert trial["day"] == action["day"]
+        # A3.1: the dominant foot on the interface; the console's instruction names it, the trial keeps it
+        assert trial["foot"] == action["foot"] == "right"
+        assert "right foot" in action["instruction"]
+        if action["task"] == "wire":  # the plate the run route takes, named by the next action
+            assert action["start_plate"] == "a" and "plate a" in action["instruction"]
         return trial
 
     def do(self, action: dict, *, fail_first_trial: bool = False) -> None:

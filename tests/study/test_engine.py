@@ -371,3 +371,26 @@ def test_bad_interface_order_is_refused(a3: StudyDefinition) -> None:
     bad = Assignment(group=1, interface_order=("pedal", "pedal"), seed=1, subject_index=0, tie_broken=True)
     with pytest.raises(ValueError, match="not an order"):
         next_action(a3, SubjectFacts("S09", bad, sessions=(SessionFact(1),)))
+
+
+def test_the_dominant_foot_is_named_once_decided_and_the_other_leg_is_behind_the_partition(walked: Any) -> None:
+    """A3.1: the dominant foot on the pedal; on the buttons only the dominant leg (the walk decides right)."""
+    decided = False
+    for a, _facts in walked.log:
+        if a.kind == "dominant_leg":
+            assert a.foot is None
+            continue
+        if a.kind in ("capture", "button_round", "practice", "trial", "break"):
+            decided = True
+            assert a.foot == "right", a
+            if a.kind != "break":
+                assert "right foot" in a.instruction
+            if a.interface == "buttons" and a.kind != "break":
+                assert "partition" in a.instruction
+    assert decided
+
+
+def test_wire_actions_name_the_start_plate_and_peg_actions_none(walked: Any, a3: StudyDefinition) -> None:
+    trials = _trial_actions(walked)
+    assert {a.start_plate for a in trials if a.task == "wire"} == {a3.tasks.wire.start_plate} == {"a"}
+    assert {a.start_plate for a in trials if a.task == "peg"} == {None}
