@@ -227,7 +227,7 @@ class NextActionOut(BaseModel):
             summary="What the experimenter does next for this subject (from the records alone)")
 def get_next_action(subject_id: int, db: SessionDep, definition: DefinitionDep) -> NextActionOut:
     facts = subject_facts(db, get_or_404(db, Subject, subject_id))
-    prog = progress(definition, facts)
+    prog = progress(definition, facts, now=utcnow())  # now: the rest between a day's parts (A3)
     return NextActionOut(subject_id=subject_id, action=prog.current.to_dict(), progress=prog.to_dict())
 
 

@@ -164,9 +164,24 @@ Phase = Annotated[
 PHASE_KINDS = ("dominant_leg", "calibration", "habituation", "fit_mapping", "task_block", "questionnaire")
 
 
+class DayParts(_Model):
+    """A3: on a task day interface 1 runs in the morning and interface 2 in the afternoon.
+
+    With parts, each interface's task blocks of the day form one part, in the subject's counterbalanced
+    order (the first interface in the first part); next-action names the part due. A questionnaire phase
+    of the day still comes at its end (A3.6 "at the end").
+    """
+
+    names: list[str] = Field(["morning", "afternoon"], min_length=2, max_length=2,
+                             description="The parts' names, in order (the console shows them)")
+    min_rest_s: float = Field(0.0, ge=0, description=(
+        "Least time from the end of the first part's last trial to the start of the second part"))
+
+
 class DayDef(_Model):
     day: int = Field(ge=1)
     title: str = ""
+    parts: DayParts | None = None
     # task_major: every interface does task A, then every interface does task B (mirrors days 2 and 3);
     # interface_major: the first interface does all tasks of the day, then the second.
     block_order: Literal["task_major", "interface_major"] = "task_major"
@@ -497,6 +512,11 @@ def _cross_check(d: StudyDefinition) -> Iterator[Problem]:
         yield Problem("$.tasks.wire.paths", f"path ids must be distinct, got {ids}")
 
     for k, day in enumerate(d.days):
+        if day.parts is not None:
+            if len(set(day.parts.names)) != len(day.parts.names):
+                yield Problem(f"$.days[{k}].parts.names", f"part names must be distinct, got {day.parts.names}")
+            if not any(isinstance(p, TaskBlockPhase) for p in day.phases):
+                yield Problem(f"$.days[{k}].parts", "parts split a day's task blocks; this day has none")
         if day.day != k + 1:
             yield Problem(
                 f"$.days[{k}].day",

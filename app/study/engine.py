@@ -49,6 +49,7 @@ TrialStatus = Literal["running", "completed", "failed", "interrupted"]
 TrialPhase = Literal["practice", "task", "test"]
 ActionKind = Literal[
     "start_day",
+    "part_rest",
     "dominant_leg",
     "capture",
     "button_round",
@@ -255,6 +256,7 @@ class PlanStep:
     optional: bool = False
     round: int | None = None
     task: str | None = None
+    part: int | None = None  # 1-based part of a day split by interface (DayParts), None when not split
     definition_ref: Any = field(default=None, compare=False, repr=False)  # the phase model it came from
 
 
@@ -287,18 +289,24 @@ def subject_plan(definition: StudyDefinition, interface_order: Sequence[str]) ->
                 )
             elif isinstance(ph, TaskBlockPhase):
                 blocks.extend(
-                    PlanStep("task_block", day.day, ph.phase, interface=i, task=ph.task, definition_ref=ph)
+                    PlanStep("task_block", day.day, ph.phase, interface=i, task=ph.task, definition_ref=ph,
+                             part=order.index(i) + 1 if day.parts is not None else None)
                     for i in order
                 )
             elif isinstance(ph, QuestionnairePhase):
-                steps.extend(_order_blocks(blocks, order, day.block_order))
+                steps.extend(_order_blocks(blocks, order, _block_order(day)))
                 blocks = []
                 steps.extend(
                     PlanStep("questionnaire", day.day, "questionnaire", interface=i, definition_ref=ph)
                     for i in order
                 )
-        steps.extend(_order_blocks(blocks, order, day.block_order))
+        steps.extend(_order_blocks(blocks, order, _block_order(day)))
     return tuple(steps)
+
+
+def _block_order(day: Any) -> str:
+    # A day split into parts runs each interface in its own part: all of its blocks, then the other's.
+    return "interface_major" if day.parts is not None else day.block_order
 
 
 def _order_blocks(blocks: list[PlanStep], order: tuple[str, ...], block_order: str) -> list[PlanStep]:
@@ -387,6 +395,8 @@ class Action:
     arrangement: int | None = None  # peg arrangement index for the trial (or to set up during a break)
     wire_path: str | None = None
     start_plate: str | None = None  # wire: the plate the ring starts on (the run route takes it)
+    part: str | None = None  # the part of the day due (DayParts names, e.g. "morning"), None when not split
+    not_before: dt.datetime | None = None  # a part's first step: the end of the minimum rest before it
     foot: str | None = None  # the foot on the interface (A3.1: the dominant leg), once decided
     time_limit_s: float | None = None
     successes: int | None = None
@@ -489,8 +499,13 @@ def _step_complete(step: PlanStep, facts: SubjectFacts) -> bool:
     raise AssertionError(step.kind)
 
 
-def next_action(definition: StudyDefinition, facts: SubjectFacts) -> Action:
-    """The one thing to do next for this subject, from the recorded facts alone."""
+def next_action(definition: StudyDefinition, facts: SubjectFacts, *, now: dt.datetime | None = None) -> Action:
+    """The one thing to do next for this subject, from the recorded facts alone.
+
+    ``now`` is only read by the rest between the parts of a day (DayParts.min_rest_s): with it, the second
+    part is offered once the rest is over (a ``part_rest`` action until then); without it, the action
+    still carries ``not_before``.
+    """
     running = [t for t in facts.trials if t.status == "running"]
     if running:
         t = running[0]
@@ -549,6 +564,8 @@ def next_action(definition: StudyDefinition, facts: SubjectFacts) -> Action:
             f"({_day_title(definition, pending.day)}) follows on another day.",
         )
     action = _action_for(definition, facts, pending, plan)
+    if pending.part is not None:
+        action = _with_part(definition, facts, pending, plan, action, now)
     if pending.day < current.day:
         # Work left over from an earlier day: the engine still asks for it first, and the console says so.
         logger.debug(
@@ -559,6 +576,43 @@ def next_action(definition: StudyDefinition, facts: SubjectFacts) -> Action:
         )
         action = replace(action, instruction=f"(Left over from day {pending.day}.) {action.instruction}")
     return action
+
+
+def _with_part(definition: StudyDefinition, facts: SubjectFacts, step: PlanStep, plan: Sequence[PlanStep],
+               action: Action, now: dt.datetime | None) -> Action:
+    """Name the part due; before a later part's first trial, hold it until the minimum rest is over."""
+    day = next(d for d in definition.days if d.day == step.day)
+    assert day.parts is not None and step.part is not None
+    name = day.parts.names[step.part - 1]
+    action = replace(action, part=name)
+    if step.part == 1:
+        return action
+
+    def in_part(part: int) -> list[TrialFact]:
+        keys = {(s.task, s.interface, s.phase) for s in plan
+                if s.kind == "task_block" and s.day == step.day and s.part == part}
+        return [t for t in facts.trials if (t.task, t.interface, t.phase) in keys]
+
+    started = bool(in_part(step.part)) or any(
+        (p.task, p.interface, p.day) == (s.task, s.interface, s.day)
+        for p in facts.practices for s in plan if s.kind == "task_block" and s.part == step.part
+        and s.day == step.day)
+    ends = [t.ended_at for t in in_part(step.part - 1) if t.ended_at is not None]
+    if started or not ends:
+        return action
+    rest_until = max(ends) + dt.timedelta(seconds=day.parts.min_rest_s)
+    action = replace(action, not_before=rest_until)
+    if now is None or now >= rest_until:
+        return action
+    previous = day.parts.names[step.part - 2]
+    return Action(
+        kind="part_rest", day=step.day, phase=step.phase, part=name, interface=step.interface,
+        started_at=max(ends), duration_s=day.parts.min_rest_s, not_before=rest_until,
+        instruction=f"The {previous} part of day {step.day} is done. The {name} part "
+        f"({_iface(definition, step.interface or '')}) starts after a rest of at least "
+        f"{day.parts.min_rest_s / 60:g} min, at {rest_until:%H:%M} UTC.",
+        reason="rest_between_parts",
+    )
 
 
 def _day_title(definition: StudyDefinition, day: int) -> str:
@@ -866,8 +920,8 @@ def _block_action(definition: StudyDefinition, facts: SubjectFacts, step: PlanSt
     )
 
 
-def progress(definition: StudyDefinition, facts: SubjectFacts) -> Progress:
-    """Per-part counters for the console, with the current next action."""
+def progress(definition: StudyDefinition, facts: SubjectFacts, *, now: dt.datetime | None = None) -> Progress:
+    """Per-part counters for the console, with the current next action (``now``: see next_action)."""
     plan = subject_plan(definition, facts.assignment.interface_order)
     lines: list[ProgressLine] = []
     leg_steps = [s for s in plan if s.kind == "dominant_leg"]
@@ -916,4 +970,4 @@ def progress(definition: StudyDefinition, facts: SubjectFacts) -> Progress:
                     1,
                 )
             )
-    return Progress(facts.subject_code, tuple(lines), next_action(definition, facts))
+    return Progress(facts.subject_code, tuple(lines), next_action(definition, facts, now=now))

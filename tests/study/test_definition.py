@@ -264,3 +264,15 @@ def test_the_fit_method_is_one_the_fit_route_can_map() -> None:
     data["days"][0]["phases"][3]["method"] = "knn"
     [(path, _msg)] = _problems(data)
     assert path == "$.days[0].phases[3].method"
+
+
+def test_task_days_have_a_morning_and_an_afternoon_part(a3: StudyDefinition) -> None:
+    for day in a3.days[1:]:
+        assert day.parts is not None and day.parts.names == ["morning", "afternoon"], day.day
+        assert day.parts.min_rest_s == 3600
+    assert a3.days[0].parts is None
+    data = _raw()
+    data["days"][0]["parts"] = {"names": ["morning", "afternoon"]}  # day 1 has no task block to split
+    data["days"][1]["parts"]["names"] = ["am", "am"]
+    probs = dict(_problems(data))
+    assert "$.days[0].parts" in probs and "$.days[1].parts.names" in probs

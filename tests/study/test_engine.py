@@ -394,3 +394,35 @@ def test_wire_actions_name_the_start_plate_and_peg_actions_none(walked: Any, a3:
     trials = _trial_actions(walked)
     assert {a.start_plate for a in trials if a.task == "wire"} == {a3.tasks.wire.start_plate} == {"a"}
     assert {a.start_plate for a in trials if a.task == "peg"} == {None}
+
+
+def test_task_days_run_the_first_interface_in_the_morning_and_the_second_in_the_afternoon(walked: Any) -> None:
+    """A3: interface 1 in the morning, interface 2 in the afternoon, in the subject's order (GROUP2: buttons)."""
+    for day in (2, 3, 4):
+        work = [a for a, _ in walked.log if a.day == day and a.kind in ("practice", "trial", "break")]
+        assert {(a.part, a.interface) for a in work} == {("morning", "buttons"), ("afternoon", "pedal")}
+        parts = [a.part for a in work]
+        assert parts == sorted(parts, key=["morning", "afternoon"].index), f"day {day}: one part, then the other"
+    day4 = [a for a, _ in walked.log if a.day == 4 and a.kind == "trial"]
+    # the test day too: both tasks with the first interface, then both with the second
+    assert [(a.interface, a.task) for a in day4 if a.reason == "first"] == [
+        ("buttons", "peg"), ("buttons", "wire"), ("pedal", "peg"), ("pedal", "wire")]
+
+
+def test_the_afternoon_part_waits_for_the_minimum_rest(a3: StudyDefinition, runner_cls: type) -> None:
+    r = runner_cls(a3, GROUP1)
+    for a in r.run():
+        if a.part == "afternoon":
+            break
+    facts = r.log[-1][1]  # the facts the first afternoon action was computed from
+    # GROUP1 starts with the pedal: the morning of day 2 is the pedal's peg block
+    morning_end = max(t.ended_at for t in facts.trials if (t.task, t.interface) == ("peg", "pedal") and t.ended_at)
+    rest = dt.timedelta(seconds=a3.days[1].parts.min_rest_s)
+    assert rest == dt.timedelta(hours=1)
+    early = next_action(a3, facts, now=morning_end + rest / 2)
+    assert early.kind == "part_rest" and early.part == "afternoon" and early.interface == "buttons"
+    assert early.not_before == morning_end + rest and early.duration_s == 3600
+    due = next_action(a3, facts, now=morning_end + rest)
+    assert due.kind in ("practice", "trial") and due.part == "afternoon" and due.interface == "buttons"
+    assert due.not_before == morning_end + rest
+    assert next_action(a3, facts).kind == due.kind, "without a clock the engine still says what is next"
