@@ -27,6 +27,9 @@ from app.mapping.zero import ZeroRegionConfig
 logger = logging.getLogger(__name__)
 
 # The report's figures (SPEC §6; 4.3, 4.4, A2). Fractions; missing directions were not given in the text.
+# Statics L, R, S, P carry two decimals more than 4.3's "70%, 62%, 50% and 65%" (Fig. 32's bars) and round
+# to them; kNN's "sd" is the ddof=1 spread of Table A4's eight values (the text prints none).
+# tests/mapping/test_report_numbers.py holds every entry against the report's sentences.
 REPORT_NUMBERS: dict[tuple[str, str], dict[str, float]] = {
     ("statics", "single"): {"total": 0.80, "L": 0.6973, "R": 0.6187, "F": 0.96, "B": 0.96, "TU": 0.97,
                             "TD": 0.99, "S": 0.5033, "P": 0.6497},
@@ -35,7 +38,7 @@ REPORT_NUMBERS: dict[tuple[str, str], dict[str, float]] = {
                                "TU": 0.96, "TD": 0.98, "S": 0.8803, "P": 0.8805},
     ("ica-global", "diagonal"): {"total": 0.65, "LTU": 0.46, "LF": 0.86},
     ("ica-local", "single"): {"total": 0.95, "TD": 1.00, "L": 0.90},
-    ("ica-local", "diagonal"): {"total": 0.63, "LTU": 0.44, "LF": 0.86},
+    ("ica-local", "diagonal"): {"total": 0.63, "LTU": 0.44},  # 4.4.2 gives no other local-ICA diagonal
     ("knn-cells", "single"): {"total": 0.64, "sd": 0.03, "L": 0.64, "R": 0.63, "F": 0.61, "B": 0.68,
                               "TU": 0.67, "TD": 0.65, "S": 0.58, "P": 0.66},
     ("knn-forces", "single"): {"total": 0.60, "sd": 0.06, "L": 0.55, "R": 0.60, "F": 0.59, "B": 0.67,
