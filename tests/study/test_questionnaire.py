@@ -75,3 +75,32 @@ def test_unknown_interface_is_refused(a3: StudyDefinition) -> None:
     assert "pedal" in probs["interface"] and "buttons" in probs["interface"]
     with pytest.raises(QuestionnaireError, match="must be an object"):
         validate_answers(a3, "pedal", [4, 5])  # type: ignore[arg-type]
+
+
+# A3.6 as the report prints it: item stems and the options under each. Q6's options are the last line of
+# the text as it reaches us (cut off there); the definition's are the project's own, Q5's three.
+REPORT_ITEMS = {
+    "Q1": ("The mapping between foot movements and the robot movements is intuitive.",
+           "strongly disagree, disagree, neutral, agree, strongly agree"),
+    "Q2": ("It was easy for me to control the robot arm with the foot.",
+           "strongly disagree, disagree, neutral, agree, strongly agree"),
+    "Q3": ("I could control the robot arm accurately with the foot",
+           "strongly disagree, disagree, neutral, agree, strongly agree"),
+    "Q4": ("Did you meet some difficulties in the operation?", "no difficulty, some difficulties, a lot of difficulties"),
+    "Q5": ("It was physically tiring for me to operate the robot", "not tiring, tiring, very tiring"),
+    "Q6": ("It was mentally tiring for me to operate the robot", "not tiring, tiring, very tiring"),
+}
+
+
+@pytest.mark.parametrize("name", ["a3", "tiny"])
+def test_the_items_are_worded_as_in_a3_6(name: str, request: pytest.FixtureRequest) -> None:
+    definition: StudyDefinition = request.getfixturevalue(name)
+    items = definition.questionnaire.items
+    assert [it.id for it in items] == list(REPORT_ITEMS)
+    for it in items:
+        stem, options = REPORT_ITEMS[it.id]
+        # the report drops the full stop after Q3, Q5 and Q6: the definition ends every statement with one
+        assert it.text.rstrip(".") == stem.rstrip("."), it.id
+        assert [o.label for o in it.scale] == options.split(", "), it.id
+    q4 = definition.questionnaire.item("Q4")
+    assert q4.free_text is not None and q4.free_text.prompt == "If you had difficulties, please specify them:"
