@@ -44,13 +44,14 @@ Public API (stable; the DB/API helper and the web pages depend on these names)::
       BreakFact(task, interface, phase, after_successes, started_at=None, ended_at=None)
       SessionFact(day, started_at=None, ended_at=None)
       facts.to_dict() / SubjectFacts.from_dict(d)        # JSON-safe round trip
-    next_action(definition, facts) -> Action              # Action.to_dict() for the API
+    next_action(definition, facts, *, now=None) -> Action  # Action.to_dict() for the API; now: part rest
       Action(kind, day, phase, instruction, progress, interface, task, step, direction, rep, repetitions,
              hold_s, duration_s, round, rounds, buttons, backup_tests, method, trial_index, arrangement,
-             wire_path, time_limit_s, successes, successes_required, reason, optional, started_at)
-      kind: start_day | dominant_leg | capture | button_round | fit_mapping | practice | trial | break |
-            questionnaire | end_of_day | done | wait_trial_running
-    progress(definition, facts) -> Progress               # per-block counters for the console
+             wire_path, start_plate, part, not_before, foot, time_limit_s, successes, successes_required,
+             reason, optional, started_at)
+      kind: start_day | part_rest | dominant_leg | capture | button_round | fit_mapping | practice | trial |
+            break | questionnaire | end_of_day | done | wait_trial_running
+    progress(definition, facts, *, now=None) -> Progress              # per-block counters for the console
       Progress(subject_code, lines: tuple[ProgressLine(key, label, day, done, required)], current: Action)
     subject_plan(definition, interface_order) -> tuple[PlanStep, ...]
 
