@@ -118,6 +118,21 @@ def test_captures_and_mapping_models(client, subject) -> None:
     client.post(f"/api/mapping-models/{first['id']}/activate")
     models = client.get(f"/api/subjects/{sid}/mapping-models").json()
     assert [m["active"] for m in models] == [True, False]
+    # a row says what it was scored on; unlabelled rows claim nothing more than training accuracy
+    assert {a["evaluation"] for a in models[0]["accuracy"]} == {"training"}
+    both = client.post(f"/api/subjects/{sid}/mapping-models", json={
+        "method": "statics", "model": {}, "accuracy": [
+            {"evaluation": "held_out", "direction": "F", "n_samples": 10, "n_correct": 8},
+            {"evaluation": "training", "direction": "F", "n_samples": 10, "n_correct": 10}]})
+    assert both.status_code == 201, both.text
+    assert [(a["evaluation"], a["accuracy"]) for a in both.json()["accuracy"]] == [("held_out", 0.8),
+                                                                                  ("training", 1.0)]
+    twice = client.post(f"/api/subjects/{sid}/mapping-models", json={"method": "statics", "model": {}, "accuracy": [
+        {"evaluation": "held_out", "direction": "F", "n_samples": 10, "n_correct": 8}] * 2})
+    assert twice.status_code == 422 and "appears twice" in twice.json()["detail"]
+    unknown = client.post(f"/api/subjects/{sid}/mapping-models", json={"method": "statics", "model": {}, "accuracy": [
+        {"evaluation": "fresh", "direction": "F", "n_samples": 10, "n_correct": 8}]})
+    assert unknown.status_code == 422
 
 
 def test_questionnaire_validation(client, subject) -> None:
