@@ -89,8 +89,8 @@ class FitIn(BaseModel):
     zero_margin: float = Field(1.0, gt=0, le=5, description="multiplier on both ends of the band")
     activate: bool = Field(True, description="make it the subject's mapping in use")
     rate_hz: float | None = Field(REPORT_RATE_HZ, gt=0, le=1000, description=(
-        "fit and score at this rate, decimated from the recorded captures (the report's 50 Hz); "
-        "null: at the recorded rate"))
+        "fit and score at this rate, decimated from the recorded captures; default the study definition's "
+        "fit_mapping.rate_hz (the report's 50 Hz); null: at the recorded rate"))
     seed: int = 0
 
 
@@ -119,7 +119,8 @@ def capture_recording(db: Session, subject: Subject) -> Recording:
 
 @router.post("/subjects/{subject_id}/mapping/fit", status_code=201, tags=["calibration"],
              summary="Fit the subject's mapping from their captures and store it with its held-out accuracy")
-def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: TeleopDep) -> dict:
+def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition: DefinitionDep,
+                        teleop: TeleopDep) -> dict:
     """Fitted and scored at `rate_hz` (the captures stay recorded at full rate). The accuracy stored is
     held out (leave-one-repetition-out) and, when diagonals were captured, the diagonal test; the score on
     the training data is stored too, labelled `training` (app/mapping/evaluation.py)."""
@@ -130,8 +131,12 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: Te
     rec = capture_recording(db, subject)
     cfg = FitConfig(seed=body.seed, zero=ZeroRegionConfig(source=body.zero_source or "noise",
                                                           measure=body.zero_measure, margin=body.zero_margin))
+    rate_hz = body.rate_hz
+    phase = definition.fit_phase()
+    if "rate_hz" not in body.model_fields_set and phase is not None:
+        rate_hz = phase.rate_hz  # not given: the study definition's stated rate
     try:
-        ev = evaluate_subject(rec, method, config=cfg, rate_hz=body.rate_hz)  # type: ignore[arg-type]
+        ev = evaluate_subject(rec, method, config=cfg, rate_hz=rate_hz)  # type: ignore[arg-type]
     except ValueError as exc:
         raise HTTPException(422, f"cannot fit {method}: {exc}") from None
     row = MappingModel(subject_id=subject.id, method=method, model=ev.model.to_dict(), active=False,

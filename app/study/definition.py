@@ -124,6 +124,9 @@ class FitMappingPhase(_Model):
     kind: Literal["fit_mapping"]
     interface: InterfaceKey = "pedal"
     method: FitMethod = "global_ica"
+    rate_hz: float | None = Field(50.0, gt=0, le=1000, description=(
+        "The captures are decimated to this rate to fit and score the mapping (the report sampled at 50 Hz); "
+        "null: the recorded rate"))
 
 
 class TaskBlockPhase(_Model):
@@ -321,6 +324,9 @@ class StudyDefinition(_Model):
     def time_limit_s(self, task: str) -> float | None:
         """The task's time limit (peg: A3.4.1's 5 minutes in a3.json; wire: none, A3.4.2)."""
         return self.tasks.peg.time_limit_s if task == "peg" else self.tasks.wire.time_limit_s
+
+    def fit_phase(self) -> FitMappingPhase | None:
+        return next((p for _, p in self.phases() if isinstance(p, FitMappingPhase)), None)
 
     def calibration(self) -> CalibrationPhase:
         return next(p for _, p in self.phases() if isinstance(p, CalibrationPhase))

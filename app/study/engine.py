@@ -716,7 +716,8 @@ def _action_for(
             phase="fit_mapping",
             interface=step.interface,
             method=fph.method,
-            instruction=f"Fit the subject's {fph.method} mapping from the calibration captures and store its "
+            instruction=f"Fit the subject's {fph.method} mapping from the calibration captures "
+            f"({f'at {fph.rate_hz:g} Hz' if fph.rate_hz else 'at the recorded rate'}) and store its held-out "
             "accuracy table.",
         )
     if step.kind == "task_block":

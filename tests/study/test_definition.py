@@ -276,3 +276,13 @@ def test_task_days_have_a_morning_and_an_afternoon_part(a3: StudyDefinition) -> 
     data["days"][1]["parts"]["names"] = ["am", "am"]
     probs = dict(_problems(data))
     assert "$.days[0].parts" in probs and "$.days[1].parts.names" in probs
+
+
+def test_the_mapping_is_fitted_at_the_reports_stated_rate(a3: StudyDefinition, tiny: StudyDefinition) -> None:
+    """Ch. 3: the report sampled the pedal at 50 Hz; its zero bands and accuracies are at that rate."""
+    for d in (a3, tiny):
+        phase = d.fit_phase()
+        assert phase is not None and phase.rate_hz == 50.0
+    data = _raw()
+    data["days"][0]["phases"][3]["rate_hz"] = 0
+    assert _problems(data)[0][0] == "$.days[0].phases[3].rate_hz"
