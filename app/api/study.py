@@ -28,6 +28,7 @@ from app.db.models import (
     Break,
     CalibrationCapture,
     DominantLegResult,
+    Evaluation,
     Event,
     EventSource,
     Interface,
@@ -226,7 +227,7 @@ class NextActionOut(BaseModel):
             summary="What the experimenter does next for this subject (from the records alone)")
 def get_next_action(subject_id: int, db: SessionDep, definition: DefinitionDep) -> NextActionOut:
     facts = subject_facts(db, get_or_404(db, Subject, subject_id))
-    prog = progress(definition, facts)
+    prog = progress(definition, facts, now=utcnow())  # now: the rest between a day's parts (A3)
     return NextActionOut(subject_id=subject_id, action=prog.current.to_dict(), progress=prog.to_dict())
 
 
@@ -505,6 +506,9 @@ def skip_diagonals(subject_id: int, body: SkipIn, db: SessionDep) -> Event:
 
 # -- mapping models ---------------------------------------------------------------------------------------
 class AccuracyRow(_Out):
+    evaluation: Evaluation = Field("training", description=(
+        "what the row was scored on: held_out or diagonal_test (the report's accuracy) or training (the "
+        "model on its own fitting data, ~100 % by construction)"))
     direction: str = Field(min_length=1, max_length=40)
     n_samples: int = Field(ge=0)
     n_correct: int = Field(ge=0)
@@ -524,6 +528,7 @@ class MappingModelOut(_Out):
     subject_id: int
     method: str
     active: bool
+    rate_hz: float | None = Field(None, description="rate the model was fitted and scored at; null = recorded")
     created_at: dt.datetime
     accuracy: list[AccuracyRow]
 
@@ -546,17 +551,17 @@ def _activate(db: SessionDep, row: MappingModel, who: str) -> None:
              tags=["calibration"], summary="Store a fitted mapping model and its accuracy table")
 def create_mapping_model(subject_id: int, body: MappingModelIn, db: SessionDep, who: WhoDep) -> MappingModel:
     get_or_404(db, Subject, subject_id)
-    seen: set[str] = set()
+    seen: set[tuple[str, str]] = set()
     for r in body.accuracy:
         if r.n_correct > r.n_samples:
             raise InvalidError(f"accuracy row {r.direction!r}: n_correct {r.n_correct} > n_samples {r.n_samples}")
-        if r.direction in seen:
-            raise InvalidError(f"accuracy row {r.direction!r} appears twice")
-        seen.add(r.direction)
+        if (r.evaluation, r.direction) in seen:
+            raise InvalidError(f"accuracy row {r.direction!r} ({r.evaluation}) appears twice")
+        seen.add((r.evaluation, r.direction))
     row = MappingModel(subject_id=subject_id, method=body.method, model=body.model, active=False)
     row.accuracy = [
         MappingAccuracy(
-            direction=r.direction, n_samples=r.n_samples, n_correct=r.n_correct,
+            evaluation=r.evaluation, direction=r.direction, n_samples=r.n_samples, n_correct=r.n_correct,
             accuracy=r.accuracy if r.accuracy is not None else (r.n_correct / r.n_samples if r.n_samples else 0.0),
             mean_error_rad=r.mean_error_rad,
         )
@@ -643,6 +648,7 @@ class TrialOut(_Out):
     index: int
     day: int | None
     arrangement_index: int | None
+    foot: str | None = Field(None, description="the foot on the interface (A3.1: the dominant leg)")
     status: str
     completion_time_s: float | None
     wrong_movements: int
@@ -673,7 +679,7 @@ def start_trial(subject_id: int, body: TrialIn, db: SessionDep, definition: Defi
     return records.start_trial(
         db, subject_id=subject_id, task=body.task, interface=body.interface, phase=body.phase, index=index,
         arrangement_index=arrangement, day=body.day or (opened.day if opened else None),
-        session_id=body.session_id or (opened.id if opened else None), who=who,
+        session_id=body.session_id or (opened.id if opened else None), foot=subject.dominant_leg, who=who,
     )
 
 

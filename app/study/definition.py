@@ -29,7 +29,9 @@ TaskKey = Literal["peg", "wire"]
 BlockPhase = Literal["task", "test"]
 Leg = Literal["left", "right"]
 BackupTest = Literal["step_forward", "one_leg_balance"]
-FitMethod = Literal["statics", "global_ica", "local_ica", "knn"]
+# The names the fit route takes (app/api/runs.py METHOD_NAMES): a definition can only ask for a method the
+# station can fit. kNN is one of two (on the cells or on the forces, report A2), never a bare "knn".
+FitMethod = Literal["statics", "global_ica", "local_ica", "knn_cells", "knn_forces"]
 
 # SPEC §3 / Ch. 4.1.1: the eight single directions, Table 4 codes.
 SINGLE_DIRECTIONS: tuple[str, ...] = ("L", "R", "F", "B", "TU", "TD", "S", "P")
@@ -122,6 +124,9 @@ class FitMappingPhase(_Model):
     kind: Literal["fit_mapping"]
     interface: InterfaceKey = "pedal"
     method: FitMethod = "global_ica"
+    rate_hz: float | None = Field(50.0, gt=0, le=1000, description=(
+        "The captures are decimated to this rate to fit and score the mapping (the report sampled at 50 Hz); "
+        "null: the recorded rate"))
 
 
 class TaskBlockPhase(_Model):
@@ -162,9 +167,24 @@ Phase = Annotated[
 PHASE_KINDS = ("dominant_leg", "calibration", "habituation", "fit_mapping", "task_block", "questionnaire")
 
 
+class DayParts(_Model):
+    """A3: on a task day interface 1 runs in the morning and interface 2 in the afternoon.
+
+    With parts, each interface's task blocks of the day form one part, in the subject's counterbalanced
+    order (the first interface in the first part); next-action names the part due. A questionnaire phase
+    of the day still comes at its end (A3.6 "at the end").
+    """
+
+    names: list[str] = Field(["morning", "afternoon"], min_length=2, max_length=2,
+                             description="The parts' names, in order (the console shows them)")
+    min_rest_s: float = Field(0.0, ge=0, description=(
+        "Least time from the end of the first part's last trial to the start of the second part"))
+
+
 class DayDef(_Model):
     day: int = Field(ge=1)
     title: str = ""
+    parts: DayParts | None = None
     # task_major: every interface does task A, then every interface does task B (mirrors days 2 and 3);
     # interface_major: the first interface does all tasks of the day, then the second.
     block_order: Literal["task_major", "interface_major"] = "task_major"
@@ -180,6 +200,11 @@ class PegTaskDef(_Model):
     peg_heights_mm: list[float] = Field(min_length=1)
     button_diameter_mm: float = Field(gt=0)
     time_limit_s: float = Field(gt=0, description="A trial succeeds only when finished within this time")
+    led_start: Literal["off", "on"] = Field(
+        "off", description='The LEDs\' state when a trial starts; a press switches it (A3.4.1: "lightened/closed")')
+    wrong_areas: list[Literal["peg_side", "board"]] = Field(
+        ["peg_side"], min_length=1,
+        description="What a wrong hit is: A3.4.1's text names the pegs; add board for Fig. A12's plate")
     arrangements: int = Field(
         ge=1, description="How many arrangements of the shared sequence are used (A3: 2)"
     )
@@ -211,6 +236,9 @@ class WireTaskDef(_Model):
     # (during the break, so the board is swapped while the subject rests); alternate: path i % n for the
     # trial that would be success number i+1 (a failed or interrupted trial is redone on the same path).
     path_rule: Literal["layout", "alternate"] = "layout"
+    # A3.4.2: "Both sides of plate can be start/end points"; the project starts every trial on one plate so
+    # trials compare, and next-action names it.
+    start_plate: Literal["a", "b"] = "a"
 
 
 class TasksDef(_Model):
@@ -292,6 +320,13 @@ class StudyDefinition(_Model):
             if p.task == task and p.phase == phase:
                 return p
         raise KeyError((task, phase))
+
+    def time_limit_s(self, task: str) -> float | None:
+        """The task's time limit (peg: A3.4.1's 5 minutes in a3.json; wire: none, A3.4.2)."""
+        return self.tasks.peg.time_limit_s if task == "peg" else self.tasks.wire.time_limit_s
+
+    def fit_phase(self) -> FitMappingPhase | None:
+        return next((p for _, p in self.phases() if isinstance(p, FitMappingPhase)), None)
 
     def calibration(self) -> CalibrationPhase:
         return next(p for _, p in self.phases() if isinstance(p, CalibrationPhase))
@@ -483,6 +518,11 @@ def _cross_check(d: StudyDefinition) -> Iterator[Problem]:
         yield Problem("$.tasks.wire.paths", f"path ids must be distinct, got {ids}")
 
     for k, day in enumerate(d.days):
+        if day.parts is not None:
+            if len(set(day.parts.names)) != len(day.parts.names):
+                yield Problem(f"$.days[{k}].parts.names", f"part names must be distinct, got {day.parts.names}")
+            if not any(isinstance(p, TaskBlockPhase) for p in day.phases):
+                yield Problem(f"$.days[{k}].parts", "parts split a day's task blocks; this day has none")
         if day.day != k + 1:
             yield Problem(
                 f"$.days[{k}].day",
