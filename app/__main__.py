@@ -1,4 +1,7 @@
-"""`python -m app`: start the station with the settings from the environment (what `make run` does)."""
+"""`python -m app`: start the station with the settings from the environment (what `make run` does).
+
+`python -m app users ...` manages accounts (app/auth/cli.py).
+"""
 
 from __future__ import annotations
 
@@ -12,7 +15,12 @@ from app.main import create_app
 from app.settings import Settings
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["users"]:  # accounts: app/auth/cli.py
+        from app.auth.cli import main as users_main
+
+        return users_main(argv[1:])
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         settings = Settings()

@@ -7,12 +7,16 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
-from fastapi.responses import RedirectResponse
+from sqlalchemy.orm import Session, sessionmaker
 
+from app import pages
+from app.api import accounts as account_routes
+from app.api import observer as observer_routes
 from app.api import runs as run_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
 from app.api import teleop as teleop_routes
+from app.auth import accounts, install
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
@@ -36,6 +40,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         factory = make_sessionmaker(engine)
         # a trial left running by a crash or a kill is kept, marked interrupted with the reason
         mark_interrupted_trials(factory, "the station stopped while it was running (crash or restart)")
+        _first_start_link(factory, settings)
         recorder = Recorder(factory)
         station: Station | None = None
         try:
@@ -63,14 +68,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    install(app, settings)
+    app.include_router(pages.router)
+    app.mount("/static", pages.static_files(), name="static")
+    app.include_router(account_routes.router)
+    app.include_router(observer_routes.router)
     app.include_router(station_routes.router)
     app.include_router(teleop_routes.router)
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
-
-    @app.get("/", include_in_schema=False)
-    def index() -> RedirectResponse:
-        return RedirectResponse("/docs")
-
     return app
+
+
+def _first_start_link(factory: sessionmaker[Session], settings: Settings) -> None:
+    """No account yet: write a one-time link for creating the admin to the log (as Jupyter does)."""
+    with factory() as db:
+        token = accounts.new_first_link(db)
+        db.commit()
+    if token is not None:
+        host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+        log.warning("no accounts yet: open http://%s:%s/auth/first?token=%s to create the admin account "
+                    "(one use, 24 h)", host, settings.port, token)

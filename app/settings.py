@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -49,6 +49,14 @@ class Settings(BaseSettings):
         "web server's GIL; frames reach it one queue hop later). Default: a thread of the station process, "
         "which measured better on a 2-core machine (README, benchmarks).")
     study_file: Path | None = Field(None, description="Study definition JSON; default experiments/a3.json.")
+    allowed_hosts: list[str] = Field(
+        ["127.0.0.1", "localhost", "[::1]"], description="Host names the station answers to (the Host "
+        "header, without the port; JSON list in STATION_ALLOWED_HOSTS). Any other Host gets 400: a page on "
+        "another site cannot reach the station by DNS rebinding. The bind address is added when it is one.")
+    secret_key: SecretStr | None = Field(
+        None, description="Signs session cookies and CSRF tokens; default a random key kept in "
+        "<data_dir>/secret_key (created on the first start, readable by its owner only).")
+    session_hours: float = Field(12.0, gt=0, le=24 * 7, description="A page sign-in lasts this long.")
     environment: Literal["development", "production"] = Field(
         "development", description="'production' refuses virtual devices."
     )
@@ -65,6 +73,14 @@ class Settings(BaseSettings):
         if self.environment == "production" and "virtual" in (self.pedal_port, self.buttons_port):
             raise ValueError("production refuses a virtual device: set STATION_PEDAL_PORT to the Mega's port")
         return self
+
+    @property
+    def hosts(self) -> frozenset[str]:
+        """The allowed Host names, lower case, with the bind address when it names one host."""
+        hosts = {h.strip().lower() for h in self.allowed_hosts if h.strip()}
+        if self.host not in ("0.0.0.0", "::", ""):
+            hosts.add(f"[{self.host}]" if ":" in self.host else self.host.lower())
+        return frozenset(hosts)
 
     @property
     def study_path(self) -> Path:

@@ -13,13 +13,14 @@ import logging
 from collections.abc import Callable, Coroutine, Iterator
 from typing import Annotated, Any
 
-from fastapi import Depends, Header, HTTPException, Request, Response
+from fastapi import Depends, HTTPException, Request, Response
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from sqlalchemy import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app.auth.deps import actor_name
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
 from app.study import QuestionnaireError, StudyDefinition
@@ -80,9 +81,10 @@ def get_recorder(request: Request) -> Recorder | None:
     return getattr(request.app.state, "recorder", None)
 
 
-def get_who(x_station_user: Annotated[str | None, Header(max_length=60)] = None) -> str:
-    """Who makes the change, for the audit log (header ``X-Station-User``; default ``experimenter``)."""
-    return (x_station_user or "experimenter").strip() or "experimenter"
+def get_who(request: Request) -> str:
+    """Who makes the change, for the audit log: the signed-in account (app.auth; ``X-Station-User`` is no
+    longer trusted)."""
+    return actor_name(request)
 
 
 SessionDep = Annotated[Session, Depends(get_db)]

@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session
 
 from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep
 from app.api.teleop import TeleopDep
+from app.auth.deps import Authorized
 from app.control.ratelaw import ZeroRegion
 from app.db.models import CalibrationCapture, MappingAccuracy, MappingModel, SampleRow, Subject, Trial, audit
 from app.db.records import get_or_404
@@ -31,7 +32,7 @@ from app.mapping.zero import ZeroRegionConfig
 from app.teleop import MappingChoice, RunSpec, TeleopError
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="/api", route_class=RecordErrorRoute)
+router = APIRouter(prefix="/api", route_class=RecordErrorRoute, dependencies=[Authorized])
 
 METHOD_NAMES = {"global_ica": "ica-global", "local_ica": "ica-local", "knn_cells": "knn-cells",
                 "knn_forces": "knn-forces", "statics": "statics", "ica-global": "ica-global",

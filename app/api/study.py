@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import func, select
 
 from app.api.deps import DefinitionDep, EngineDep, RecordErrorRoute, SessionDep, WhoDep, stop_run_of_trial
+from app.auth.deps import Authorized
 from app.db import export, records
 from app.db.facts import BUTTON_ROUND, DIAGONALS_SKIPPED, kicks_of, subject_facts
 from app.db.models import (
@@ -60,7 +61,7 @@ from app.study.definition import DominantLegPhase
 
 logger = logging.getLogger(__name__)
 
-router = APIRouter(prefix="/api", route_class=RecordErrorRoute)
+router = APIRouter(prefix="/api", route_class=RecordErrorRoute, dependencies=[Authorized])
 
 PersonEventType = Literal["eye_check_start", "eye_check_stop", "wrong_movement", "note"]
 BackupTestName = Literal["step_forward", "one_leg_balance"]

@@ -8,9 +8,10 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
 
+from app.auth.deps import Authorized
 from app.teleop import RunSpec, Teleop, TeleopError
 
-router = APIRouter(prefix="/api/teleop", tags=["teleoperation"])
+router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], dependencies=[Authorized])
 STATE_HZ = 30
 
 
@@ -126,7 +127,7 @@ def events(teleop: TeleopDep) -> list[dict]:
     return teleop.events()
 
 
-ws_router = APIRouter()
+ws_router = APIRouter(dependencies=[Authorized])
 
 
 @ws_router.websocket("/ws/state")

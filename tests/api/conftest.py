@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
 
+from tests.signin import sign_in
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -40,7 +42,17 @@ def app_factory():
 
 @pytest.fixture
 def client(session_factory: sessionmaker[Session], definition) -> Iterator[object]:
+    """Signed in as an experimenter (tests/signin.py), as the console is."""
     from fastapi.testclient import TestClient
 
     with TestClient(build_app(session_factory, definition)) as test_client:
-        yield test_client
+        yield sign_in(test_client, "experimenter")
+
+
+@pytest.fixture
+def admin_client(session_factory: sessionmaker[Session], definition) -> Iterator[object]:
+    """Signed in as an admin: the one who reads the audit log and exports."""
+    from fastapi.testclient import TestClient
+
+    with TestClient(build_app(session_factory, definition)) as test_client:
+        yield sign_in(test_client, "admin")

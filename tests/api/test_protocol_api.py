@@ -11,6 +11,7 @@ from app.db.migrate import mark_interrupted_trials
 from app.db.models import SampleRow
 from app.db.recorder import Recorder, SampleRecord
 from app.db.session import make_engine, make_sessionmaker
+from tests.signin import sign_in
 
 ANSWERS = {"Q1": 4, "Q2": 5, "Q3": 3, "Q4": "some", "Q4_text": "toe-up was hard", "Q5": "not", "Q6": "tiring"}
 
@@ -109,7 +110,7 @@ class Console:
 def test_whole_protocol_over_the_api_with_a_restart_mid_trial(db_url, session_factory, definition,
                                                               app_factory) -> None:
     build_app = app_factory
-    client = TestClient(build_app(session_factory, definition))
+    client = sign_in(TestClient(build_app(session_factory, definition)))
     study = client.post("/api/studies", json={"name": "tiny run"}).json()
     subject = client.post(f"/api/studies/{study['id']}/subjects", json={"code": "P01", "sex": "female", "age": 27})
     assert subject.status_code == 201, subject.text
@@ -136,7 +137,7 @@ def test_whole_protocol_over_the_api_with_a_restart_mid_trial(db_url, session_fa
             engines.append(engine2)
             factory2 = make_sessionmaker(engine2)
             assert mark_interrupted_trials(factory2, "server restarted") == 1
-            client = TestClient(build_app(factory2, definition))
+            client = sign_in(TestClient(build_app(factory2, definition)))
             console.client = client
             after = console.next()
             assert (after["kind"], after["reason"], after["trial_index"]) == ("trial", "redo_interrupted",

@@ -8,6 +8,8 @@ import zipfile
 
 import pytest
 
+from tests.signin import sign_in
+
 
 @pytest.fixture
 def study(client) -> dict:
@@ -73,21 +75,23 @@ def test_a_second_running_trial_is_a_conflict(client, subject) -> None:
     assert slot.status_code == 409
 
 
-def test_corrections_are_audited_with_their_reason(client, subject) -> None:
+def test_corrections_are_audited_with_their_reason(client, admin_client, subject) -> None:
     trial = client.post(f"/api/subjects/{subject['id']}/trials",
                         json={"task": "wire", "interface": "buttons", "phase": "test"}).json()
     client.post(f"/api/trials/{trial['id']}/finish", json={"outcome": "failed", "collisions_count": 4})
     assert client.patch(f"/api/trials/{trial['id']}", json={"collisions_count": 3}).status_code == 422
+    # the audit names the signed-in account; a header claiming someone else is not trusted
+    sign_in(client, "experimenter", "dr-who")
     fixed = client.patch(f"/api/trials/{trial['id']}", json={"collisions_count": 3, "reason": "double-counted"},
-                         headers={"X-Station-User": "dr-who"})
+                         headers={"X-Station-User": "mallory"})
     assert fixed.status_code == 200 and fixed.json()["collisions_count"] == 3
-    entries = client.get("/api/audit", params={"table": "trials", "row_id": trial["id"]}).json()
+    entries = admin_client.get("/api/audit", params={"table": "trials", "row_id": trial["id"]}).json()
     change = [e for e in entries if e["field"] == "collisions_count"]
     assert [(e["who"], e["old_value"], e["new_value"], e["reason"]) for e in change] == [
         ("dr-who", "4", "3", "double-counted")]
     patched = client.patch(f"/api/subjects/{subject['id']}", json={"age": 34, "reason": "typo"})
     assert patched.json()["age"] == 34
-    assert any(e["field"] == "age" and e["old_value"] == "33" for e in client.get("/api/audit").json())
+    assert any(e["field"] == "age" and e["old_value"] == "33" for e in admin_client.get("/api/audit").json())
 
 
 def test_captures_and_mapping_models(client, subject) -> None:
@@ -166,18 +170,18 @@ def test_dominant_leg_needs_a_reason_to_change(client, subject) -> None:
     assert client.put(f"/api/subjects/{sid}/dominant-leg", json={"self_report": "middle"}).status_code == 422
 
 
-def test_export_routes_stream_csv_and_zip(client, subject) -> None:
-    names = client.get("/api/export").json()["files"]
+def test_export_routes_stream_csv_and_zip(admin_client, subject) -> None:
+    names = admin_client.get("/api/export").json()["files"]
     assert "/api/export/samples.csv" in names
-    response = client.get("/api/export/subjects.csv")
+    response = admin_client.get("/api/export/subjects.csv")
     assert response.status_code == 200 and response.headers["content-type"].startswith("text/csv")
     rows = list(csv.DictReader(io.StringIO(response.content.decode("utf-8"))))
     assert [(r["id"], r["code"], r["age"]) for r in rows] == [(str(subject["id"]), "R01", "33")]
-    archive = zipfile.ZipFile(io.BytesIO(client.get("/api/export/all.zip").content))
+    archive = zipfile.ZipFile(io.BytesIO(admin_client.get("/api/export/all.zip").content))
     assert "codebook.csv" in archive.namelist() and "trials.csv" in archive.namelist()
     assert archive.read("subjects.csv") == response.content
-    assert client.get("/api/export/passwords.csv").status_code == 404
-    codebook = client.get("/api/export/codebook.csv").content.decode("utf-8")
+    assert admin_client.get("/api/export/passwords.csv").status_code == 404
+    codebook = admin_client.get("/api/export/codebook.csv").content.decode("utf-8")
     assert codebook.startswith("file,column,unit,meaning")
 
 

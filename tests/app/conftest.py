@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
+from tests.signin import station_client
 
 
 def free_port() -> int:
@@ -35,6 +36,6 @@ def station_settings(tmp_path) -> Settings:
 
 @pytest.fixture
 def client(station_settings) -> Iterator[TestClient]:
-    with TestClient(create_app(station_settings)) as c:
+    with station_client(create_app(station_settings)) as c:
         wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 15)
         yield c

@@ -11,11 +11,11 @@ import time
 from pathlib import Path
 
 import pytest
-from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
 from tests.app.conftest import wait_for
+from tests.signin import station_client
 
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
 
@@ -33,7 +33,7 @@ def pilot_client(tmp_path):
     path = tmp_path / "pilot.json"
     path.write_text(json.dumps(data), encoding="utf-8")
     settings = Settings(data_dir=tmp_path / "data", viser_port=0, study_file=path, _env_file=None)
-    with TestClient(create_app(settings)) as c:
+    with station_client(create_app(settings)) as c:
         wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 15)
         yield c
 

@@ -191,13 +191,12 @@ def test_while_a_trial_runs_its_interface_mapping_tare_and_level_stay_fixed_and_
 
 
 def test_the_control_loop_in_its_own_process_runs_and_records_a_trial_and_stops_on_estop(tmp_path):
-    from fastapi.testclient import TestClient
-
     from app.main import create_app
     from app.settings import Settings
+    from tests.signin import station_client
 
     settings = Settings(data_dir=tmp_path / "data", viser_port=0, control_process=True, _env_file=None)
-    with TestClient(create_app(settings)) as c:
+    with station_client(create_app(settings)) as c:
         wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 15)
         wait_for(lambda: c.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
         assert type(c.app.state.station.teleop).__name__ == "TeleopProcess"

@@ -8,6 +8,7 @@ import numpy as np
 
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 from tests.app.conftest import wait_for
+from tests.signin import WS_BASE
 
 
 def test_health_shows_the_connected_pedal_at_its_rate(client):
@@ -74,7 +75,7 @@ def test_unplug_and_replug_through_the_api(client):
 
 
 def test_live_websocket_pushes_at_30_hz(client):
-    with client.websocket_connect("/ws/live") as ws:
+    with client.websocket_connect(WS_BASE + "/ws/live") as ws:
         first = ws.receive_json()
         t0 = time.monotonic()
         n = 0

@@ -5,18 +5,17 @@ from __future__ import annotations
 import threading
 import time
 
-from fastapi.testclient import TestClient
-
 from app.main import create_app
 from app.settings import Settings
 from tests.app.conftest import free_port, wait_for
+from tests.signin import station_client
 from tests.viz.conftest import Recorder, _run_client
 
 
 def test_the_view_shows_the_moving_robot_at_30_hz_or_more(tmp_path):
     port = free_port()
     settings = Settings(data_dir=tmp_path / "data", viser_port=port, _env_file=None)
-    with TestClient(create_app(settings)) as client:
+    with station_client(create_app(settings)) as client:
         wait_for(lambda: client.get("/api/health").json()["link"]["connected"], 15)
         rec = Recorder()
         deadline = time.monotonic() + 20  # the view process imports viser and starts its server

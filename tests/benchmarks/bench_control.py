@@ -14,10 +14,9 @@ import threading
 import time
 from pathlib import Path
 
-from fastapi.testclient import TestClient
-
 from app.main import create_app
 from app.settings import Settings
+from tests.signin import WS_BASE, station_client
 
 WINDOW_S = 10.0
 
@@ -31,7 +30,7 @@ def _free_port() -> int:
 def _measure(*, attached: bool) -> dict:
     viser_port = _free_port() if attached else 0
     settings = Settings(data_dir=Path(tempfile.mkdtemp()), viser_port=viser_port, _env_file=None)
-    with TestClient(create_app(settings)) as client:
+    with station_client(create_app(settings)) as client:
         t0 = time.monotonic()
         while not client.get("/api/health").json()["link"]["connected"] and time.monotonic() - t0 < 15:
             time.sleep(0.05)
@@ -55,7 +54,7 @@ def _measure(*, attached: bool) -> dict:
         t_end = time.monotonic() + WINDOW_S
         k = 0
         if attached:
-            with client.websocket_connect("/ws/state") as ws:
+            with client.websocket_connect(WS_BASE + "/ws/state") as ws:
                 while time.monotonic() < t_end:
                     if ws_msgs % 30 == 0:
                         k += 1

@@ -1,0 +1,43 @@
+"""The observer's one read: which trial is running, and its eye checks so far (all the tablet shows)."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+from fastapi import APIRouter
+from pydantic import BaseModel
+from sqlalchemy import select
+
+from app.api.deps import SessionDep
+from app.auth.deps import Authorized
+from app.db import records
+from app.db.models import Event, Subject
+
+router = APIRouter(prefix="/api/observer", tags=["observer"], dependencies=[Authorized])
+
+
+class ObserverTrialOut(BaseModel):
+    running: bool
+    trial_id: int | None = None
+    subject_code: str | None = None
+    task: str | None = None
+    interface: str | None = None
+    phase: str | None = None
+    index: int | None = None
+    started_at: dt.datetime | None = None
+    eye_checks_count: int = 0
+    looking: bool = False
+    """An eye check is open: its start is recorded and its stop is not."""
+
+
+@router.get("/trial", response_model=ObserverTrialOut, summary="The running trial and its eye checks")
+def observer_trial(db: SessionDep) -> ObserverTrialOut:
+    trial = records.running_trial(db)
+    if trial is None:
+        return ObserverTrialOut(running=False)
+    last = db.scalars(select(Event).where(Event.trial_id == trial.id,
+                                          Event.type.in_(("eye_check_start", "eye_check_stop")))
+                      .order_by(Event.t_ns.desc(), Event.id.desc()).limit(1)).first()
+    return ObserverTrialOut(running=True, trial_id=trial.id, subject_code=db.get(Subject, trial.subject_id).code, task=trial.task, interface=trial.interface, phase=trial.phase,
+        index=trial.index, started_at=trial.started_at, eye_checks_count=trial.eye_checks_count or 0,
+        looking=last is not None and last.type == "eye_check_start")

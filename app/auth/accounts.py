@@ -1,0 +1,202 @@
+"""Accounts, passwords, API tokens, session cookies and the first start's one-time link: pure records work.
+
+Why apart from the routes: the command line (``python -m app users``), the sign-in page, the admin page and
+the request guard all create and check the same things, and each is a few lines over these functions.
+
+- Passwords: argon2id (argon2-cffi's defaults, memory-hard), never stored in clear.
+- API tokens and the one-time link: random, shown once, stored as SHA-256 (they are long random strings,
+  so a fast hash is enough and lets every request be checked without a slow hash).
+- Sessions: an itsdangerous-signed, timestamped cookie naming the account id; the account is read again on
+  every request, so a disabled account is out at once.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import logging
+import re
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+
+from argon2 import PasswordHasher
+from argon2.exceptions import InvalidHashError, VerificationError
+from itsdangerous import BadSignature, URLSafeTimedSerializer
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.auth.rights import ROLES, Role
+from app.db.models import Account, ApiToken, SignInLink, utcnow
+
+log = logging.getLogger(__name__)
+
+SESSION_COOKIE = "station_session"
+TOKEN_PREFIX = "stn_"
+NAME_RE = re.compile(r"^[a-z0-9][a-z0-9._-]{0,59}$")
+MIN_PASSWORD = 8
+FIRST_LINK_HOURS = 24.0
+
+_hasher = PasswordHasher()
+
+
+class AccountError(ValueError):
+    """A refused account operation, with a message for the person who asked."""
+
+
+@dataclass(frozen=True)
+class Actor:
+    """Who makes a request: the account's name (the audit's "who"), role and how they signed in."""
+
+    account_id: int
+    name: str
+    role: Role
+    via: str  # "session" or "token"
+
+
+def sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def check_name(name: str) -> str:
+    name = name.strip().lower()
+    if not NAME_RE.fullmatch(name):
+        raise AccountError("an account name is 1-60 characters: lower-case letters, digits, '.', '_' or '-', "
+                           "starting with a letter or digit")
+    return name
+
+
+def check_role(role: str) -> Role:
+    if role not in ROLES:
+        raise AccountError(f"unknown role {role!r}; one of {', '.join(ROLES)}")
+    return role  # type: ignore[return-value]
+
+
+def check_password(password: str) -> str:
+    if len(password) < MIN_PASSWORD:
+        raise AccountError(f"a password needs at least {MIN_PASSWORD} characters")
+    return password
+
+
+def create_account(db: Session, *, name: str, role: str, password: str | None) -> Account:
+    """A new account (password None: tokens only). Raises AccountError on a bad or taken name."""
+    name, role = check_name(name), check_role(role)
+    if db.scalars(select(Account).where(Account.name == name)).first() is not None:
+        raise AccountError(f"an account named {name!r} exists already")
+    row = Account(name=name, role=role,
+                  password_hash=_hasher.hash(check_password(password)) if password is not None else None)
+    db.add(row)
+    db.flush()
+    return row
+
+
+def find_account(db: Session, name: str) -> Account:
+    row = db.scalars(select(Account).where(Account.name == name.strip().lower())).first()
+    if row is None:
+        raise AccountError(f"no account named {name!r}")
+    return row
+
+
+def count_accounts(db: Session) -> int:
+    return db.scalar(select(func.count()).select_from(Account)) or 0
+
+
+def set_password(account: Account, password: str) -> None:
+    account.password_hash = _hasher.hash(check_password(password))
+
+
+def verify_password(db: Session, name: str, password: str) -> Account | None:
+    """The account when the name and password match and it is enabled; None otherwise (never says which)."""
+    row = db.scalars(select(Account).where(Account.name == name.strip().lower())).first()
+    if row is None or row.disabled or not row.password_hash:
+        _hasher.hash(password or "x")  # same cost either way: no timing hint that the name exists
+        return None
+    try:
+        _hasher.verify(row.password_hash, password)
+    except (VerificationError, InvalidHashError):
+        return None
+    if _hasher.check_needs_rehash(row.password_hash):
+        row.password_hash = _hasher.hash(password)
+    row.last_sign_in_at = utcnow()
+    return row
+
+
+def new_token(db: Session, account: Account) -> str:
+    """A new API token of ``account``; returned once, stored as its hash."""
+    token = TOKEN_PREFIX + secrets.token_urlsafe(32)
+    db.add(ApiToken(account_id=account.id, token_sha256=sha256(token)))
+    db.flush()
+    return token
+
+
+def actor_of_token(db: Session, token: str) -> Actor | None:
+    row = db.execute(select(Account, ApiToken).join(ApiToken, ApiToken.account_id == Account.id)
+                     .where(ApiToken.token_sha256 == sha256(token.strip()))).first()
+    if row is None:
+        return None
+    account, tok = row
+    if account.disabled or tok.revoked:
+        return None
+    return Actor(account.id, account.name, account.role, "token")  # type: ignore[arg-type]
+
+
+def actor_of_account_id(db: Session, account_id: int) -> Actor | None:
+    account = db.get(Account, account_id)
+    if account is None or account.disabled:
+        return None
+    return Actor(account.id, account.name, account.role, "session")  # type: ignore[arg-type]
+
+
+class Sessions:
+    """Signs and reads the session cookie's value (the account id, with the time it was signed)."""
+
+    def __init__(self, secret: str, *, max_age_s: float) -> None:
+        self._serializer = URLSafeTimedSerializer(secret, salt="station-session")
+        self.max_age_s = max_age_s
+
+    def dumps(self, account_id: int) -> str:
+        return self._serializer.dumps({"a": account_id})
+
+    def loads(self, value: str) -> int | None:
+        try:
+            data = self._serializer.loads(value, max_age=self.max_age_s)
+        except BadSignature:  # also SignatureExpired
+            return None
+        account_id = data.get("a") if isinstance(data, dict) else None
+        return account_id if isinstance(account_id, int) else None
+
+
+def load_or_create_secret(path: Path) -> str:
+    """The station's signing key, kept in ``path`` (owner-only) so sign-ins survive a restart."""
+    if path.is_file():
+        secret = path.read_text().strip()
+        if len(secret) >= 32:
+            return secret
+        log.warning("%s is too short to be a signing key: writing a new one", path)
+    secret = secrets.token_urlsafe(48)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.touch(mode=0o600, exist_ok=True)
+    path.chmod(0o600)
+    path.write_text(secret + "\n")
+    return secret
+
+
+def new_first_link(db: Session) -> str | None:
+    """When there is no account: a new one-time token for creating the first admin (earlier unused links
+    stop working). None when accounts exist."""
+    if count_accounts(db):
+        return None
+    now = utcnow()
+    for old in db.scalars(select(SignInLink).where(SignInLink.used_at.is_(None))):
+        old.used_at = now  # superseded: only the link in the newest log works
+    token = secrets.token_urlsafe(32)
+    db.add(SignInLink(token_sha256=sha256(token), expires_at=now + dt.timedelta(hours=FIRST_LINK_HOURS)))
+    db.flush()
+    return token
+
+
+def first_link_valid(db: Session, token: str) -> SignInLink | None:
+    row = db.scalars(select(SignInLink).where(SignInLink.token_sha256 == sha256(token))).first()
+    if row is None or row.used_at is not None or row.expires_at < utcnow() or count_accounts(db):
+        return None
+    return row

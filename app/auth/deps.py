@@ -1,0 +1,105 @@
+"""The question every route asks: who is this, and may they do this route's action?
+
+``authorize`` is the dependency each router carries (``dependencies=[Authorized]``): it reads the route the
+request matched, looks its action up in the one table (``app.auth.rights``) and answers 401 when nobody is
+signed in, 403 with a message when the role may not, and lets the request through otherwise. Who it is
+comes from ``Authorization: Bearer <token>`` (scripts) or the signed session cookie (pages); the actor is
+kept on the request for the audit's "who" (``actor_name``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Annotated
+from urllib.parse import quote
+
+from fastapi import Depends, HTTPException, WebSocketException, status
+from starlette.requests import HTTPConnection
+
+from app.auth import accounts
+from app.auth.accounts import SESSION_COOKIE, Actor, Sessions
+from app.auth.rights import ACTION_WORDS, BODY_ACTIONS, action_of, may
+
+log = logging.getLogger(__name__)
+
+_ACTOR_KEY = "station.actor"
+_UNSET = object()
+
+
+def _deny(conn: HTTPConnection, code: int, message: str, headers: dict[str, str] | None = None) -> Exception:
+    if conn.scope["type"] == "websocket":
+        return WebSocketException(code=status.WS_1008_POLICY_VIOLATION, reason=message[:120])
+    return HTTPException(code, message, headers=headers)
+
+
+def identify(conn: HTTPConnection) -> Actor | None:
+    """The signed-in account of this request (token first, then the session cookie), or None."""
+    cached = conn.scope.get(_ACTOR_KEY, _UNSET)
+    if cached is not _UNSET:
+        return cached  # type: ignore[return-value]
+    factory = getattr(conn.app.state, "sessionmaker", None)
+    actor: Actor | None = None
+    auth = conn.headers.get("authorization", "")
+    if factory is not None and auth:
+        scheme, _, token = auth.partition(" ")
+        if scheme.lower() != "bearer" or not token.strip():
+            raise _deny(conn, 401, "the Authorization header must be 'Bearer <token>' "
+                        "(a token from `python -m app users token NAME`)")
+        with factory() as db:
+            actor = accounts.actor_of_token(db, token)
+        if actor is None:
+            raise _deny(conn, 401, "this API token is unknown, revoked, or its account is disabled")
+    elif factory is not None and SESSION_COOKIE in conn.cookies:
+        sessions: Sessions | None = getattr(conn.app.state, "sessions", None)
+        account_id = sessions.loads(conn.cookies[SESSION_COOKIE]) if sessions else None
+        if account_id is not None:
+            with factory() as db:
+                actor = accounts.actor_of_account_id(db, account_id)
+    conn.scope[_ACTOR_KEY] = actor
+    return actor
+
+
+async def authorize(conn: HTTPConnection) -> Actor | None:
+    """Refuse the request unless the signed-in role may do the action of the route it matched."""
+    route = conn.scope.get("route")
+    path = getattr(route, "path", conn.url.path)
+    method = "WS" if conn.scope["type"] == "websocket" else conn.scope["method"]
+    action = action_of(method, path)
+    if action is None:
+        log.error("route %s %s is not in the table of rights: refused", method, path)
+        raise _deny(conn, 403, f"no right is defined for {method} {path}: it is refused to everyone")
+    actor = identify(conn)
+    if action == "public":
+        return actor
+    if actor is None:
+        if method == "GET" and "text/html" in conn.headers.get("accept", ""):  # a browser: sign in, come back
+            target = conn.url.path + (f"?{conn.url.query}" if conn.url.query else "")
+            raise HTTPException(status.HTTP_303_SEE_OTHER, "sign in first",
+                                headers={"Location": f"/login?next={quote(target, safe='')}"})
+        raise _deny(conn, 401, "sign in first: a session cookie from /login, or 'Authorization: Bearer "
+                    "<token>' from `python -m app users token NAME`", {"WWW-Authenticate": "Bearer"})
+    refine = BODY_ACTIONS.get((method, path))
+    if refine is not None and isinstance(conn, HTTPConnection) and hasattr(conn, "body"):
+        field, actions = refine
+        try:
+            value = json.loads(await conn.body() or b"{}").get(field)  # type: ignore[attr-defined]
+        except (ValueError, AttributeError):
+            value = None  # not a JSON object: the route's own validation answers 422
+        action = actions.get(value, action) if isinstance(value, str) else action
+    if not may(actor.role, action):
+        raise _deny(conn, 403, f"signed in as {actor.name} ({actor.role}): the {actor.role} role may not "
+                    f"{ACTION_WORDS[action]}")
+    return actor
+
+
+def actor_name(conn: HTTPConnection) -> str:
+    """The audit's "who": the signed-in account (the X-Station-User header is not trusted)."""
+    actor = identify(conn)
+    if actor is None:
+        raise HTTPException(401, "sign in first")
+    return actor.name
+
+
+Authorized = Depends(authorize)
+ActorDep = Annotated[Actor | None, Depends(authorize)]

@@ -1,0 +1,161 @@
+"""The one table of rights: which action every route is, and which roles may do each action.
+
+Why one table: "may this account do this" is asked by every route (``app.auth.deps.authorize``) and
+answered only here, and the tests enumerate this table (every route, every role, allowed and refused) and
+fail when a route exists that it does not name. A route missing from it is refused to everyone (403), so
+a new route is closed until someone decides who may call it.
+
+The rights, as the study needs them (issue #11): every signed-in role may press the e-stop; the observer
+posts eye checks and notes and reads which trial is running, nothing else; the experimenter does
+everything on subjects, captures, trials and the arm; the admin reads everything, exports, reads the
+audit log and manages accounts.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+Role = Literal["experimenter", "observer", "admin"]
+ROLES: tuple[Role, ...] = ("experimenter", "observer", "admin")
+
+Action = Literal["public", "estop", "observe", "person_event", "read", "run", "export", "accounts"]
+
+#: action -> the roles that may do it (``public``: no sign-in needed).
+ACTIONS: dict[Action, frozenset[Role]] = {
+    "public": frozenset(ROLES),
+    "estop": frozenset(ROLES),
+    "observe": frozenset(ROLES),
+    "person_event": frozenset({"experimenter", "observer"}),
+    "read": frozenset({"experimenter", "admin"}),
+    "run": frozenset({"experimenter"}),
+    "export": frozenset({"admin"}),
+    "accounts": frozenset({"admin"}),
+}
+
+#: What each action means, for the 403 message ("the observer role may not <this>").
+ACTION_WORDS: dict[Action, str] = {
+    "public": "open this page",
+    "estop": "press the e-stop",
+    "observe": "see which trial is running",
+    "person_event": "record eye checks and notes",
+    "read": "read the station's records and state",
+    "run": "run subjects, captures, trials or the arm",
+    "export": "export the records or read the audit log",
+    "accounts": "manage accounts",
+}
+
+#: (method, route path) -> action. ``WS`` is a websocket. HEAD is answered as GET.
+ROUTES: dict[tuple[str, str], Action] = {
+    # sign-in, pages and their assets
+    ("GET", "/login"): "public",
+    ("POST", "/login"): "public",
+    ("GET", "/auth/first"): "public",
+    ("POST", "/auth/first"): "public",
+    ("GET", "/static"): "public",
+    ("POST", "/logout"): "observe",
+    ("GET", "/"): "observe",
+    ("GET", "/experimenter"): "run",
+    ("GET", "/experimenter/subjects/{subject_id}"): "run",
+    ("GET", "/subject"): "run",
+    ("GET", "/observer"): "person_event",
+    ("GET", "/admin"): "accounts",
+    ("GET", "/fragments/trials/{subject_id}"): "read",
+    ("GET", "/fragments/audit"): "export",
+    # the API's own documentation
+    ("GET", "/openapi.json"): "read",
+    ("GET", "/docs"): "read",
+    ("GET", "/docs/oauth2-redirect"): "read",
+    ("GET", "/redoc"): "read",
+    # accounts
+    ("GET", "/api/me"): "observe",
+    ("GET", "/api/accounts"): "accounts",
+    ("POST", "/api/accounts"): "accounts",
+    ("PATCH", "/api/accounts/{name}"): "accounts",
+    ("POST", "/api/accounts/{name}/tokens"): "accounts",
+    # the observer's view of the running trial
+    ("GET", "/api/observer/trial"): "observe",
+    # station and devices
+    ("GET", "/api/health"): "read",
+    ("GET", "/api/pedal/latest"): "read",
+    ("POST", "/api/pedal/tare"): "run",
+    ("PUT", "/api/virtual/foot"): "run",
+    ("PUT", "/api/virtual/buttons"): "run",
+    ("POST", "/api/virtual/{kind}/{action}"): "run",
+    ("WS", "/ws/live"): "read",
+    # the control loop
+    ("GET", "/api/teleop/state"): "read",
+    ("POST", "/api/teleop/run"): "run",
+    ("POST", "/api/teleop/stop"): "run",
+    ("POST", "/api/teleop/estop"): "estop",
+    ("POST", "/api/teleop/estop/reset"): "run",
+    ("POST", "/api/teleop/reset-arm"): "run",
+    ("PUT", "/api/teleop/interface"): "run",
+    ("PUT", "/api/teleop/button-level"): "run",
+    ("GET", "/api/teleop/results"): "read",
+    ("GET", "/api/teleop/events"): "read",
+    ("WS", "/ws/state"): "read",
+    # the study's records
+    ("POST", "/api/studies"): "run",
+    ("GET", "/api/studies"): "read",
+    ("GET", "/api/studies/{study_id}"): "read",
+    ("POST", "/api/studies/{study_id}/subjects"): "run",
+    ("GET", "/api/studies/{study_id}/subjects"): "read",
+    ("GET", "/api/subjects/{subject_id}"): "read",
+    ("PATCH", "/api/subjects/{subject_id}"): "run",
+    ("GET", "/api/subjects/{subject_id}/schedule"): "read",
+    ("GET", "/api/subjects/{subject_id}/next-action"): "read",
+    ("POST", "/api/subjects/{subject_id}/sessions"): "run",
+    ("POST", "/api/sessions/{session_id}/end"): "run",
+    ("GET", "/api/subjects/{subject_id}/sessions"): "read",
+    ("POST", "/api/subjects/{subject_id}/dominant-leg/kicks"): "run",
+    ("PUT", "/api/subjects/{subject_id}/dominant-leg"): "run",
+    ("GET", "/api/subjects/{subject_id}/dominant-leg"): "read",
+    ("POST", "/api/subjects/{subject_id}/captures"): "run",
+    ("POST", "/api/captures/{capture_id}/finish"): "run",
+    ("GET", "/api/subjects/{subject_id}/captures"): "read",
+    ("POST", "/api/subjects/{subject_id}/diagonals/skip"): "run",
+    ("POST", "/api/subjects/{subject_id}/mapping-models"): "run",
+    ("GET", "/api/subjects/{subject_id}/mapping-models"): "read",
+    ("GET", "/api/mapping-models/{model_id}"): "read",
+    ("POST", "/api/mapping-models/{model_id}/activate"): "run",
+    ("POST", "/api/subjects/{subject_id}/mapping/fit"): "run",
+    ("POST", "/api/subjects/{subject_id}/trials"): "run",
+    ("GET", "/api/subjects/{subject_id}/trials"): "read",
+    ("GET", "/api/trials/{trial_id}"): "read",
+    ("POST", "/api/trials/{trial_id}/run"): "run",
+    ("POST", "/api/trials/{trial_id}/finish"): "run",
+    ("POST", "/api/trials/{trial_id}/interrupt"): "run",
+    ("PATCH", "/api/trials/{trial_id}"): "run",
+    ("POST", "/api/subjects/{subject_id}/breaks"): "run",
+    ("POST", "/api/breaks/{break_id}/end"): "run",
+    ("POST", "/api/events"): "person_event",  # a wrong movement is the experimenter's: BODY_ACTIONS
+    ("GET", "/api/events"): "read",
+    ("POST", "/api/subjects/{subject_id}/questionnaires"): "run",
+    ("GET", "/api/subjects/{subject_id}/questionnaires"): "read",
+    ("GET", "/api/audit"): "export",
+    ("GET", "/api/export"): "export",
+    ("GET", "/api/export/all.zip"): "export",
+    ("GET", "/api/export/codebook.csv"): "export",
+    ("GET", "/api/export/{name}.csv"): "export",
+}
+
+#: Routes whose action depends on one field of the JSON body: (method, path) -> (field, value -> action).
+#: The observer records eye checks and notes; a wrong movement is the experimenter's call (A3).
+BODY_ACTIONS: dict[tuple[str, str], tuple[str, dict[str, Action]]] = {
+    ("POST", "/api/events"): ("type", {"wrong_movement": "run"}),
+}
+
+#: Where each role lands after signing in.
+LANDING: dict[Role, str] = {"experimenter": "/experimenter", "observer": "/observer", "admin": "/admin"}
+
+
+def action_of(method: str, path: str) -> Action | None:
+    """The action of a route, or None when the table does not name it (then it is refused)."""
+    return ROUTES.get(("GET" if method == "HEAD" else method, path))
+
+
+def may(role: str | None, action: Action) -> bool:
+    """May an account of ``role`` (None: nobody signed in) do ``action``?"""
+    if action == "public":
+        return True
+    return role is not None and role in ACTIONS[action]

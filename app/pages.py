@@ -1,0 +1,179 @@
+"""The station's pages: sign-in, the experimenter console, the observer's button, the subject screen, admin.
+
+Why server-rendered with a little JavaScript (STYLE.md, "Pages and sign-in"): the pages must run offline on
+the station machine with no build step, so Jinja2 templates from ``web/templates`` give the skeleton,
+htmx swaps server-rendered fragments (the trial list, the audit table), and small plain scripts in
+``web/static`` talk to the same REST API and websockets as any lab script. Every asset, vendored
+libraries included, is served from ``/static``; nothing is fetched from elsewhere.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Form, Query, Request
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from fastapi.staticfiles import StaticFiles
+from fastapi.templating import Jinja2Templates
+from sqlalchemy import select
+
+from app.api.deps import SessionDep
+from app.auth import accounts
+from app.auth.accounts import SESSION_COOKIE, Actor
+from app.auth.deps import ActorDep, Authorized
+from app.auth.rights import LANDING, ROUTES, may
+from app.db import records
+from app.db.models import Study, Subject, Trial, audit, utcnow
+
+log = logging.getLogger(__name__)
+
+WEB = Path(__file__).resolve().parents[1] / "web"
+templates = Jinja2Templates(directory=WEB / "templates")
+router = APIRouter(include_in_schema=False, dependencies=[Authorized])
+
+
+def static_files() -> StaticFiles:
+    return StaticFiles(directory=WEB / "static")
+
+
+def _safe_next(target: str | None, actor: Actor) -> str:
+    """Back to the page that asked for the sign-in, when it is a page of this station the role may open."""
+    if target and target.startswith("/") and not target.startswith("//"):
+        path = target.split("?", 1)[0]
+        action = ROUTES.get(("GET", path))
+        if action is not None and may(actor.role, action) and not path.startswith("/api/"):
+            return target
+    return LANDING[actor.role]
+
+
+def _page(request: Request, name: str, actor: Actor | None, status_code: int = 200, **context: object
+          ) -> HTMLResponse:
+    return templates.TemplateResponse(request, name, {"actor": actor, **context}, status_code=status_code)
+
+
+def _signed_in(response: Response, request: Request, account_id: int) -> Response:
+    sessions: accounts.Sessions = request.app.state.sessions
+    response.set_cookie(SESSION_COOKIE, sessions.dumps(account_id), max_age=int(sessions.max_age_s),
+                        httponly=True, samesite="strict", secure=request.url.scheme == "https", path="/")
+    return response
+
+
+@router.get("/login")
+def login_page(request: Request, actor: ActorDep, next: str | None = None) -> Response:
+    if actor is not None and actor.via == "session":
+        return RedirectResponse(_safe_next(next, actor), status_code=303)
+    return _page(request, "login.html", None, next=next or "")
+
+
+@router.post("/login")
+def login(request: Request, db: SessionDep, username: Annotated[str, Form(max_length=60)],
+          password: Annotated[str, Form(max_length=200)], next: Annotated[str, Form(max_length=500)] = ""
+          ) -> Response:
+    account = accounts.verify_password(db, username, password)
+    if account is None:
+        log.info("sign-in refused for %r", username)
+        return _page(request, "login.html", None, status_code=401, next=next, username=username,
+                     error="Wrong name or password, or the account is disabled.")
+    db.commit()
+    actor = Actor(account.id, account.name, account.role, "session")  # type: ignore[arg-type]
+    log.info("%s (%s) signed in", account.name, account.role)
+    return _signed_in(RedirectResponse(_safe_next(next, actor), status_code=303), request, account.id)
+
+
+@router.post("/logout")
+def logout() -> Response:
+    response = RedirectResponse("/login", status_code=303)
+    response.delete_cookie(SESSION_COOKIE, path="/")
+    return response
+
+
+@router.get("/auth/first")
+def first_page(request: Request, db: SessionDep, token: str = "") -> Response:
+    if accounts.first_link_valid(db, token) is None:
+        return _page(request, "first.html", None, status_code=410, token="",
+                     error="This sign-in link is used, expired or unknown. Restart the station with no "
+                           "accounts for a new one, or add one with `python -m app users add NAME --role admin`.")
+    return _page(request, "first.html", None, token=token)
+
+
+@router.post("/auth/first")
+def first_admin(request: Request, db: SessionDep, token: Annotated[str, Form(max_length=100)],
+                username: Annotated[str, Form(max_length=60)], password: Annotated[str, Form(max_length=200)]
+                ) -> Response:
+    link = accounts.first_link_valid(db, token)
+    if link is None:
+        return _page(request, "first.html", None, status_code=410, token="",
+                     error="This sign-in link is used, expired or unknown.")
+    try:
+        account = accounts.create_account(db, name=username, role="admin", password=password)
+    except accounts.AccountError as exc:
+        return _page(request, "first.html", None, status_code=422, token=token, username=username,
+                     error=str(exc))
+    link.used_at = utcnow()
+    audit(db, who=account.name, action="create", table_name="accounts", row_id=account.id,
+          new_value=f"{account.name} (admin), from the first start's sign-in link")
+    db.commit()
+    log.info("first admin %s created from the one-time link", account.name)
+    return _signed_in(RedirectResponse("/admin", status_code=303), request, account.id)
+
+
+@router.get("/")
+def index(actor: ActorDep) -> Response:
+    assert actor is not None
+    return RedirectResponse(LANDING[actor.role], status_code=303)
+
+
+@router.get("/experimenter")
+def experimenter(request: Request, actor: ActorDep, db: SessionDep, study: int | None = None) -> Response:
+    studies = db.scalars(select(Study).order_by(Study.id)).all()
+    definition = request.app.state.study_definition
+    chosen = next((s for s in studies if s.id == study), studies[-1] if studies else None)
+    subjects = (db.scalars(select(Subject).where(Subject.study_id == chosen.id).order_by(Subject.code)).all()
+                if chosen else [])
+    return _page(request, "experimenter.html", actor, studies=studies, study=chosen, subjects=subjects,
+                 definition_name=definition.name)
+
+
+@router.get("/experimenter/subjects/{subject_id}")
+def console(request: Request, subject_id: int, actor: ActorDep, db: SessionDep) -> Response:
+    subject = db.get(Subject, subject_id)
+    if subject is None:
+        return _page(request, "message.html", actor, status_code=404,
+                     message=f"There is no subject {subject_id}.", back="/experimenter")
+    settings = request.app.state.settings
+    return _page(request, "console.html", actor, subject=subject, study=subject.study,
+                 viser_port=settings.viser_port)
+
+
+@router.get("/subject")
+def subject_screen(request: Request, actor: ActorDep, subject: int | None = None) -> Response:
+    settings = request.app.state.settings
+    return _page(request, "subject.html", actor, subject_id=subject, viser_port=settings.viser_port)
+
+
+@router.get("/observer")
+def observer(request: Request, actor: ActorDep) -> Response:
+    return _page(request, "observer.html", actor)
+
+
+@router.get("/admin")
+def admin(request: Request, actor: ActorDep) -> Response:
+    return _page(request, "admin.html", actor)
+
+
+@router.get("/fragments/trials/{subject_id}")
+def trials_fragment(request: Request, subject_id: int, actor: ActorDep, db: SessionDep) -> Response:
+    trials = db.scalars(select(Trial).where(Trial.subject_id == subject_id).order_by(Trial.id)).all()
+    return _page(request, "_trials.html", actor, trials=trials)
+
+
+@router.get("/fragments/audit")
+def audit_fragment(request: Request, actor: ActorDep, db: SessionDep, table: str | None = None,
+                   who: str | None = None, limit: Annotated[int, Query(ge=1, le=5000)] = 200) -> Response:
+    rows = records.audit_entries(db, table_name=table or None, row_id=None, limit=10_000, offset=0)
+    if who:
+        rows = [r for r in rows if r.who == who]
+    rows = list(rows)[-limit:][::-1]  # newest first on the page
+    return _page(request, "_audit.html", actor, rows=rows)

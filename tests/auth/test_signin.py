@@ -1,0 +1,160 @@
+"""Sign-in, sessions, CSRF, Origin and Host checks, the first start's link and `python -m app users`."""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from app.auth import accounts
+from app.main import create_app
+from app.settings import Settings
+from tests.signin import BASE_URL, WS_BASE, token_for
+
+REPO = Path(__file__).resolve().parents[2]
+PASSWORD = "correct horse battery"
+
+
+def _account(station: TestClient, name: str, role: str, password: str = PASSWORD) -> None:
+    with station.app.state.sessionmaker() as db:
+        accounts.create_account(db, name=name, role=role, password=password)
+        db.commit()
+
+
+def _signed_in(station: TestClient, name: str, role: str) -> TestClient:
+    """A second browser-like client of the same station, signed in with the form."""
+    _account(station, name, role)
+    client = TestClient(station.app, base_url=BASE_URL)
+    response = client.post("/login", data={"username": name, "password": PASSWORD}, follow_redirects=False)
+    assert response.status_code == 303, response.text
+    return client
+
+
+def test_each_role_lands_on_its_page_with_an_httponly_strict_session_cookie(station) -> None:
+    for name, role, page in (("ana", "experimenter", "/experimenter"), ("obi", "observer", "/observer"),
+                             ("ada", "admin", "/admin")):
+        _account(station, name, role)
+        client = TestClient(station.app, base_url=BASE_URL)
+        response = client.post("/login", data={"username": name, "password": PASSWORD}, follow_redirects=False)
+        assert (response.status_code, response.headers["location"]) == (303, page)
+        cookie = next(c for c in response.headers.get_list("set-cookie") if c.startswith("station_session="))
+        assert "HttpOnly" in cookie and "SameSite=strict" in cookie
+        assert client.get("/api/me").json() == {"name": name, "role": role, "via": "session"}
+
+
+def test_a_wrong_password_is_refused_with_a_message(station) -> None:
+    _account(station, "bea", "experimenter")
+    client = TestClient(station.app, base_url=BASE_URL)
+    response = client.post("/login", data={"username": "bea", "password": "not it at all"})
+    assert response.status_code == 401 and "Wrong name or password" in response.text
+    assert client.get("/api/me").status_code == 401
+
+
+def test_a_state_changing_request_with_the_cookie_needs_the_csrf_token(station) -> None:
+    client = _signed_in(station, "carl", "experimenter")
+    refused = client.post("/api/teleop/estop")
+    assert refused.status_code == 403 and "CSRF" in refused.text
+    token = client.cookies.get("station_csrf")
+    assert token
+    assert client.post("/api/teleop/estop", headers={"x-csrftoken": token}).status_code != 403
+    assert client.post("/api/teleop/estop", headers={"x-csrftoken": token + "x"}).status_code == 403
+
+
+def test_the_measured_cross_origin_estop_reset_is_refused(station) -> None:
+    # the issue's measurement: a text/plain POST from another site used to reset the e-stop
+    client = _signed_in(station, "dora", "experimenter")
+    response = client.post("/api/teleop/estop/reset", content=b"x",
+                           headers={"Origin": "http://evil.example", "content-type": "text/plain"})
+    assert response.status_code == 403 and "cross-origin" in response.text
+    anonymous = TestClient(station.app, base_url=BASE_URL)
+    assert anonymous.post("/api/teleop/estop/reset", content=b"x",
+                          headers={"content-type": "text/plain"}).status_code == 401
+
+
+def test_an_unknown_host_is_refused(station) -> None:
+    token = token_for(station.app.state.sessionmaker, "experimenter", "host-test")
+    response = station.get("/api/health", headers={"Host": "evil.example", "Authorization": f"Bearer {token}"})
+    assert response.status_code == 400 and "not allowed" in response.text
+
+
+def test_websockets_need_a_sign_in_and_the_stations_origin(station) -> None:
+    client = _signed_in(station, "eve", "experimenter")
+    with client.websocket_connect(WS_BASE + "/ws/state", headers={"Origin": "http://127.0.0.1"}) as ws:
+        assert isinstance(ws.receive_json(), dict)
+    for headers, c in (({"Origin": "http://evil.example"}, client), ({}, TestClient(station.app))):
+        with pytest.raises(WebSocketDisconnect) as refused, c.websocket_connect(WS_BASE + "/ws/state",
+                                                                                headers=headers):
+            pass
+        assert refused.value.code == 1008
+
+
+def test_the_audit_names_the_account_not_the_header(station) -> None:
+    token = token_for(station.app.state.sessionmaker, "experimenter", "fay")
+    auth = {"Authorization": f"Bearer {token}"}
+    study = station.post("/api/studies", json={"name": "audit who"}, headers={**auth, "X-Station-User": "mallory"})
+    assert study.status_code == 201
+    admin = {"Authorization": f"Bearer {token_for(station.app.state.sessionmaker, 'admin', 'gus')}"}
+    entries = station.get("/api/audit", params={"table": "studies", "row_id": study.json()["id"]},
+                          headers=admin).json()
+    assert [e["who"] for e in entries] == ["fay"]
+
+
+def test_a_disabled_account_loses_its_session_and_tokens(station) -> None:
+    client = _signed_in(station, "hal", "experimenter")
+    token = token_for(station.app.state.sessionmaker, "experimenter", "hal")
+    admin = {"Authorization": f"Bearer {token_for(station.app.state.sessionmaker, 'admin', 'ivy')}"}
+    assert station.patch("/api/accounts/hal", json={"disabled": True}, headers=admin).status_code == 200
+    assert client.get("/api/me").status_code == 401
+    assert station.get("/api/me", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+
+
+def test_the_first_start_logs_a_one_time_link_that_creates_the_admin(tmp_path, caplog) -> None:
+    settings = Settings(data_dir=tmp_path / "data", viser_port=0, pedal_port="none", buttons_port="none",
+                        _env_file=None)
+    with caplog.at_level(logging.WARNING, logger="app.main"), TestClient(create_app(settings),
+                                                                          base_url=BASE_URL) as client:
+        link = re.search(r"http://127\.0\.0\.1:8000(/auth/first\?token=\S+)", caplog.text)
+        assert link, caplog.text
+        assert client.get("/api/me").status_code == 401  # nothing is open
+        assert "Create the admin account" in client.get(link.group(1)).text
+        token = link.group(1).split("=", 1)[1]
+        created = client.post("/auth/first", data={"token": token, "username": "root", "password": PASSWORD},
+                              follow_redirects=False)
+        assert (created.status_code, created.headers["location"]) == (303, "/admin")
+        assert client.get("/api/me").json()["role"] == "admin"
+        again = TestClient(client.app, base_url=BASE_URL).post(
+            "/auth/first", data={"token": token, "username": "root2", "password": PASSWORD})
+        assert again.status_code == 410
+
+
+def _users(data: Path, *args: str, stdin: str = "") -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "STATION_DATA_DIR": str(data)}
+    return subprocess.run([sys.executable, "-m", "app", "users", *args], input=stdin, capture_output=True,
+                          text=True, cwd=REPO, env=env, timeout=120)
+
+
+def test_the_users_command_adds_lists_issues_tokens_and_disables(tmp_path) -> None:
+    data = tmp_path / "data"
+    data.mkdir()
+    added = _users(data, "add", "Lab-Script", "--role", "observer", stdin=PASSWORD + "\n")
+    assert added.returncode == 0, added.stderr
+    assert _users(data, "add", "lab-script", "--role", "admin", stdin=PASSWORD + "\n").returncode == 1
+    assert _users(data, "add", "short", "--role", "admin", stdin="abc\n").returncode == 1
+    token = _users(data, "token", "lab-script")
+    assert token.returncode == 0 and token.stdout.startswith("stn_")
+    assert _users(data, "list").stdout.split() == ["lab-script", "observer", "active", "password"]
+    settings = Settings(data_dir=data, viser_port=0, pedal_port="none", buttons_port="none", _env_file=None)
+    with TestClient(create_app(settings), base_url=BASE_URL) as client:
+        auth = {"Authorization": f"Bearer {token.stdout.strip()}"}
+        assert client.get("/api/me", headers=auth).json()["name"] == "lab-script"
+        assert client.post("/login", data={"username": "lab-script", "password": PASSWORD},
+                           follow_redirects=False).headers["location"] == "/observer"
+        assert _users(data, "disable", "lab-script").returncode == 0
+        assert client.get("/api/me", headers=auth).status_code == 401
