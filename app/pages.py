@@ -26,6 +26,7 @@ from app.auth.deps import ActorDep, Authorized
 from app.auth.rights import LANDING, ROUTES, may
 from app.db import records
 from app.db.models import Study, Subject, Trial, audit, utcnow
+from app.mapping.report import FIGURE_NAMES, REPORT_NUMBERS
 
 log = logging.getLogger(__name__)
 
@@ -143,14 +144,19 @@ def console(request: Request, subject_id: int, actor: ActorDep, db: SessionDep) 
         return _page(request, "message.html", actor, status_code=404,
                      message=f"There is no subject {subject_id}.", back="/experimenter")
     settings = request.app.state.settings
+    definition = request.app.state.study_definition
+    report = {method: numbers for (method, kind), numbers in REPORT_NUMBERS.items() if kind == "single"}
     return _page(request, "console.html", actor, subject=subject, study=subject.study,
-                 viser_port=settings.viser_port)
+                 viser_port=settings.viser_port, questionnaire=definition.questionnaire.model_dump(),
+                 report=report, figures=FIGURE_NAMES)
 
 
 @router.get("/subject")
 def subject_screen(request: Request, actor: ActorDep, subject: int | None = None) -> Response:
     settings = request.app.state.settings
-    return _page(request, "subject.html", actor, subject_id=subject, viser_port=settings.viser_port)
+    definition = request.app.state.study_definition
+    return _page(request, "subject.html", actor, subject_id=subject, viser_port=settings.viser_port,
+                 questionnaire=definition.questionnaire.model_dump())
 
 
 @router.get("/observer")

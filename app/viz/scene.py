@@ -388,7 +388,10 @@ class SceneView:
         # The subject's viewpoint: behind and above the pedal side, looking at the boards past the robot.
         self._server.initial_camera.position = (-0.35, -0.9, 0.8)
         self._server.initial_camera.look_at = (-0.15, 0.35, 0.15)
+        # The subject's screen and the console embed this page: no viser logo, share button or panels.
+        self._server.gui.configure_theme(show_logo=False, show_share_button=False)
         self._build()
+        self._frame_task()
         logger.info("viser view on %s", self.url)
 
     def stop(self) -> None:
@@ -428,6 +431,31 @@ class SceneView:
         for key in ("leds", "flash", "label"):
             self._last.pop(key, None)
         self._build_boards()
+        self._frame_task()
+
+    def task_camera(self) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+        """(camera position, look-at) in m framing the current task: from the subject's side, 42 cm in
+        front of and 30 cm above the task's centre, close enough that the 2.5 mm wire is visible."""
+        if self.setup.wire is not None and len(self.setup.wire.points_mm):
+            target = np.asarray(self.setup.wire.points_mm, float).mean(axis=0) / 1000.0
+        elif self.setup.board is not None:
+            b = self.setup.board
+            target = np.array([b.centre_mm[0], b.centre_mm[1], b.top_z_mm]) / 1000.0
+        else:
+            return None
+        position = target + np.array([0.0, -0.42, 0.30])
+        return tuple(float(v) for v in position), tuple(float(v) for v in target)  # type: ignore[return-value]
+
+    def _frame_task(self) -> None:
+        framing = self.task_camera()
+        if framing is None or self._server is None:
+            return
+        position, look_at = framing
+        self._server.initial_camera.position = position
+        self._server.initial_camera.look_at = look_at
+        for client in self._server.get_clients().values():  # already open pages follow the new task
+            client.camera.position = position
+            client.camera.look_at = look_at
 
     # -- building -------------------------------------------------------------------------------------
     def _build(self) -> None:

@@ -1,0 +1,65 @@
+// The admin page: studies and subjects with their progress, the exports, accounts.
+"use strict";
+(() => {
+  const { api, el } = station;
+  const $ = id => document.getElementById(id);
+
+  async function studies() {
+    const list = await api("GET", "/api/studies");
+    const box = $("studies");
+    if (!list.length) { box.replaceChildren(el("p", { class: "hint" }, "No study yet: an experimenter creates one.")); return; }
+    const parts = [];
+    for (const s of list) {
+      const subjects = await api("GET", `/api/studies/${s.id}/subjects`);
+      const rows = await Promise.all(subjects.map(async sub => {
+        const next = await api("GET", `/api/subjects/${sub.id}/next-action`, undefined, { quiet: true }).catch(() => null);
+        const lines = next ? next.progress.lines : [];
+        const done = lines.reduce((n, l) => n + Math.min(l.done, l.required), 0), need = lines.reduce((n, l) => n + l.required, 0);
+        return el("tr", {}, el("td", {}, sub.code), el("td", {}, sub.schedule ? sub.schedule.interface_order.replace(",", " → ") : "–"),
+          el("td", {}, next ? (next.action.kind === "done" ? "done" : `day ${next.action.day ?? "–"}: ${next.action.kind.replaceAll("_", " ")}`) : "–"),
+          el("td", { class: "num" }, need ? `${Math.round(100 * done / need)} %` : "–"));
+      }));
+      parts.push(el("h3", {}, `${s.name} `, el("span", { class: "hint" }, `(${s.definition_name}, ${subjects.length} subjects)`)),
+        el("table", {}, el("thead", {}, el("tr", {}, el("th", {}, "subject"), el("th", {}, "interfaces"), el("th", {}, "now"), el("th", { class: "num" }, "progress"))),
+          el("tbody", {}, ...rows)));
+    }
+    box.replaceChildren(...parts);
+  }
+
+  async function exports() {
+    const e = await api("GET", "/api/export");
+    $("export-files").replaceChildren(...e.files.map(f => el("a", { href: f, download: true }, f.split("/").pop())));
+  }
+
+  async function accounts() {
+    const list = await api("GET", "/api/accounts");
+    const me = document.querySelector("[data-testid=who]")?.textContent.split(" · ")[0];
+    $("accounts").replaceChildren(el("table", {},
+      el("thead", {}, el("tr", {}, el("th", {}, "name"), el("th", {}, "role"), el("th", {}, "state"), el("th", {}, "last sign-in"), el("th", {}, ""))),
+      el("tbody", {}, ...list.map(a => el("tr", { "data-account": a.name }, el("td", {}, a.name), el("td", {}, a.role),
+        el("td", {}, el("span", { class: "pill " + (a.disabled ? "bad" : "ok") }, a.disabled ? "disabled" : "active")),
+        el("td", {}, a.last_sign_in_at ? new Date(a.last_sign_in_at).toLocaleString() : "never"),
+        el("td", { class: "row-actions" },
+          a.name === me ? el("span", { class: "hint" }, "you") : el("button", { type: "button", class: "quiet", onclick: async () => {
+            await api("PATCH", `/api/accounts/${a.name}`, { disabled: !a.disabled }); accounts();
+          } }, a.disabled ? "Enable" : "Disable"),
+          el("button", { type: "button", class: "quiet", onclick: async () => {
+            const t = await api("POST", `/api/accounts/${a.name}/tokens`);
+            $("token-out").replaceChildren(`API token for ${t.name} (shown once; send as "Authorization: Bearer …"): `, el("code", {}, t.token));
+          } }, "New API token")))))));
+  }
+
+  $("new-account").addEventListener("submit", async ev => {
+    ev.preventDefault();
+    const f = ev.target;
+    try {
+      await api("POST", "/api/accounts", { name: f.name.value.trim(), role: f.role.value, password: f.password.value || null });
+      f.reset();
+      accounts();
+    } catch (e) { /* shown */ }
+  });
+
+  studies().catch(() => {});
+  exports().catch(() => {});
+  accounts().catch(() => {});
+})();
