@@ -27,6 +27,7 @@ lint: setup
 	$(VENV)/bin/ruff check .
 
 test: setup lint
+	@bash scripts/setup-browser.sh
 	$(PY) -m pytest
 
 bench: setup

@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import pages
 from app.api import accounts as account_routes
@@ -71,6 +72,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install(app, settings)
     app.include_router(pages.router)
     app.mount("/static", pages.static_files(), name="static")
+    app.add_exception_handler(StarletteHTTPException, pages.html_errors)
     app.include_router(account_routes.router)
     app.include_router(observer_routes.router)
     app.include_router(station_routes.router)

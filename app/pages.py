@@ -14,10 +14,12 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Form, Query, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.deps import SessionDep
 from app.auth import accounts
@@ -183,3 +185,16 @@ def audit_fragment(request: Request, actor: ActorDep, db: SessionDep, table: str
         rows = [r for r in rows if r.who == who]
     rows = list(rows)[-limit:][::-1]  # newest first on the page
     return _page(request, "_audit.html", actor, rows=rows)
+
+
+async def html_errors(request: Request, exc: StarletteHTTPException) -> Response:
+    """A browser opening a page it may not see gets the message as a page; scripts keep the JSON."""
+    if request.method == "GET" and "text/html" in request.headers.get("accept", "") and exc.status_code in (
+            403, 404) and not request.url.path.startswith("/api/"):
+        from app.auth.deps import identify
+
+        actor = identify(request)
+        back = LANDING[actor.role] if actor else "/login"
+        return _page(request, "message.html", actor, status_code=exc.status_code, message=str(exc.detail),
+                     back=back)
+    return await http_exception_handler(request, exc)

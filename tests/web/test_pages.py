@@ -1,0 +1,142 @@
+"""Every page in a real Chromium: sign-in and landing, roles, CSRF, the e-stop, forms, nothing off-origin."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+
+from app.settings import Settings
+from tests.app.conftest import free_port
+from tests.web.conftest import OffOrigin, serve, shot, sign_in
+
+
+@pytest.fixture(scope="module")
+def station(tmp_path_factory) -> Iterator[object]:
+    settings = Settings(data_dir=tmp_path_factory.mktemp("web") / "data", viser_port=free_port(), _env_file=None)
+    yield from serve(settings)
+
+
+def _api(station, method: str, path: str, role: str = "experimenter", **kw) -> httpx.Response:
+    return httpx.request(method, station.base + path, headers=station.headers(role), timeout=30, **kw)
+
+
+def _subject(station) -> dict:
+    study = _api(station, "POST", "/api/studies", json={"name": f"pages {time.monotonic_ns()}"}).json()
+    return _api(station, "POST", f"/api/studies/{study['id']}/subjects",
+                json={"code": "P01", "sex": "female", "age": 31}).json()
+
+
+@pytest.mark.parametrize(("width", "height"), [(1280, 800), (1024, 768)])
+def test_every_page_signed_in_as_its_role_with_no_request_leaving_the_station(browser, station, width: int,
+                                                                              height: int) -> None:
+    subject = _subject(station)
+    off = OffOrigin(station)
+    size = f"{width}x{height}"
+    for name, _role, landing, pages in (
+        ("ana", "experimenter", "/experimenter",
+         ["/experimenter", f"/experimenter/subjects/{subject['id']}", f"/subject?subject={subject['id']}"]),
+        ("obi", "observer", "/observer", ["/observer"]),
+        ("ada", "admin", "/admin", ["/admin"]),
+    ):
+        context = browser.new_context(viewport={"width": width, "height": height}, has_touch=width == 1024)
+        page = context.new_page()
+        page.on("request", off)
+        errors: list[str] = []
+        page.on("pageerror", lambda exc, errors=errors: errors.append(str(exc)))
+        page.goto(station.base + "/login")
+        shot(page, f"login-{size}")
+        sign_in(page, station, name, landing)
+        for path in pages:
+            page.goto(station.base + path)
+            page.wait_for_load_state("networkidle" if "subjects" not in path and "subject?" not in path else "load")
+            page.wait_for_timeout(1500)  # live parts fill in (status, plot, next action)
+            shot(page, f"{path.strip('/').split('?')[0].replace('/', '-') or 'index'}-{size}")
+            assert page.get_by_test_id("estop").is_visible() or path.startswith("/subject?")
+        assert errors == [], errors
+        context.close()
+    assert off.seen, "no request was recorded"
+    assert off.outside == [], off.outside
+
+
+def test_the_console_shows_its_parts_and_the_estop_button_stops_the_arm(browser, station) -> None:
+    subject = _subject(station)
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    sign_in(page, station, "ana", "/experimenter")
+    page.goto(f"{station.base}/experimenter/subjects/{subject['id']}")
+    for testid in ("station-status", "next-action", "primary-action", "force-plot", "view-3d", "wrong-movement",
+                   "trial-clock", "trial-list", "estop"):
+        assert page.get_by_test_id(testid).first.is_visible(), testid
+    page.wait_for_function("Number(document.querySelector('[data-testid=force-plot]').dataset.draws || 0) > 10")
+    # the arm is moving (a push on the virtual foot) when the e-stop is pressed
+    _api(station, "PUT", "/api/virtual/foot", json={"fx": 8.0})
+    deadline = time.monotonic() + 10
+    while _api(station, "GET", "/api/teleop/state").json()["snapshot"]["command"][0] == 0.0:
+        assert time.monotonic() < deadline, "the arm never moved under the push"
+        time.sleep(0.05)
+    page.get_by_test_id("estop").click()
+    state = _api(station, "GET", "/api/teleop/state").json()["snapshot"]
+    assert state["safety"]["estop"] is True and state["safety"]["stopped"] is True
+    time.sleep(0.1)
+    assert _api(station, "GET", "/api/teleop/state").json()["snapshot"]["tcp_velocity_mm_s"] == [0.0, 0.0, 0.0]
+    # released, it moves again only from neutral input
+    page.get_by_test_id("estop-reset").click()
+    page.wait_for_timeout(300)
+    assert _api(station, "GET", "/api/teleop/state").json()["snapshot"]["safety"]["stopped"] is True
+    _api(station, "PUT", "/api/virtual/foot", json={})
+    deadline = time.monotonic() + 10
+    while _api(station, "GET", "/api/teleop/state").json()["snapshot"]["safety"]["stopped"]:
+        assert time.monotonic() < deadline, "the gate did not release on neutral input"
+        time.sleep(0.05)
+    # Escape is the e-stop's keyboard shortcut, from anywhere on the page
+    page.keyboard.press("Escape")
+    page.wait_for_timeout(300)
+    assert _api(station, "GET", "/api/teleop/state").json()["snapshot"]["safety"]["estop"] is True
+    _api(station, "POST", "/api/teleop/estop/reset")
+    context.close()
+
+
+def test_roles_and_csrf_in_the_browser(browser, station) -> None:
+    context = browser.new_context()
+    page = context.new_page()
+    sign_in(page, station, "obi", "/observer")
+    response = page.goto(station.base + "/experimenter")
+    assert response.status == 403 and "observer role may not" in page.content()
+    # a request with the session cookie but without the CSRF header is refused; with it, it is let through
+    status = page.evaluate("fetch('/api/teleop/estop', {method: 'POST'}).then(r => r.status)")
+    assert status == 403
+    status = page.evaluate("""fetch('/api/teleop/estop', {method: 'POST', headers: {'x-csrftoken':
+        decodeURIComponent(document.cookie.match(/station_csrf=([^;]+)/)[1])}}).then(r => r.status)""")
+    assert status == 200
+    _api(station, "POST", "/api/teleop/estop/reset")
+    # the observer's e-stop is there, but not its release
+    page.goto(station.base + "/observer")
+    assert page.get_by_test_id("estop").is_visible() and page.get_by_test_id("estop-reset").count() == 0
+    context.close()
+
+
+def test_creating_a_subject_shows_the_forms_messages(browser, station) -> None:
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    sign_in(page, station, "ana", "/experimenter")
+    page.get_by_test_id("study-name").fill(f"forms {time.monotonic_ns()}")
+    page.get_by_test_id("create-study").click()
+    page.wait_for_url("**/experimenter?study=*")
+    page.get_by_test_id("create-subject").click()
+    assert "A code is needed" in page.inner_text("[data-for=code]")
+    assert "Choose one" in page.inner_text("[data-for=sex]")
+    page.get_by_test_id("subject-code").fill("S01")
+    page.get_by_test_id("subject-sex").select_option("male")
+    page.get_by_test_id("subject-age").fill("200")
+    page.get_by_test_id("create-subject").click()
+    page.wait_for_selector("#errors .error")
+    assert "age" in page.inner_text("#errors")
+    shot(page, "experimenter-form-errors")
+    page.get_by_test_id("subject-age").fill("40")
+    page.get_by_test_id("create-subject").click()
+    page.wait_for_url("**/experimenter/subjects/*")
+    page.goto(page.url.split("/experimenter")[0] + "/experimenter")
+    context.close()
