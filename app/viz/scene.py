@@ -390,6 +390,9 @@ class SceneView:
         self._server.initial_camera.look_at = (-0.15, 0.35, 0.15)
         # The subject's screen and the console embed this page: no viser logo, share button or panels.
         self._server.gui.configure_theme(show_logo=False, show_share_button=False)
+        main_panel = getattr(self._server.gui, "main_panel", None)
+        if main_panel is not None:  # viser >= 1.x: fold its developer panel away to a bar
+            main_panel.minimize()
         self._build()
         self._frame_task()
         logger.info("viser view on %s", self.url)
@@ -434,8 +437,9 @@ class SceneView:
         self._frame_task()
 
     def task_camera(self) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
-        """(camera position, look-at) in m framing the current task: from the subject's side, 42 cm in
-        front of and 30 cm above the task's centre, close enough that the 2.5 mm wire is visible."""
+        """(camera position, look-at) in m framing the current task, close enough that the 2.5 mm wire shows:
+        from the robot's side of the board (+x stays to the right, as on the pedal), 28 cm back, offset
+        22 cm to the right past the arm, 32 cm up."""
         if self.setup.wire is not None and len(self.setup.wire.points_mm):
             target = np.asarray(self.setup.wire.points_mm, float).mean(axis=0) / 1000.0
         elif self.setup.board is not None:
@@ -443,7 +447,7 @@ class SceneView:
             target = np.array([b.centre_mm[0], b.centre_mm[1], b.top_z_mm]) / 1000.0
         else:
             return None
-        position = target + np.array([0.0, -0.42, 0.30])
+        position = target + np.array([0.22, -0.28, 0.32])
         return tuple(float(v) for v in position), tuple(float(v) for v in target)  # type: ignore[return-value]
 
     def _frame_task(self) -> None:

@@ -39,14 +39,14 @@
       el("tbody", {}, ...list.map(a => el("tr", { "data-account": a.name }, el("td", {}, a.name), el("td", {}, a.role),
         el("td", {}, el("span", { class: "pill " + (a.disabled ? "bad" : "ok") }, a.disabled ? "disabled" : "active")),
         el("td", {}, a.last_sign_in_at ? new Date(a.last_sign_in_at).toLocaleString() : "never"),
-        el("td", { class: "row-actions" },
+        el("td", {}, el("div", { class: "row-actions" },
           a.name === me ? el("span", { class: "hint" }, "you") : el("button", { type: "button", class: "quiet", onclick: async () => {
             await api("PATCH", `/api/accounts/${a.name}`, { disabled: !a.disabled }); accounts();
           } }, a.disabled ? "Enable" : "Disable"),
           el("button", { type: "button", class: "quiet", onclick: async () => {
             const t = await api("POST", `/api/accounts/${a.name}/tokens`);
             $("token-out").replaceChildren(`API token for ${t.name} (shown once; send as "Authorization: Bearer …"): `, el("code", {}, t.token));
-          } }, "New API token")))))));
+          } }, "New API token"))))))));
   }
 
   $("new-account").addEventListener("submit", async ev => {

@@ -307,6 +307,8 @@
     document.body.classList.toggle("estopped", !!s.estop);
     const reset = document.querySelector("[data-testid=estop-reset]");
     if (reset) reset.hidden = !s.estop;
+    $("estop-hint").textContent = s.estop ? "E-STOP PRESSED: the arm is stopped. Release it when it is safe; it moves again only from neutral input."
+      : "Emergency stop: the button or Esc, from anywhere on this page.";
   }
 
   // ---------------------------------------------------------------- the running trial, live
