@@ -54,7 +54,8 @@
   }
 
   function render(a) {
-    $("pa-head").textContent = a.kind === "done" ? "Protocol complete" : `Day ${a.day ?? "–"} · ${a.kind.replaceAll("_", " ")}${a.part ? " · " + a.part : ""}`;
+    const label = { wait_trial_running: "trial running", part_rest: "rest before the next part" }[a.kind] || a.kind.replaceAll("_", " ");
+    $("pa-head").textContent = a.kind === "done" ? "Protocol complete" : `Day ${a.day ?? "–"} · ${label}${a.part ? " · " + a.part : ""}`;
     $("pa-instruction").textContent = a.instruction;
     $("pa-params").replaceChildren(...[
       param("interface", a.interface), param("task", a.task), param("phase", a.phase !== a.kind ? a.phase : null),
@@ -277,7 +278,7 @@
     const box = el("section", { class: "card", id: "fit-result" }, el("h2", {}, `Mapping ${fit.model_id}: ${fit.method} at ${fit.rate_hz} Hz`), table,
       ...(fit.notes || []).map(n => el("p", { class: "hint" }, n)));
     $("fit-result")?.remove();
-    document.querySelector(".protocol").after(box);
+    $("trial-list").closest("section").after(box);  // below the live trial and its list: those come first
   }
 
   // ---------------------------------------------------------------- status bar
