@@ -135,10 +135,15 @@ async def state_ws(ws: WebSocket) -> None:
     """Tool pose, LEDs, wrong hits, collisions, clock and safety state at 30 Hz."""
     await ws.accept()
     station = ws.app.state.station
+    loop = asyncio.get_running_loop()
+    due = loop.time()
     try:
         while True:
             teleop = station.teleop
             await ws.send_json(teleop.snapshot() if teleop else {})
-            await asyncio.sleep(1 / STATE_HZ)
+            # paced on deadlines, not a fixed sleep after each send: 30 a second, not 30 minus the send time
+            # (the console's live plot redraws on each one); behind by more than a period, start afresh
+            due = max(due + 1 / STATE_HZ, loop.time() - 1 / STATE_HZ)
+            await asyncio.sleep(max(0.0, due - loop.time()))
     except (WebSocketDisconnect, RuntimeError):
         return

@@ -15,15 +15,25 @@ from tests.app.conftest import free_port
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _get(url: str) -> dict:
-    with urllib.request.urlopen(url, timeout=2) as r:
+def _get(url: str, token: str) -> dict:
+    request = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"})
+    with urllib.request.urlopen(request, timeout=2) as r:
         return json.loads(r.read())
+
+
+def _token(env: dict[str, str]) -> str:
+    """A script's account and token, made with the command line on the station's database."""
+    for args in (["add", "probe", "--role", "experimenter", "--no-password"], ["token", "probe"]):
+        out = subprocess.run([sys.executable, "-m", "app", "users", *args], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=120, check=True)
+    return out.stdout.strip()
 
 
 def test_python_m_app_shows_a_connected_pedal_near_its_rate_within_15s(tmp_path):
     port = free_port()
     env = dict(os.environ, STATION_PORT=str(port), STATION_DATA_DIR=str(tmp_path / "data"),
                STATION_VISER_PORT="0")
+    token = _token(env)
     proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -31,7 +41,7 @@ def test_python_m_app_shows_a_connected_pedal_near_its_rate_within_15s(tmp_path)
         health = None
         while time.monotonic() - t0 < 15:
             try:
-                health = _get(f"http://127.0.0.1:{port}/api/health")
+                health = _get(f"http://127.0.0.1:{port}/api/health", token)
                 if health["link"]["connected"] and 900 <= health["link"]["rate_hz"] <= 1100:
                     break
             except OSError:
@@ -41,7 +51,7 @@ def test_python_m_app_shows_a_connected_pedal_near_its_rate_within_15s(tmp_path)
         assert health["link"]["connected"] is True
         assert 900 <= health["link"]["rate_hz"] <= 1100
         time.sleep(1.0)
-        again = _get(f"http://127.0.0.1:{port}/api/health")["link"]
+        again = _get(f"http://127.0.0.1:{port}/api/health", token)["link"]
         assert again["connected"] and 900 <= again["rate_hz"] <= 1100, "and it stays there"
     finally:
         proc.terminate()

@@ -221,7 +221,7 @@
     },
 
     questionnaire: a => {
-      const form = questionnaireForm(CONSOLE.questionnaire, async answers => {
+      const form = station.questionnaireForm(CONSOLE.questionnaire, async answers => {
         await step(() => post(`/api/subjects/${SID}/questionnaires`, { interface: a.interface, answers }));
       });
       setControls(el("span", { class: "hint" }, "The subject may fill it in on the subject screen, or you with them here:"));
@@ -231,35 +231,6 @@
     done: () => setControls(el("span", {}, "Every step of the protocol is recorded. The admin page exports it.")),
   };
 
-  // the A3.6 questionnaire as a form (also used on the subject screen)
-  function questionnaireForm(q, onsubmit) {
-    const form = el("form", { class: "questionnaire", testid: "questionnaire" });
-    for (const item of q.items) {
-      const opts = el("div", { class: "opts" }, ...item.scale.map(o => el("label", {},
-        el("input", { type: "radio", name: item.id, value: String(o.value), required: true }), o.label)));
-      const box = el("fieldset", { class: "q-item" }, el("legend", {}, `${item.id}. ${item.text}`), opts);
-      if (item.free_text) box.append(el("label", {}, item.free_text.prompt, el("textarea", { name: item.free_text.key, rows: 2, maxlength: item.free_text.max_length })));
-      form.append(box);
-    }
-    form.append(el("button", { type: "submit", class: "primary big", testid: "primary-action" }, "Submit the answers"));
-    form.addEventListener("submit", async ev => {
-      ev.preventDefault();
-      const answers = {};
-      for (const item of q.items) {
-        const v = form.querySelector(`input[name="${item.id}"]:checked`)?.value;
-        if (v !== undefined) answers[item.id] = /^\d+$/.test(v) ? Number(v) : v;
-        if (item.free_text) {
-          const t = form.querySelector(`[name="${item.free_text.key}"]`).value.trim();
-          if (t) answers[item.free_text.key] = t;
-        }
-      }
-      const missing = q.items.filter(i => answers[i.id] === undefined).map(i => i.id);
-      if (missing.length) { showError(`Please answer ${missing.join(", ")}.`); return; }
-      try { await onsubmit(answers); } catch (e) { /* shown */ }
-    });
-    return form;
-  }
-  window.questionnaireForm = questionnaireForm;
 
   function showFit(fit) {
     const report = CONSOLE.report[fit.method] || {};

@@ -136,6 +136,36 @@ const station = (() => {
     return { cancel() { cancelAnimationFrame(raf); } };
   }
 
+  // the A3.6 questionnaire as a form, from the definition's items (the console and the subject screen)
+  function questionnaireForm(q, onsubmit, { submitText = "Submit the answers" } = {}) {
+    const form = el("form", { class: "questionnaire", testid: "questionnaire" });
+    for (const item of q.items) {
+      const opts = el("div", { class: "opts" }, ...item.scale.map(o => el("label", {},
+        el("input", { type: "radio", name: item.id, value: String(o.value) }), o.label)));
+      const box = el("fieldset", { class: "q-item" }, el("legend", {}, `${item.id}. ${item.text}`), opts);
+      if (item.free_text) box.append(el("label", {}, item.free_text.prompt,
+        el("textarea", { name: item.free_text.key, rows: 2, maxlength: item.free_text.max_length })));
+      form.append(box);
+    }
+    form.append(el("button", { type: "submit", class: "primary big", testid: "primary-action" }, submitText));
+    form.addEventListener("submit", async ev => {
+      ev.preventDefault();
+      const answers = {};
+      for (const item of q.items) {
+        const v = form.querySelector(`input[name="${item.id}"]:checked`)?.value;
+        if (v !== undefined) answers[item.id] = /^\d+$/.test(v) ? Number(v) : v;
+        if (item.free_text) {
+          const t = form.querySelector(`[name="${item.free_text.key}"]`).value.trim();
+          if (t) answers[item.free_text.key] = t;
+        }
+      }
+      const missing = q.items.filter(i => answers[i.id] === undefined).map(i => i.id);
+      if (missing.length) { showError(`Please answer ${missing.join(", ")}.`); return; }
+      try { await onsubmit(answers); } catch (e) { /* shown by api() */ }
+    });
+    return form;
+  }
+
   // htmx requests carry the CSRF header too
   document.addEventListener("htmx:configRequest", ev => { ev.detail.headers["x-csrftoken"] = csrf(); });
   document.addEventListener("htmx:responseError", ev => {
@@ -143,5 +173,5 @@ const station = (() => {
   });
   document.addEventListener("DOMContentLoaded", () => { wireEstop(); wireLogout(); });
 
-  return { api, csrf, el, live, wsUrl, showError, clearErrors, fmt, countdown };
+  return { api, csrf, el, live, wsUrl, showError, clearErrors, fmt, countdown, questionnaireForm };
 })();

@@ -2,7 +2,7 @@
 // last day the questionnaire for the subject to fill in themselves.
 "use strict";
 (() => {
-  const { api, el, showError } = station;
+  const { api, el } = station;
   const $ = id => document.getElementById(id);
   const SID = SUBJECT.subject_id;
   const WORDS = { L: "to the left", R: "to the right", F: "forward", B: "backward", TU: "toe up", TD: "toe down",
@@ -22,37 +22,12 @@
     lastQ = a.interface;
     box.hidden = false;
     const iface = IFACE[a.interface] || a.interface;
-    const form = buildForm(SUBJECT.questionnaire, async answers => {
+    const form = station.questionnaireForm(SUBJECT.questionnaire, async answers => {
       await api("POST", `/api/subjects/${SID}/questionnaires`, { interface: a.interface, answers });
       box.replaceChildren(el("h1", {}, "Thank you."));
       setTimeout(() => { box.hidden = true; lastQ = null; tick(); }, 2000);
-    });
+    }, { submitText: "Send my answers" });
     box.replaceChildren(el("h1", {}, `About ${iface}`), el("p", {}, SUBJECT.questionnaire.note || ""), form);
-  }
-
-  function buildForm(q, onsubmit) {
-    const form = el("form", { testid: "questionnaire" });
-    for (const item of q.items) {
-      const opts = el("div", { class: "opts" }, ...item.scale.map(o => el("label", {},
-        el("input", { type: "radio", name: item.id, value: String(o.value) }), o.label)));
-      const box = el("fieldset", { class: "q-item" }, el("legend", {}, `${item.id}. ${item.text}`), opts);
-      if (item.free_text) box.append(el("label", {}, item.free_text.prompt, el("textarea", { name: item.free_text.key, rows: 2 })));
-      form.append(box);
-    }
-    form.append(el("button", { type: "submit", class: "primary big" }, "Send my answers"));
-    form.addEventListener("submit", async ev => {
-      ev.preventDefault();
-      const answers = {};
-      for (const item of q.items) {
-        const v = form.querySelector(`input[name="${item.id}"]:checked`)?.value;
-        if (v !== undefined) answers[item.id] = /^\d+$/.test(v) ? Number(v) : v;
-        if (item.free_text) { const t = form.querySelector(`[name="${item.free_text.key}"]`).value.trim(); if (t) answers[item.free_text.key] = t; }
-      }
-      const missing = q.items.filter(i => answers[i.id] === undefined).map(i => i.id);
-      if (missing.length) { showError(`Please answer ${missing.join(", ")}.`); return; }
-      try { await onsubmit(answers); } catch (e) { /* shown */ }
-    });
-    return form;
   }
 
   async function tick() {
