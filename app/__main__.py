@@ -1,28 +1,83 @@
-"""`python -m app`: start the station with the settings from the environment (what `make run` does)."""
+"""`python -m app`: start the station (what `make run` does); `python -m app <command> ...` for the rest.
+
+Why a dispatcher: the station is started with no arguments, exactly as before; tools that work on its
+records sit beside it as subcommands (``audit verify`` today), each on the same STATION_* settings.
+"""
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
+from collections.abc import Sequence
 
-import uvicorn
 from pydantic import ValidationError
 
-from app.main import create_app
 from app.settings import Settings
 
+logger = logging.getLogger(__name__)
 
-def main() -> int:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+def _settings() -> Settings | None:
     try:
-        settings = Settings()
+        return Settings()
     except ValidationError as exc:
         print(f"error: bad STATION_* setting:\n{exc}", file=sys.stderr)
+        return None
+
+
+def serve() -> int:
+    import uvicorn
+
+    from app.main import create_app
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    settings = _settings()
+    if settings is None:
         return 2
     print(f"station: http://{settings.host}:{settings.port}  (pedal: {settings.pedal_port}, "
           f"database: {settings.db_url})", flush=True)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
     return 0
+
+
+def audit_verify(database_url: str | None) -> int:
+    """Check the audit hash chain; exit 0 when intact, 1 naming the first broken row."""
+    from app.db.audit_chain import verify_chain
+    from app.db.session import make_engine, make_sessionmaker
+
+    url = database_url
+    if url is None:
+        settings = _settings()
+        if settings is None:
+            return 2
+        url = settings.db_url
+    engine = make_engine(url)
+    try:
+        with make_sessionmaker(engine)() as session:
+            report = verify_chain(session)
+    finally:
+        engine.dispose()
+    print(report.describe())
+    return 0 if report.ok else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args:
+        return serve()
+    parser = argparse.ArgumentParser(prog="python -m app", description="The foot-interface study station.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("serve", help="start the station (the same as no arguments)")
+    audit = commands.add_parser("audit", help="the audit log")
+    audit_commands = audit.add_subparsers(dest="audit_command", required=True)
+    verify = audit_commands.add_parser("verify", help="check the audit log's hash chain")
+    verify.add_argument("--database-url", default=None,
+                        help="database to check (default: STATION_DATABASE_URL / the station's settings)")
+    ns = parser.parse_args(args)
+    if ns.command == "serve":
+        return serve()
+    return audit_verify(ns.database_url)
 
 
 if __name__ == "__main__":

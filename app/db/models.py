@@ -10,11 +10,17 @@ up with samples, monotonic nanoseconds (``*_ns``, ``time.monotonic_ns()`` of the
 
 The audit log is append-only: :func:`_refuse_audit_changes` refuses updates and deletes of
 :class:`AuditLog` through the ORM, and the migration adds database triggers that refuse them in SQL too.
+Triggers can be dropped by whoever holds the database file, so the log is also tamper-evident: each row
+holds the SHA-256 of its content chained to the previous row's hash (:func:`audit_digest`), and the
+one-row ``audit_chain`` table holds the count and the last hash; ``python -m app audit verify`` checks
+it. Writing the head first serialises audit writers, so the chain follows the ids on both backends.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
+import json
 from typing import Any, Literal, get_args
 
 from sqlalchemy import (
@@ -33,6 +39,7 @@ from sqlalchemy import (
     UniqueConstraint,
     event,
     text,
+    update,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
@@ -283,9 +290,18 @@ class Trial(Base):
     index: Mapped[int] = mapped_column(Integer)  # 1-based attempt number in (task, interface, phase)
     day: Mapped[int | None] = mapped_column(Integer)  # protocol day (A3: 2-3 task, 4 test)
     arrangement_index: Mapped[int | None] = mapped_column(Integer)  # peg arrangement, None for wire
+    # The layout the trial ran on (A3.4): wire path and plates for the wire task, the tool for both.
+    wire_path: Mapped[str | None] = mapped_column(String(40))
+    start_plate: Mapped[str | None] = mapped_column(String(1))
+    finish_plate: Mapped[str | None] = mapped_column(String(1))
+    tool: Mapped[str | None] = mapped_column(String(8))
     status: Mapped[str] = mapped_column(String(12), default="running")
     completion_time_s: Mapped[float | None] = mapped_column(Float)
+    # A3.4.1 (2): the conductor's button presses (wrong_movement events). The report's measure.
     wrong_movements: Mapped[int] = mapped_column(Integer, default=0)
+    # The simulation's own wrong-area hits (wrong_hit events); None when no run of the loop measured it.
+    # Neither count ever writes the other.
+    sim_wrong_hits: Mapped[int | None] = mapped_column(Integer)
     collisions_count: Mapped[int] = mapped_column(Integer, default=0)
     collisions_duration_s: Mapped[float] = mapped_column(Float, default=0.0)
     eye_checks_count: Mapped[int] = mapped_column(Integer, default=0)
@@ -335,6 +351,9 @@ class Event(Base):
     source: Mapped[str] = mapped_column(String(12))
     t_ns: Mapped[int] = mapped_column(BigInteger)
     at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    # The trial's task clock at the moment (peg: from the first light; wire: from leaving the start
+    # plate), s; None outside a run of the loop or before its clock started.
+    task_clock_s: Mapped[float | None] = mapped_column(Float)
     payload: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     # A client-chosen key: a retried post with the same key returns the first event instead of a copy.
     idempotency_key: Mapped[str | None] = mapped_column(String(100), unique=True)
@@ -342,14 +361,19 @@ class Event(Base):
 
 SAMPLE_COUNT_COLUMNS = tuple(f"c{i}" for i in range(1, 9))
 SAMPLE_NEWTON_COLUMNS = tuple(f"n{i}" for i in range(1, 9))
-SAMPLE_COMMAND_COLUMNS = ("cmd_fx", "cmd_fy", "cmd_fz", "cmd_m")
+SAMPLE_BUTTON_COLUMNS = ("buttons_mask", "speed_level")
+SAMPLE_SIGNAL_COLUMNS = ("signal_fx", "signal_fy", "signal_fz", "signal_m")
+SAMPLE_COMMAND_COLUMNS = ("cmd_vx", "cmd_vy", "cmd_vz", "cmd_wz")
 SAMPLE_POSE_COLUMNS = ("tool_x", "tool_y", "tool_z", "tool_yaw")
 SAMPLE_JOINT_COLUMNS = tuple(f"j{i}" for i in range(1, 7))
 
 
 class SampleRow(Base):
-    """One control tick at full rate: pedal counts and tared newtons, mapped command, tool pose, joints.
+    """One control tick at full rate: what drove the arm, what it was mapped to, what was sent, the arm.
 
+    Input: pedal counts and tared newtons (pedal) or the button mask and speed level (buttons).
+    ``signal_*``: the mapped signal (Fx, Fy, Fz, M) before the rate law (pedal only). ``cmd_*``: the
+    velocity command after the rate law and the safety gate, as sent to the arm (zero while stopped).
     Plain columns, not JSON, so the recorder inserts and the export reads them without parsing.
     A sample belongs to a trial or to a calibration capture (or neither, e.g. free practice).
     """
@@ -365,6 +389,8 @@ class SampleRow(Base):
     capture_id: Mapped[int | None] = mapped_column(ForeignKey("calibration_captures.id"))
     t_ns: Mapped[int] = mapped_column(BigInteger)
     seq: Mapped[int] = mapped_column(BigInteger)
+    buttons_mask: Mapped[int | None] = mapped_column(Integer)
+    speed_level: Mapped[int | None] = mapped_column(Integer)
     c1: Mapped[int | None] = mapped_column(Integer)
     c2: Mapped[int | None] = mapped_column(Integer)
     c3: Mapped[int | None] = mapped_column(Integer)
@@ -381,10 +407,14 @@ class SampleRow(Base):
     n6: Mapped[float | None] = mapped_column(Float)
     n7: Mapped[float | None] = mapped_column(Float)
     n8: Mapped[float | None] = mapped_column(Float)
-    cmd_fx: Mapped[float | None] = mapped_column(Float)
-    cmd_fy: Mapped[float | None] = mapped_column(Float)
-    cmd_fz: Mapped[float | None] = mapped_column(Float)
-    cmd_m: Mapped[float | None] = mapped_column(Float)
+    signal_fx: Mapped[float | None] = mapped_column(Float)
+    signal_fy: Mapped[float | None] = mapped_column(Float)
+    signal_fz: Mapped[float | None] = mapped_column(Float)
+    signal_m: Mapped[float | None] = mapped_column(Float)
+    cmd_vx: Mapped[float | None] = mapped_column(Float)
+    cmd_vy: Mapped[float | None] = mapped_column(Float)
+    cmd_vz: Mapped[float | None] = mapped_column(Float)
+    cmd_wz: Mapped[float | None] = mapped_column(Float)
     tool_x: Mapped[float | None] = mapped_column(Float)
     tool_y: Mapped[float | None] = mapped_column(Float)
     tool_z: Mapped[float | None] = mapped_column(Float)
@@ -436,6 +466,39 @@ class AuditLog(Base):
     old_value: Mapped[str | None] = mapped_column(Text)
     new_value: Mapped[str | None] = mapped_column(Text)
     reason: Mapped[str | None] = mapped_column(Text)
+    # SHA-256 (hex) of the previous row's hash and this row's content: see audit_digest.
+    prev_hash: Mapped[str | None] = mapped_column(String(64))
+    hash: Mapped[str | None] = mapped_column(String(64))
+
+
+class AuditChain(Base):
+    """The head of the audit hash chain (one row, id 1): how many rows are chained and the last hash.
+
+    A deleted last row or a truncated tail would leave a chain that still verifies; the head says
+    how long it must be. Every audit write updates it first, which also serialises the writers.
+    """
+
+    __tablename__ = "audit_chain"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    rows: Mapped[int] = mapped_column(Integer, default=0)
+    last_hash: Mapped[str] = mapped_column(String(64))
+
+
+AUDIT_GENESIS = "0" * 64  # the "previous hash" of the first row
+
+
+def audit_digest(
+    prev_hash: str, *, at: dt.datetime, who: str, action: str, table_name: str, row_id: int | None,
+    field: str | None, old_value: str | None, new_value: str | None, reason: str | None,
+) -> str:
+    """The hash of one audit row: SHA-256 over the previous hash and the row's fields as JSON.
+
+    ``at`` is written with microseconds in UTC, the precision both SQLite and PostgreSQL keep.
+    """
+    stamp = at.astimezone(dt.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+    body = [prev_hash, stamp, who, action, table_name, row_id, field, old_value, new_value, reason]
+    return hashlib.sha256(json.dumps(body, ensure_ascii=False, separators=(",", ":")).encode()).hexdigest()
 
 
 class AuditLogImmutableError(RuntimeError):
@@ -474,16 +537,28 @@ def audit(
     new_value: Any = None,
     reason: str | None = None,
 ) -> AuditLog:
-    """Add one audit row to ``session`` (committed with the change it describes)."""
-    entry = AuditLog(
-        who=who,
-        action=action,
-        table_name=table_name,
-        row_id=row_id,
-        field=field,
-        old_value=None if old_value is None else str(old_value),
-        new_value=None if new_value is None else str(new_value),
-        reason=reason,
-    )
+    """Add one audit row to ``session``, chained to the last one (committed with the change it describes).
+
+    The head row is updated before it is read: on SQLite that takes the write lock, on PostgreSQL the
+    row lock, so two sessions never chain onto the same previous row; both are held until the commit.
+    """
+    head = session.execute(
+        update(AuditChain).where(AuditChain.id == 1).values(rows=AuditChain.rows + 1)
+        .returning(AuditChain.last_hash)
+        .execution_options(synchronize_session=False)
+    ).scalar_one_or_none()
+    if head is None:
+        raise RuntimeError("audit_chain has no head row: the database is not migrated to 0002")
+    values: dict[str, Any] = {
+        "at": utcnow(), "who": who, "action": action, "table_name": table_name, "row_id": row_id,
+        "field": field, "old_value": None if old_value is None else str(old_value),
+        "new_value": None if new_value is None else str(new_value), "reason": reason,
+    }
+    digest = audit_digest(head, **values)
+    entry = AuditLog(**values, prev_hash=head, hash=digest)
     session.add(entry)
+    session.execute(
+        update(AuditChain).where(AuditChain.id == 1).values(last_hash=digest)
+        .execution_options(synchronize_session=False)
+    )
     return entry

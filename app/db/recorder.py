@@ -13,6 +13,7 @@ far, then the event, and commits (PsychoPy lost data when it saved only at exit;
 from __future__ import annotations
 
 import collections
+import datetime as dt
 import logging
 import threading
 import time
@@ -25,11 +26,13 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.models import (
+    SAMPLE_BUTTON_COLUMNS,
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,
     SAMPLE_JOINT_COLUMNS,
     SAMPLE_NEWTON_COLUMNS,
     SAMPLE_POSE_COLUMNS,
+    SAMPLE_SIGNAL_COLUMNS,
     SampleRow,
     utcnow,
 )
@@ -46,14 +49,18 @@ SAMPLE_TABLE = SampleRow.__table__
 class SampleRecord:
     """One control tick as the control loop has it (sequences may be tuples, lists or numpy arrays).
 
-    ``counts``: the 8 raw ADC counts; ``newtons``: the 8 tared forces, N (zero at rest); ``command``:
-    the mapped (Fx, Fy, Fz, M) in N and N·m; ``pose``: tool (x, y, z) mm and yaw rad; ``joints``: 6 rad.
+    The input that drove the arm: ``buttons``: (mask, speed level) of the button box, or ``counts``: the
+    8 raw ADC counts and ``newtons``: the 8 tared forces, N (zero at rest) of the pedal. ``signal``: the
+    mapped (Fx, Fy, Fz, M) in N and N·m (pedal); ``command``: the gated velocity sent to the arm
+    (vx, vy, vz mm/s, wz rad/s); ``pose``: tool (x, y, z) mm and yaw rad; ``joints``: 6 rad.
     """
 
     t_ns: int
     seq: int
+    buttons: Sequence[int] | None = None
     counts: Sequence[int] | None = None
     newtons: Sequence[float] | None = None
+    signal: Sequence[float] | None = None
     command: Sequence[float] | None = None
     pose: Sequence[float] | None = None
     joints: Sequence[float] | None = None
@@ -98,8 +105,10 @@ class _Command:
 # Every samples column but the id, in table order: the tuple layout of one batched row.
 SAMPLE_COLUMNS: tuple[str, ...] = tuple(c.name for c in SAMPLE_TABLE.columns if c.name != "id")
 _GROUPS = (
+    (SAMPLE_BUTTON_COLUMNS, "buttons", int),
     (SAMPLE_COUNT_COLUMNS, "counts", int),
     (SAMPLE_NEWTON_COLUMNS, "newtons", float),
+    (SAMPLE_SIGNAL_COLUMNS, "signal", float),
     (SAMPLE_COMMAND_COLUMNS, "command", float),
     (SAMPLE_POSE_COLUMNS, "pose", float),
     (SAMPLE_JOINT_COLUMNS, "joints", float),
@@ -234,15 +243,19 @@ class Recorder:
         capture_id: int | None = None,
         payload: dict[str, Any] | None = None,
         idempotency_key: str | None = None,
+        task_clock_s: float | None = None,
     ) -> Future[int]:
-        """Record an event now (monotonic ns and UTC taken here, on the caller's clock); Future -> event id."""
-        t_ns = time.monotonic_ns() if t_ns is None else t_ns
-        at = utcnow()
+        """Record an event (Future -> event id). Without ``t_ns`` it happens now; with one, its UTC is
+        that moment's too (the wall clock now, less the monotonic time since), not when it is written."""
+        now_ns, now_at = time.monotonic_ns(), utcnow()
+        t_ns = now_ns if t_ns is None else t_ns
+        at = now_at - dt.timedelta(microseconds=(now_ns - t_ns) / 1000)
 
         def write(session: Session) -> int:
             event, _created = create_event(
                 session, type=type, source=source, t_ns=t_ns, at=at, subject_id=subject_id,
                 trial_id=trial_id, capture_id=capture_id, payload=payload, idempotency_key=idempotency_key,
+                task_clock_s=task_clock_s,
             )
             return event.id
 
