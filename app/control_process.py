@@ -145,8 +145,8 @@ class TeleopProcess:
         return self._call("start_run", spec, mapping=mapping)
 
     def stop_run(self, reason: str = "stopped by the experimenter", *, trial_id: int | None = None,
-                 detach: bool = False) -> RunResult | None:
-        return self._call("stop_run", reason, trial_id=trial_id, detach=detach)
+                 detach: bool = False, by: str = "experimenter") -> RunResult | None:
+        return self._call("stop_run", reason, trial_id=trial_id, detach=detach, by=by)
 
     def estop(self, source: str = "experimenter") -> None:
         self._frames.put(("estop", source))  # the frame queue: nothing waits in front of it

@@ -13,6 +13,7 @@ from app.api import runs as run_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
 from app.api import teleop as teleop_routes
+from app.api.deps import install_error_handlers
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
@@ -63,6 +64,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    install_error_handlers(app)
     app.include_router(station_routes.router)
     app.include_router(teleop_routes.router)
     app.include_router(teleop_routes.ws_router)

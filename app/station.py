@@ -200,21 +200,22 @@ class Station:
         if self.recorder is None or row.get("trial_id") is None:
             return
         self.recorder.record_sample(SampleRecord(
-            t_ns=row["t_ns"], seq=row["seq"] if row["seq"] is not None else -1, counts=row["counts"],
-            newtons=row["tared"], command=row["signal"], pose=(*row["tcp_mm"], row["yaw_rad"]),
-            joints=row["q_rad"], trial_id=row["trial_id"]))
+            t_ns=row["t_ns"], seq=row["seq"] if row["seq"] is not None else -1, buttons=row.get("buttons"),
+            counts=row["counts"], newtons=row["tared"], signal=row["signal"], command=row["cmd"],
+            pose=(*row["tcp_mm"], row["yaw_rad"]), joints=row["q_rad"], trial_id=row["trial_id"]))
 
     def _on_event(self, kind: str, event: dict) -> None:
         log.info("control event %s: %s", kind, {k: v for k, v in event.items() if k != "kind"})
         if self.recorder is None or kind in ("run_started", "run_finished"):
             return  # runs are recorded as trials; their start and end are the trial's own fields
-        payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id")}
+        payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id", "task_clock_s")}
         self.recorder.record_event(type=kind, source="station", t_ns=event["t_ns"],
-                                   trial_id=event.get("trial_id"), payload=payload)
+                                   trial_id=event.get("trial_id"), payload=_jsonable(payload),
+                                   task_clock_s=event.get("task_clock_s"))
 
     def _on_finish(self, result: RunResult) -> None:
         log.info("run finished: %s %s %s", result.spec.task, result.spec.interface, result.status)
-        trial_id = result.spec.trial_id
+        trial_id = result.spec.trial_id  # None when detached: the route that stopped it writes the result
         if self.recorder is None or trial_id is None:
             return
         self.recorder.submit(lambda session: record_run_result(session, trial_id, result))
@@ -278,8 +279,26 @@ def pedal_state_from_tared(tared: np.ndarray, geom: PedalGeometry) -> PedalState
     return PedalState(pose=pose, pitch=float(pitch), mode=mode, solid=solid, pitch_at_stop=bool(at_stop))
 
 
+def run_measures(result: RunResult) -> Any:
+    """What a finished run measured, as the records take it (wrong hits and collisions are already
+    events, written as they happened; these are the counts and the whole result for run_result)."""
+    from app.db.records import RunMeasures
+
+    r = result.result
+    peg = result.spec.task == "peg"
+    return RunMeasures(
+        status=result.status, ended_ns=result.ended_ns,
+        sim_wrong_hits=int(r.get("n_wrong_hits", len(r.get("wrong_hits", ())))) if peg else None,
+        collisions_count=None if peg else int(r.get("collisions", 0)),
+        collisions_duration_s=None if peg else float(r.get("collision_time_s", 0.0)),
+        completion_time_s=r.get("completion_time_s"),
+        payload={"status": result.status, "run_kind": result.spec.kind, "path_length_mm": result.path_length_mm,
+                 "started_ns": result.started_ns, "result": _jsonable(r)},
+    )
+
+
 def record_run_result(session: Any, trial_id: int, result: RunResult) -> None:
-    """Write a finished run into its trial: summary fields, the wrong hits and collisions as events."""
+    """Write a run that ended by itself (scored, practice time over, stop, e-stop, error) into its trial."""
     from app.db import records
     from app.db.models import Trial
 
@@ -289,31 +308,18 @@ def record_run_result(session: Any, trial_id: int, result: RunResult) -> None:
                     "missing" if trial is None else trial.status)
         return
     r = result.result
-    for hit in r.get("wrong_hits", ()):
-        hit = hit if isinstance(hit, dict) else getattr(hit, "__dict__", {})
-        records.create_event(session, type="wrong_hit", source="station", t_ns=hit.get("t_ns"),
-                             trial_id=trial_id, payload={k: v for k, v in hit.items() if k != "t_ns"})
-    for c in r.get("intervals", ()):
-        c = c if isinstance(c, dict) else getattr(c, "__dict__", {})
-        records.create_event(session, type="collision", source="station", t_ns=c.get("start_ns"),
-                             trial_id=trial_id, payload={"duration_s": c.get("duration_s"),
-                                                         "end_ns": c.get("end_ns")})
-    records.create_event(session, type="run_result", source="station", t_ns=result.ended_ns, trial_id=trial_id,
-                         payload={"status": result.status, "path_length_mm": result.path_length_mm,
-                                  "result": _jsonable(r)})
+    measures = run_measures(result)
+    who = str(r.get("stopped_by") or "station")
     if result.status != "completed":
-        records.interrupt_trial(session, trial, reason=str(r.get("stop_reason") or result.status), who="station")
+        records.interrupt_trial(session, trial, reason=str(r.get("stop_reason") or result.status), who=who,
+                                measures=measures)
         return
-    if result.spec.task == "peg":
-        records.finish_trial(session, trial, outcome="completed" if r.get("success") else "failed",
-                             completion_time_s=r.get("completion_time_s"),
-                             wrong_movements=int(r.get("n_wrong_hits", len(r.get("wrong_hits", ())))),
+    if result.spec.kind == "practice":
+        records.finish_trial(session, trial, outcome="completed", completion_time_s=None, measures=measures,
                              who="station")
-    else:
-        records.finish_trial(session, trial, outcome="completed" if r.get("success", True) else "failed",
-                             completion_time_s=r.get("completion_time_s"),
-                             collisions_count=int(r.get("collisions", 0)),
-                             collisions_duration_s=float(r.get("collision_time_s", 0.0)), who="station")
+        return
+    records.finish_trial(session, trial, outcome="completed" if r.get("success", True) else "failed",
+                         completion_time_s=None, measures=measures, who="station")
 
 
 def _jsonable(v: Any) -> Any:
@@ -419,12 +425,12 @@ class CaptureRecorder:
         counts = np.asarray([tm.msg.adc for tm in rows], float)
         tared = self.station.tared(counts)  # vectorised over rows
         # the statics command column, from the pedal's home linearisation (the fit reads the cells)
-        cmd = tared @ command_matrix(self.station.geometry)
+        signal = tared @ command_matrix(self.station.geometry)
         recorder = self.station.recorder
         assert recorder is not None
-        for tm, t, c in zip(rows, tared, cmd, strict=True):
+        for tm, t, c in zip(rows, tared, signal, strict=True):
             recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, counts=tm.msg.adc, newtons=t,
-                                                command=c, capture_id=capture_id))
+                                                signal=c, capture_id=capture_id))
         self.samples_recorded += len(rows)
         self._sent_ns = rows[-1].t_ns
 

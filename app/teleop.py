@@ -66,6 +66,19 @@ class RunSpec:
     time_limit_s: float = 300.0  # SPEC §7 peg limit
     trial_id: int | None = None  # the record's id, when the study records it
     start_plate: Literal["a", "b"] = "a"
+    # practice: how long it lasts (the block's practice_s); the loop ends it then, with a countdown
+    duration_s: float | None = None
+
+    @property
+    def finish_plate(self) -> Literal["a", "b"] | None:
+        """Wire: the ring goes from its start plate to the other one."""
+        if self.task != "wire":
+            return None
+        return "b" if self.start_plate == "a" else "a"
+
+    @property
+    def tool(self) -> Literal["pin", "ring"]:
+        return "pin" if self.task == "peg" else "ring"
 
 
 @dataclass
@@ -76,6 +89,7 @@ class RunResult:
     started_ns: int
     ended_ns: int
     path_length_mm: float
+    trial_id: int | None = None  # the trial the run was for, even when detached from its record
 
 
 class TeleopError(RuntimeError):
@@ -122,6 +136,9 @@ class Teleop:
         self._startup_error: BaseException | None = None
         self.gate = SafetyGate(self.config.safety)
         self._button_law = ButtonLaw(self.config.buttons, level=self.config.button_level)
+        self._button_level = self.config.button_level
+        self._mask: int | None = None  # the button box's latest mask (recorded per tick)
+        self._measures_sent = 0  # wrong hits / collisions of the run already recorded as events
         self._rate_law: RateLaw = ForceRateLaw()
         self._signal_fn: SignalFn | None = None  # tared cells -> (Fx, Fy, Fz, M); None = statics
         self._mapping_name = "statics"
@@ -211,17 +228,17 @@ class Teleop:
         return self._call(do)
 
     def stop_run(self, reason: str = "stopped by the experimenter", *, trial_id: int | None = None,
-                 detach: bool = False) -> RunResult | None:
+                 detach: bool = False, by: str = "experimenter") -> RunResult | None:
         """Stop the run in progress (only if it is `trial_id`'s, when given); None when none was.
 
-        `detach`: the trial's record is being ended elsewhere, so the result is not written to it."""
+        `detach`: the trial's record is being ended elsewhere (the caller writes the returned result's
+        measures to it), so the result is not written by `on_finish`. `by`: who stopped it."""
 
         def do(arm: ArmSim) -> RunResult | None:
             if trial_id is not None and (self._run is None or self._run.trial_id != trial_id):
                 return None
-            if detach and self._run is not None:
-                self._run = replace(self._run, trial_id=None)
-            return self._finish(self._now, status="stopped", reason=reason)
+            out = self._finish(self._now, status="stopped", reason=reason, by=by, detached=detach)
+            return out
 
         return self._call(do)
 
@@ -293,6 +310,7 @@ class Teleop:
             if self._run is not None:
                 raise TeleopError("a run is in progress: the speed level is chosen before it (SPEC §2)")
             self._button_law = law
+            self._button_level = level
             self._last_tm = None
 
         self._call(do)
@@ -421,10 +439,13 @@ class Teleop:
             self._last_tcp = tcp
             self._scoring.feed_all(state.events, now)
             self._scoring.tick(now)
+            self._emit_measures()
             if self._on_sample is not None:
                 self._record_sample(now, state)
             if self._run_done():
                 self._finish(now, status="completed")
+            elif self._practice_over(now):
+                self._finish(now, status="completed", reason="practice time over")
         if self.ticks % self.config.publish_every == 0:
             self._publish(now, state)
 
@@ -445,6 +466,7 @@ class Teleop:
             new = tm.t_ns
             if self._interface == "buttons":
                 mask = tm.msg.mask
+                self._mask = mask
                 self._signal = np.zeros(4)
                 self._vel, self._neutral = self._button_law.command(mask), mask == 0
             else:
@@ -499,6 +521,7 @@ class Teleop:
             state = arm.reset(tcp_mm=wboard.start_tcp_mm(spec.start_plate))
             scoring = WireScoring()
             scoring.start(now, on_plate=spec.start_plate)
+            spec = replace(spec, wire_path=name)  # the path it actually ran on, for the record
         else:
             raise ValueError("task must be peg or wire")
         if spec.interface != self._interface:
@@ -508,34 +531,66 @@ class Teleop:
         self._state = state
         self._run, self._scoring = spec, scoring
         self._run_started_ns = now
+        self._measures_sent = 0
         self._path_mm = 0.0
         self._last_tcp = np.asarray(state.tcp_mm)
         self._emit("run_started", {"task": spec.task, "interface": spec.interface, "run_kind": spec.kind,
                                    "trial_id": spec.trial_id, "arrangement": spec.arrangement,
-                                   "wire_path": spec.wire_path})
+                                   "wire_path": spec.wire_path, "start_plate": spec.start_plate,
+                                   "duration_s": spec.duration_s})
         self._publish(now, state)
-        return {"started_ns": now, "tcp_mm": list(state.tcp_mm)}
+        return {"started_ns": now, "tcp_mm": list(state.tcp_mm), "wire_path": spec.wire_path,
+                "start_plate": spec.start_plate if spec.task == "wire" else None,
+                "finish_plate": spec.finish_plate, "tool": spec.tool}
 
     def _run_done(self) -> bool:
         s = self._scoring
         return s is not None and s.phase == "completed"
 
+    def _practice_over(self, now: int) -> bool:
+        spec = self._run
+        return (spec is not None and spec.kind == "practice" and spec.duration_s is not None
+                and now - self._run_started_ns >= spec.duration_s * 1e9)
+
+    def _emit_measures(self) -> None:
+        """Record each wrong hit (peg) and each closed collision (wire) as it happens, with its own time:
+        a run that never finishes (a crash) keeps what it measured, and each has its moment."""
+        s = self._scoring
+        if isinstance(s, PegScoring):
+            if s.wrong_hit_count > self._measures_sent:
+                for hit in s.wrong_hits[self._measures_sent:]:
+                    self._emit("wrong_hit", {"t_ns": hit.t_ns, "task_clock_s": hit.clock_s, "kind_of_hit": hit.kind,
+                                             "body": hit.body, "t_s": hit.t_s})
+                self._measures_sent = s.wrong_hit_count
+        elif isinstance(s, WireScoring):
+            if s.collision_count > self._measures_sent:
+                for c in s.intervals[self._measures_sent:]:
+                    self._emit("collision", {"t_ns": c.start_ns, "task_clock_s": c.start_s, "end_ns": c.end_ns,
+                                             "end_s": c.end_s, "duration_s": c.duration_s,
+                                             "closed_by_finish": c.closed_by_finish})
+                self._measures_sent = s.collision_count
+
     def _finish(self, now: int, *, status: Literal["completed", "stopped", "interrupted"],
-                reason: str = "") -> RunResult | None:
+                reason: str = "", by: str = "station", detached: bool = False) -> RunResult | None:
         spec, scoring = self._run, self._scoring
         if spec is None or scoring is None:
             return None
         if status != "completed":
             scoring.abort(max(now, self._now))
+        self._emit_measures()  # a collision still open is closed by the abort: it is recorded too
         res = scoring.result().to_dict()
         if reason:
             res["stop_reason"] = reason
+        res["stopped_by"] = by
+        res["task_clock_s"] = scoring.clock_s(now)
+        if detached:
+            spec = replace(spec, trial_id=None)  # the caller writes it to the trial; on_finish must not
         out = RunResult(spec=spec, status=status, result=res, started_ns=self._run_started_ns, ended_ns=now,
-                        path_length_mm=self._path_mm)
+                        path_length_mm=self._path_mm, trial_id=self._run.trial_id if self._run else None)
         self._run, self._scoring = None, None
         self.results.append(out)
         self._emit("run_finished", {"task": spec.task, "interface": spec.interface, "status": status,
-                                    "trial_id": spec.trial_id, "reason": reason})
+                                    "trial_id": out.trial_id, "reason": reason})
         if self._on_finish is not None:
             try:
                 self._on_finish(out)
@@ -545,18 +600,24 @@ class Teleop:
 
     # --- output ----------------------------------------------------------------------------------
     def _record_sample(self, now: int, state: ArmState) -> None:
+        """What drove the arm this tick (pedal counts and tared N, or the button mask and speed level),
+        the mapped signal (pedal) and the gated command actually sent, and where the arm went."""
         try:
             pedal = self._interface == "pedal"
             self._on_sample({"t_ns": now, "trial_id": self._run.trial_id if self._run else None,
                              "seq": self._last_seq, "counts": self._counts if pedal else None,
-                             "tared": self._tared_now if pedal else None, "signal": self._signal.tolist(), "cmd": self._cmd.tolist(),
+                             "tared": self._tared_now if pedal else None,
+                             "buttons": None if pedal or self._mask is None else (self._mask, self._button_level),
+                             "signal": self._signal.tolist() if pedal else None, "cmd": self._cmd.tolist(),
                              "tcp_mm": state.tcp_mm, "yaw_rad": state.tool_yaw_rad, "q_rad": state.q_rad})
         except Exception:
             log.exception("sample callback failed")
 
     def _emit(self, kind: str, payload: dict) -> None:
-        ev = {"t_ns": self._clock(), "kind": kind, "trial_id": self._run.trial_id if self._run else None,
-              **payload}
+        ev = {"t_ns": self._clock(), "kind": kind, "trial_id": self._run.trial_id if self._run else None}
+        if self._scoring is not None:
+            ev["task_clock_s"] = self._scoring.clock_s(self._now)  # 0 until the task clock starts
+        ev.update(payload)
         self._events.append(ev)
         if self._on_event is not None:
             try:
@@ -581,9 +642,13 @@ class Teleop:
         }
         if self._run is not None and self._scoring is not None:
             live = self._scoring.live(now)
+            elapsed = (now - self._run_started_ns) / 1e9
             snap["run"] = {"task": self._run.task, "kind": self._run.kind, "trial_id": self._run.trial_id,
                            "arrangement": self._run.arrangement, "wire_path": self._run.wire_path,
-                           "elapsed_s": (now - self._run_started_ns) / 1e9, "path_mm": self._path_mm, **live}
+                           "elapsed_s": elapsed, "path_mm": self._path_mm, **live}
+            if self._run.duration_s is not None:  # the practice countdown
+                snap["run"]["duration_s"] = self._run.duration_s
+                snap["run"]["remaining_s"] = max(0.0, self._run.duration_s - elapsed)
         self._snapshot = snap
         if self._on_snapshot is not None:
             self._on_snapshot(snap)

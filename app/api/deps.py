@@ -9,13 +9,19 @@ The lead's ``create_app`` sets ``app.state.sessionmaker``, ``app.state.recorder`
 
 from __future__ import annotations
 
+import json
 import logging
+import math
+import re
 from collections.abc import Callable, Coroutine, Iterator
 from typing import Annotated, Any
 
-from fastapi import Depends, Header, HTTPException, Request, Response
+from fastapi import Depends, FastAPI, Header, HTTPException, Request, Response
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
+from pydantic import BaseModel, ConfigDict, model_validator
 from sqlalchemy import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -27,15 +33,137 @@ from app.study import QuestionnaireError, StudyDefinition
 logger = logging.getLogger(__name__)
 
 
+# The widest integer a column holds: ids, counts, days and seeds are INTEGER, 32-bit on PostgreSQL.
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+# Integers inside free JSON (payloads, models) are kept as JSON text, but no reader takes more than 64 bits.
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+_INTEGER = re.compile(r"[+-]?\d+")
+
+
+class BadInputError(Exception):
+    """A request the records must not store: a value the JSON allows but no column or reader can keep."""
+
+    def __init__(self, where: str, message: str) -> None:
+        super().__init__(f"{where}: {message}")
+        self.where, self.message = where, message
+
+
+def _reject_constant(name: str) -> Any:
+    raise BadInputError("body", f"{name} is not a number the records can store; send a finite number")
+
+
+def check_text(value: str, where: str) -> None:
+    """NUL (PostgreSQL refuses it) and lone surrogates (not encodable as UTF-8) are refused."""
+    if "\x00" in value:
+        raise BadInputError(where, "text contains a NUL character")
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        raise BadInputError(where, "text contains a lone surrogate (not valid Unicode)") from None
+
+
+def check_json_value(value: Any, where: str = "body") -> None:
+    """Walk a parsed JSON body: finite numbers, 64-bit integers, storable text, wherever they appear."""
+    if isinstance(value, bool) or value is None:
+        return
+    if isinstance(value, int):
+        if not INT64_MIN <= value <= INT64_MAX:
+            raise BadInputError(where, f"integer {value} is outside the 64-bit range")
+    elif isinstance(value, float):
+        if not math.isfinite(value):
+            raise BadInputError(where, f"{value!r} is not a finite number")
+    elif isinstance(value, str):
+        check_text(value, where)
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            check_text(key, f"{where}.{key!r}")
+            check_json_value(item, f"{where}.{key}")
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            check_json_value(item, f"{where}[{i}]")
+
+
+def check_request_values(path_params: dict[str, Any], query: list[tuple[str, str]]) -> None:
+    """Integer-looking path and query values fit a 32-bit column; every value is storable text."""
+    for kind, items in (("path", list(path_params.items())), ("query", query)):
+        for name, raw in items:
+            where = f"{kind} parameter {name!r}"
+            text = str(raw)
+            check_text(text, where)
+            if _INTEGER.fullmatch(text.strip()) and not INT32_MIN <= int(text) <= INT32_MAX:
+                raise BadInputError(where, f"{text} is outside the range of the records' integers "
+                                           f"({INT32_MIN}..{INT32_MAX})")
+
+
+async def check_request(request: Request) -> None:
+    """Refuse what no column can keep before any handler sees it (422 via BadInputError)."""
+    check_request_values(request.path_params, request.query_params.multi_items())
+    if request.method in ("POST", "PUT", "PATCH"):
+        body = await request.body()  # Starlette caches it: the handler reads the same bytes
+        if body and "json" in request.headers.get("content-type", ""):
+            try:
+                parsed = json.loads(body, parse_constant=_reject_constant)
+            except (ValueError, UnicodeDecodeError):
+                return  # not JSON at all: the handler's own parsing says so
+            check_json_value(parsed)
+
+
+class StrictIn(BaseModel):
+    """Base of every request body: unknown keys are refused (a misspelt field is never dropped silently),
+    NaN and Infinity are refused, and every top-level integer fits the 32-bit columns."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _integers_fit(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for name, value in data.items():
+                if isinstance(value, int) and not isinstance(value, bool) and not INT32_MIN <= value <= INT32_MAX:
+                    raise ValueError(f"{name}: {value} is outside {INT32_MIN}..{INT32_MAX}")
+        return data
+
+
+def _finite(value: Any) -> Any:
+    """The validation error's echo of the input, made JSON-safe (NaN and bytes become text)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return repr(value)
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    if isinstance(value, str):
+        return value.encode("utf-8", "replace").decode("utf-8")
+    return value
+
+
+async def validation_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422, without crashing on an input it cannot encode (a NaN, a lone surrogate)."""
+    errors = exc.errors() if isinstance(exc, RequestValidationError) else [{"msg": str(exc)}]
+    return JSONResponse({"detail": _finite(jsonable_encoder(errors, custom_encoder={bytes: lambda b: b.decode(
+        "utf-8", "replace")}))}, status_code=422)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """The app-wide 422 handler (create_app and the tests' apps call this)."""
+    app.add_exception_handler(RequestValidationError, validation_error_handler)
+
+
 class RecordErrorRoute(APIRoute):
-    """An APIRoute whose handler answers record errors with 4xx JSON ``{"detail": message}``."""
+    """An APIRoute whose handler answers record errors with 4xx JSON ``{"detail": message}``, after
+    refusing values no column can keep (:func:`check_request`)."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handler = super().get_route_handler()
 
         async def route_handler(request: Request) -> Response:
             try:
+                await check_request(request)
                 return await handler(request)
+            except BadInputError as exc:
+                return JSONResponse({"detail": f"{exc.where}: {exc.message}"}, status_code=422)
             except NotFoundError as exc:
                 return JSONResponse({"detail": exc.message}, status_code=404)
             except ConflictError as exc:
@@ -92,14 +220,19 @@ RecorderDep = Annotated[Recorder | None, Depends(get_recorder)]
 WhoDep = Annotated[str, Depends(get_who)]
 
 
-def stop_run_of_trial(request: Request, trial_id: int, reason: str) -> None:
-    """When the study API ends a trial that the loop is running, the run stops with it; the route's own
-    outcome is the record (the run is detached from the trial first, so it writes no result of its own)."""
+def stop_run_of_trial(request: Request, trial_id: int, reason: str, *, who: str = "experimenter") -> Any:
+    """When the study API ends a trial that the loop is running, the run stops with it and its measures
+    come back (``RunMeasures``, or None when no run was going): the route writes them into the trial
+    with its own outcome, so nothing the run measured is lost (the run's on_finish writes nothing)."""
+    from app.station import run_measures
+
     station = getattr(request.app.state, "station", None)
     teleop = getattr(station, "teleop", None)
     if teleop is None:
-        return
+        return None
     try:
-        teleop.stop_run(reason, trial_id=trial_id, detach=True)  # a no-op unless it is this trial's run
+        result = teleop.stop_run(reason, trial_id=trial_id, detach=True, by=who)  # None unless its run
     except Exception as exc:  # the loop refused or is gone: the record is ended all the same
         logger.warning("could not stop the run of trial %s: %s", trial_id, exc)
+        return None
+    return None if result is None else run_measures(result)

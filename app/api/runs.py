@@ -13,13 +13,14 @@ from typing import Literal
 
 import numpy as np
 from fastapi import APIRouter, HTTPException
-from pydantic import BaseModel, Field
+from pydantic import Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, StrictIn, WhoDep
 from app.api.teleop import TeleopDep
 from app.control.ratelaw import ZeroRegion
+from app.db import records
 from app.db.models import CalibrationCapture, MappingAccuracy, MappingModel, SampleRow, Subject, Trial, audit
 from app.db.records import get_or_404
 from app.mapping.fit import FitConfig, fit_mapping
@@ -36,7 +37,7 @@ METHOD_NAMES = {"global_ica": "ica-global", "local_ica": "ica-local", "knn_cells
                 "ica-local": "ica-local", "knn-cells": "knn-cells", "knn-forces": "knn-forces"}
 
 
-class RunTrialIn(BaseModel):
+class RunTrialIn(StrictIn):
     wire_path: str | None = Field(None, description="wire task: path id (the next action names it)")
     start_plate: Literal["a", "b"] = Field("a", description="wire task: the plate the ring starts on")
 
@@ -73,18 +74,32 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
     except (KeyError, ValueError, AttributeError) as exc:
         log.warning("no time limit in the study definition for %s %s (%s): using %.0f s",
                     trial.task, trial.phase, exc, limit)
+    practice_s = None
+    if trial.phase == "practice":
+        practice_s = practice_duration(definition, trial.task)
     spec = RunSpec(task=trial.task, interface=trial.interface,  # type: ignore[arg-type]
                    kind="practice" if trial.phase == "practice" else "trial",
                    arrangement=trial.arrangement_index or 0, wire_path=body.wire_path,
-                   start_plate=body.start_plate, time_limit_s=limit, trial_id=trial.id)
+                   start_plate=body.start_plate, time_limit_s=limit, trial_id=trial.id, duration_s=practice_s)
     try:
         started = teleop.start_run(spec, mapping=choice)
     except (TeleopError, ValueError) as exc:
         raise HTTPException(409 if isinstance(exc, TeleopError) else 422, str(exc)) from None
-    return {"trial_id": trial.id, "mapping": choice[1] if choice else "buttons", **started}
+    records.record_layout(db, trial, wire_path=started.get("wire_path"), start_plate=started.get("start_plate"),
+                          finish_plate=started.get("finish_plate"), tool=started.get("tool"))
+    return {"trial_id": trial.id, "mapping": choice[1] if choice else "buttons", "duration_s": practice_s,
+            **started}
 
 
-class FitIn(BaseModel):
+def practice_duration(definition: DefinitionDep, task: str) -> float | None:
+    """The practice length of the task's block (A3.4: the subject tries the interface), seconds."""
+    for _day, ph in definition.phases():
+        if getattr(ph, "task", None) == task and getattr(ph, "practice_s", None) is not None:
+            return float(ph.practice_s)
+    return None
+
+
+class FitIn(StrictIn):
     method: str = Field("global_ica", description="statics, global_ica, local_ica, knn_cells or knn_forces")
     zero_source: Literal["noise", "rest"] | None = Field(
         None, description="zero-region band from: noise (rest + the other axes' trials, the report's) or rest")
@@ -119,7 +134,7 @@ def capture_recording(db: Session, subject: Subject) -> Recording:
 
 @router.post("/subjects/{subject_id}/mapping/fit", status_code=201, tags=["calibration"],
              summary="Fit the subject's mapping from their captures and store it with its accuracy table")
-def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: TeleopDep) -> dict:
+def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: TeleopDep, who: WhoDep) -> dict:
     subject = get_or_404(db, Subject, subject_id)
     method = METHOD_NAMES.get(body.method)
     if method is None:
@@ -147,12 +162,10 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, teleop: Te
         row.accuracy.append(MappingAccuracy(direction=d, n_samples=pt, n_correct=pc, accuracy=pc / pt))
     db.add(row)
     db.flush()
-    audit(db, who="station", action="create", table_name="mapping_models", row_id=row.id, new_value=method)
+    audit(db, who=who, action="create", table_name="mapping_models", row_id=row.id, new_value=method,
+          reason="fitted by the station from the subject's captures")
     if body.activate:
-        for other in db.scalars(select(MappingModel).where(MappingModel.subject_id == subject.id,
-                                                           MappingModel.active.is_(True))):
-            other.active = False
-        row.active = True
+        records.activate_model(db, row, who=who, reason="fitted with activate: true")
     db.commit()
     in_use = False
     if body.activate:

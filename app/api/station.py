@@ -7,13 +7,14 @@ import logging
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
-from pydantic import BaseModel, Field
+from pydantic import Field
 
+from app.api.deps import RecordErrorRoute, StrictIn
 from app.station import Station
 from hardware.virtual.launcher import VirtualDeviceError
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="")
+router = APIRouter(prefix="", route_class=RecordErrorRoute)
 LIVE_HZ = 30
 
 
@@ -54,7 +55,7 @@ def pedal_tare(station: StationDep) -> dict:
     return {"ok": True, "samples": 200}
 
 
-class FootWrenchIn(BaseModel):
+class FootWrenchIn(StrictIn):
     """The virtual foot's wrench on the pedal (SPEC §3 axes): N, N, N·m, N·m."""
 
     fx: float = Field(0.0, ge=-200, le=200, description="N, + to the subject's right")
@@ -63,7 +64,7 @@ class FootWrenchIn(BaseModel):
     pitch: float = Field(0.0, ge=-20, le=20, description="N·m about the pitch axis, + toe up")
 
 
-class ButtonsIn(BaseModel):
+class ButtonsIn(StrictIn):
     mask: int = Field(..., ge=0, le=63, description="bit0 forward, 1 backward, 2 left, 3 right, 4 up, 5 down")
 
 

@@ -21,7 +21,15 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import func, select
 
-from app.api.deps import DefinitionDep, EngineDep, RecordErrorRoute, SessionDep, WhoDep, stop_run_of_trial
+from app.api.deps import (
+    DefinitionDep,
+    EngineDep,
+    RecordErrorRoute,
+    SessionDep,
+    StrictIn,
+    WhoDep,
+    stop_run_of_trial,
+)
 from app.db import export, records
 from app.db.facts import BUTTON_ROUND, DIAGONALS_SKIPPED, kicks_of, subject_facts
 from app.db.models import (
@@ -70,7 +78,7 @@ class _Out(BaseModel):
 
 
 # -- studies ------------------------------------------------------------------------------------------
-class StudyIn(BaseModel):
+class StudyIn(StrictIn):
     name: str = Field(min_length=1, max_length=100, description="Unique name of this study run")
     seed: int | None = Field(None, description="Counterbalancing seed; default: the definition's seed")
 
@@ -110,14 +118,14 @@ def get_study(study_id: int, db: SessionDep) -> Study:
 
 
 # -- subjects and schedule ------------------------------------------------------------------------------
-class SubjectIn(BaseModel):
+class SubjectIn(StrictIn):
     code: str = Field(min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.-]+$",
                       description="Pseudonymous code (letters, digits, _ . -); never a name")
     sex: Sex
     age: int | None = Field(None, ge=0, lt=150, description="Age in years")
 
 
-class SubjectPatch(BaseModel):
+class SubjectPatch(StrictIn):
     code: str | None = Field(None, min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.-]+$")
     sex: Sex | None = None
     age: int | None = Field(None, ge=0, lt=150)
@@ -231,7 +239,7 @@ def get_next_action(subject_id: int, db: SessionDep, definition: DefinitionDep) 
 
 
 # -- sessions ---------------------------------------------------------------------------------------------
-class SessionIn(BaseModel):
+class SessionIn(StrictIn):
     day: int = Field(ge=1, description="Protocol day (1-4 in A3)")
     phase: str = Field("", max_length=40, description="Protocol phase of the sitting (free label)")
 
@@ -289,11 +297,11 @@ def _open_session(db: SessionDep, subject_id: int) -> StudySession | None:
 
 
 # -- dominant leg -------------------------------------------------------------------------------------------
-class KickIn(BaseModel):
+class KickIn(StrictIn):
     leg: Leg = Field(description="The leg that kicked the ball")
 
 
-class DominantLegIn(BaseModel):
+class DominantLegIn(StrictIn):
     self_report: Leg | None = Field(None, description="The leg the subject says they prefer")
     backup_test: BackupTestName | None = None
     backup_result: Leg | None = Field(None, description="The leg the backup test showed")
@@ -394,7 +402,7 @@ def get_dominant_leg(subject_id: int, db: SessionDep) -> DominantLegResult:
 
 
 # -- calibration captures -----------------------------------------------------------------------------------
-class CaptureIn(BaseModel):
+class CaptureIn(StrictIn):
     interface: Interface
     direction: str = Field(min_length=1, max_length=40,
                            description=f"'rest', a direction code (F, B, L, R, TU, TD, S, P, diagonals), "
@@ -403,7 +411,7 @@ class CaptureIn(BaseModel):
     session_id: int | None = None
 
 
-class CaptureFinishIn(BaseModel):
+class CaptureFinishIn(StrictIn):
     status: Literal["completed", "discarded"] = "completed"
 
 
@@ -473,7 +481,7 @@ def list_captures(subject_id: int, db: SessionDep) -> list[CaptureOut]:
     return [_capture_out(db, r) for r in rows]
 
 
-class SkipIn(BaseModel):
+class SkipIn(StrictIn):
     reason: str | None = Field(None, max_length=500)
 
 
@@ -512,7 +520,7 @@ class AccuracyRow(_Out):
     mean_error_rad: float | None = None
 
 
-class MappingModelIn(BaseModel):
+class MappingModelIn(StrictIn):
     method: str = Field(min_length=1, max_length=40, description="Mapping method (Ch. 4), e.g. global_ica")
     model: dict[str, Any] = Field(description="The fitted model as the mapping code's JSON")
     accuracy: list[AccuracyRow] = Field(default_factory=list, description="One row per tested direction")
@@ -530,16 +538,6 @@ class MappingModelOut(_Out):
 
 class MappingModelFull(MappingModelOut):
     model: dict[str, Any]
-
-
-def _activate(db: SessionDep, row: MappingModel, who: str) -> None:
-    previous = db.scalars(select(MappingModel).where(
-        MappingModel.subject_id == row.subject_id, MappingModel.active.is_(True), MappingModel.id != row.id)).all()
-    for other in previous:
-        other.active = False
-        audit(db, who=who, action="update", table_name="mapping_models", row_id=other.id, field="active",
-              old_value=True, new_value=False, reason=f"model {row.id} activated")
-    row.active = True
 
 
 @router.post("/subjects/{subject_id}/mapping-models", status_code=201, response_model=MappingModelFull,
@@ -566,7 +564,7 @@ def create_mapping_model(subject_id: int, body: MappingModelIn, db: SessionDep, 
     db.flush()
     audit(db, who=who, action="create", table_name="mapping_models", row_id=row.id, new_value=body.method)
     if body.active:
-        _activate(db, row, who)
+        records.activate_model(db, row, who=who, reason="stored with active: true")
     db.commit()
     return row
 
@@ -589,16 +587,13 @@ def get_mapping_model(model_id: int, db: SessionDep) -> MappingModel:
              summary="Make this model the subject's mapping in use")
 def activate_mapping_model(model_id: int, db: SessionDep, who: WhoDep) -> MappingModel:
     row = get_or_404(db, MappingModel, model_id)
-    if not row.active:
-        _activate(db, row, who)
-        audit(db, who=who, action="update", table_name="mapping_models", row_id=row.id, field="active",
-              old_value=False, new_value=True)
+    if records.activate_model(db, row, who=who):
         db.commit()
     return row
 
 
 # -- trials -------------------------------------------------------------------------------------------------
-class TrialIn(BaseModel):
+class TrialIn(StrictIn):
     task: Task
     interface: Interface
     phase: TrialPhase
@@ -608,7 +603,7 @@ class TrialIn(BaseModel):
     session_id: int | None = None
 
 
-class TrialFinishIn(BaseModel):
+class TrialFinishIn(StrictIn):
     outcome: Literal["completed", "failed"] = Field(
         description="completed = successful trial; failed = ran to the end but did not succeed")
     completion_time_s: float | None = Field(None, ge=0, description="Task time, s (A3.4.1 / A3.4.2 rules)")
@@ -618,11 +613,11 @@ class TrialFinishIn(BaseModel):
         None, ge=0, description="Wrong-area hits; default: the experimenter's wrong-movement events")
 
 
-class TrialInterruptIn(BaseModel):
+class TrialInterruptIn(StrictIn):
     reason: str = Field(min_length=1, max_length=2000)
 
 
-class TrialPatch(BaseModel):
+class TrialPatch(StrictIn):
     completion_time_s: float | None = Field(None, ge=0)
     wrong_movements: int | None = Field(None, ge=0)
     collisions_count: int | None = Field(None, ge=0)
@@ -694,12 +689,13 @@ def get_trial(trial_id: int, db: SessionDep) -> Trial:
              summary="End a running trial as completed (successful) or failed, with its summary")
 def finish_trial(trial_id: int, body: TrialFinishIn, db: SessionDep, who: WhoDep, request: Request) -> Trial:
     trial = get_or_404(db, Trial, trial_id)
+    measures = None
     if trial.status == "running":
-        stop_run_of_trial(request, trial_id, f"trial finished as {body.outcome} by the {who}")
+        measures = stop_run_of_trial(request, trial_id, f"trial finished as {body.outcome} by the {who}", who=who)
     return records.finish_trial(
         db, trial, outcome=body.outcome, completion_time_s=body.completion_time_s,
         collisions_count=body.collisions_count, collisions_duration_s=body.collisions_duration_s,
-        wrong_movements=body.wrong_movements, who=who,
+        wrong_movements=body.wrong_movements, measures=measures, who=who,
     )
 
 
@@ -707,9 +703,10 @@ def finish_trial(trial_id: int, body: TrialFinishIn, db: SessionDep, who: WhoDep
              summary="Stop a running trial as interrupted, with the reason (it will be redone)")
 def interrupt_trial(trial_id: int, body: TrialInterruptIn, db: SessionDep, who: WhoDep, request: Request) -> Trial:
     trial = get_or_404(db, Trial, trial_id)
+    measures = None
     if trial.status == "running":
-        stop_run_of_trial(request, trial_id, f"trial interrupted by the {who}: {body.reason}")
-    return records.interrupt_trial(db, trial, reason=body.reason, who=who)
+        measures = stop_run_of_trial(request, trial_id, f"trial interrupted by the {who}: {body.reason}", who=who)
+    return records.interrupt_trial(db, trial, reason=body.reason, who=who, measures=measures)
 
 
 @router.patch("/trials/{trial_id}", response_model=TrialOut, tags=["trials"],
@@ -724,7 +721,7 @@ def patch_trial(trial_id: int, body: TrialPatch, db: SessionDep, who: WhoDep) ->
 
 
 # -- breaks -------------------------------------------------------------------------------------------------
-class BreakIn(BaseModel):
+class BreakIn(StrictIn):
     task: Task
     interface: Interface
     phase: TrialPhase
@@ -774,7 +771,7 @@ def end_break(break_id: int, db: SessionDep) -> Break:
 
 
 # -- events from people ---------------------------------------------------------------------------------------
-class EventIn(BaseModel):
+class EventIn(StrictIn):
     type: PersonEventType = Field(description="eye_check_start / eye_check_stop (observer), wrong_movement "
                                               "(experimenter), note (anyone)")
     source: EventSource = "experimenter"
@@ -823,7 +820,7 @@ def list_events(
 
 
 # -- questionnaire ----------------------------------------------------------------------------------------------
-class QuestionnaireIn(BaseModel):
+class QuestionnaireIn(StrictIn):
     interface: Interface
     answers: dict[str, Any] = Field(
         description='{"Q1": 1-5, "Q2": 1-5, "Q3": 1-5, "Q4": "none"|"some"|"a_lot", "Q4_text": "...", '

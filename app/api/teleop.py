@@ -6,11 +6,12 @@ import asyncio
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
-from pydantic import BaseModel, Field
+from pydantic import Field
 
+from app.api.deps import RecordErrorRoute, StrictIn, WhoDep
 from app.teleop import RunSpec, Teleop, TeleopError
 
-router = APIRouter(prefix="/api/teleop", tags=["teleoperation"])
+router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], route_class=RecordErrorRoute)
 STATE_HZ = 30
 
 
@@ -24,7 +25,7 @@ def get_teleop(request: Request) -> Teleop:
 TeleopDep = Annotated[Teleop, Depends(get_teleop)]
 
 
-class RunIn(BaseModel):
+class RunIn(StrictIn):
     """A practice run or a trial (SPEC §7). The study API starts recorded trials; this is the bare loop."""
 
     task: Literal["peg", "wire"]
@@ -54,9 +55,10 @@ def start_run(body: RunIn, teleop: TeleopDep) -> dict:
 
 
 @router.post("/stop", summary="Stop the current run (its result is kept as stopped)")
-def stop_run(teleop: TeleopDep) -> dict:
+def stop_run(teleop: TeleopDep, who: WhoDep) -> dict:
+    """Who stopped it (``X-Station-User``) goes with the result: the trial's audit says so."""
     try:
-        res = teleop.stop_run()
+        res = teleop.stop_run(f"stopped by the {who}", by=who)
     except TeleopError as exc:
         raise _refuse(exc) from None
     if res is None:
@@ -88,7 +90,7 @@ def reset_arm(teleop: TeleopDep) -> dict:
         raise _refuse(exc) from None
 
 
-class InterfaceIn(BaseModel):
+class InterfaceIn(StrictIn):
     interface: Literal["pedal", "buttons"]
 
 
@@ -101,7 +103,7 @@ def set_interface(body: InterfaceIn, teleop: TeleopDep) -> dict:
     return {"interface": body.interface}
 
 
-class LevelIn(BaseModel):
+class LevelIn(StrictIn):
     level: int = Field(..., ge=0, description="index into the button box's speed levels")
 
 

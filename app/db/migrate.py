@@ -17,6 +17,7 @@ from alembic.config import Config
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.db import records
 from app.db.models import CalibrationCapture, Trial, audit, utcnow
 
 logger = logging.getLogger(__name__)
@@ -53,6 +54,11 @@ def mark_interrupted_trials(session_factory: sessionmaker[Session], reason: str,
     with session_factory() as session, session.begin():
         trials = session.scalars(select(Trial).where(Trial.status == "running")).all()
         for trial in trials:
+            # what the run recorded live (wrong hits, collisions) is counted into the trial
+            measures = records.measures_from_events(session, trial, status="interrupted")
+            records.refresh_trial_summary(session, trial)
+            if measures is not None:
+                records.attach_run_measures(session, trial, measures, who=who)
             trial.status = "interrupted"
             trial.interrupted_reason = reason
             trial.ended_at = now

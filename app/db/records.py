@@ -24,6 +24,7 @@ from app.db.models import (
     Base,
     CalibrationCapture,
     Event,
+    MappingModel,
     Subject,
     Trial,
     audit,
@@ -38,6 +39,9 @@ EYE_CHECK_STOP = "eye_check_stop"
 WRONG_MOVEMENT = "wrong_movement"
 NOTE = "note"
 PERSON_EVENT_TYPES = (EYE_CHECK_START, EYE_CHECK_STOP, WRONG_MOVEMENT, NOTE)
+WRONG_HIT = "wrong_hit"  # the simulation's, recorded by the loop as it happens
+COLLISION = "collision"
+TOOL_OF_TASK = {"peg": "pin", "wire": "ring"}  # A3.4.1: the pin on the peg board; A3.4.2: the ring
 
 
 class RecordError(Exception):
@@ -80,10 +84,14 @@ def create_event(
     capture_id: int | None = None,
     payload: dict[str, Any] | None = None,
     idempotency_key: str | None = None,
+    task_clock_s: float | None = None,
+    same_payload: bool = False,
 ) -> tuple[Event, bool]:
     """Add an event (flushed, not committed); with a known ``idempotency_key`` return the first one.
 
-    Returns ``(event, created)``. A key reused for a different type/source is a conflict.
+    Returns ``(event, created)``. A key reused for a different type/source (or, with ``same_payload``,
+    a different payload) is a conflict. The subject is taken from the trial or capture when not given,
+    so every event says whose it is.
     """
     if idempotency_key is not None:
         existing = session.scalars(select(Event).where(Event.idempotency_key == idempotency_key)).first()
@@ -93,7 +101,16 @@ def create_event(
                     f"idempotency key {idempotency_key!r} was already used for a {existing.source} "
                     f"{existing.type!r} event (id {existing.id})"
                 )
+            if same_payload and (existing.payload or None) != (payload or None):
+                raise ConflictError(
+                    f"idempotency key {idempotency_key!r} was already used for event {existing.id} with "
+                    "different content; a retry must repeat the first post exactly, a new event needs a new key"
+                )
             return existing, False
+    if subject_id is None and trial_id is not None:
+        subject_id = session.scalar(select(Trial.subject_id).where(Trial.id == trial_id))
+    if subject_id is None and capture_id is not None:
+        subject_id = session.scalar(select(CalibrationCapture.subject_id).where(CalibrationCapture.id == capture_id))
     event = Event(
         type=type,
         source=source,
@@ -104,6 +121,7 @@ def create_event(
         capture_id=capture_id,
         payload=payload,
         idempotency_key=idempotency_key,
+        task_clock_s=task_clock_s,
     )
     session.add(event)
     session.flush()
@@ -185,6 +203,8 @@ def record_person_event(
     text: str | None,
     payload: dict[str, Any] | None,
     idempotency_key: str | None,
+    task_clock_s: float | None = None,
+    who: str | None = None,
 ) -> tuple[Event, bool]:
     """An event from the experimenter or the observer, on the server clock, attached to the right trial.
 
@@ -195,10 +215,14 @@ def record_person_event(
         raise InvalidError(f"event type {type!r} is not one of {', '.join(PERSON_EVENT_TYPES)}")
     if type == NOTE and not (text and text.strip()):
         raise InvalidError("a note needs a non-empty 'text'")
+    body = dict(payload or {})
+    if text is not None:
+        body["text"] = text
     if idempotency_key is not None:
         existing = session.scalars(select(Event).where(Event.idempotency_key == idempotency_key)).first()
         if existing is not None:
-            return create_event(session, type=type, source=source, idempotency_key=idempotency_key)
+            return create_event(session, type=type, source=source, idempotency_key=idempotency_key,
+                                payload=body or None, same_payload=True)
     t_ns = time.monotonic_ns()  # the server clock, the same one the samples carry
     if subject_id is not None:
         get_or_404(session, Subject, subject_id)
@@ -209,17 +233,27 @@ def record_person_event(
             raise InvalidError(f"trial {trial_id} belongs to subject {trial.subject_id}, not {subject_id}")
     else:
         trial = running_trial(session, subject_id=subject_id)
+    if type != NOTE:
+        # An eye check or a wrong movement is a measure of a trial (A3.4): one outside a running trial
+        # would count for nothing, so it is refused rather than stored where no analysis looks.
+        if trial is None:
+            whose = f"subject {subject_id}" if subject_id is not None else "the station"
+            raise ConflictError(f"{type} needs a running trial and {whose} has none (start the trial first, "
+                                "or give its trial_id)")
+        if trial.status != "running":
+            raise ConflictError(f"trial {trial.id} is {trial.status}; {type} is recorded during a running trial "
+                                "(correct a finished trial with PATCH /api/trials/{id}, with a reason)")
     if trial is not None:
         subject_id = trial.subject_id
-    body = dict(payload or {})
-    if text is not None:
-        body["text"] = text
     try:
         event, created = create_event(
             session, type=type, source=source, t_ns=t_ns, subject_id=subject_id,
             trial_id=trial.id if trial is not None else None, payload=body or None,
-            idempotency_key=idempotency_key,
+            idempotency_key=idempotency_key, task_clock_s=task_clock_s,
         )
+        if created:
+            audit(session, who=who or source, action="create", table_name="events", row_id=event.id,
+                  new_value=type, reason=None if trial is None else f"trial {trial.id}")
         if created and trial is not None and type != NOTE:
             refresh_trial_summary(session, trial)
         session.commit()
@@ -228,7 +262,8 @@ def record_person_event(
         session.rollback()
         if idempotency_key is None:
             raise
-        return create_event(session, type=type, source=source, idempotency_key=idempotency_key)
+        return create_event(session, type=type, source=source, idempotency_key=idempotency_key,
+                            payload=body or None, same_payload=True)
     return event, created
 
 
@@ -277,13 +312,71 @@ def start_trial(
     trial = Trial(
         subject_id=subject_id, session_id=session_id, task=task, interface=interface, phase=phase,
         index=index, arrangement_index=arrangement_index, day=day, status="running",
-        started_ns=time.monotonic_ns(), started_at=utcnow(),
+        tool=TOOL_OF_TASK.get(task), started_ns=time.monotonic_ns(), started_at=utcnow(),
     )
     session.add(trial)
     session.flush()
     audit(session, who=who, action="create", table_name="trials", row_id=trial.id, new_value="running")
     session.commit()
     return trial
+
+
+@dataclass(frozen=True, slots=True)
+class RunMeasures:
+    """What a run of the control loop measured for its trial, up to when it ended (however it ended)."""
+
+    status: str  # the run's own end: completed, stopped or interrupted
+    ended_ns: int
+    sim_wrong_hits: int | None  # peg: the simulation's wrong-area hits
+    collisions_count: int | None  # wire: ring-wire contacts
+    collisions_duration_s: float | None
+    completion_time_s: float | None
+    payload: dict[str, Any]  # the run_result event's payload (the whole scoring result)
+
+
+def attach_run_measures(session: Session, trial: Trial, measures: RunMeasures, *, who: str = "station") -> None:
+    """Put a run's measures on its trial (audited) and record its run_result event (not committed).
+
+    The conductor's ``wrong_movements`` is never touched: the simulation's count has its own column.
+    """
+    changes = {"sim_wrong_hits": measures.sim_wrong_hits, "collisions_count": measures.collisions_count,
+               "collisions_duration_s": measures.collisions_duration_s}
+    for name, value in changes.items():
+        if value is None or getattr(trial, name) == value:
+            continue
+        audit(session, who=who, action="update", table_name="trials", row_id=trial.id, field=name,
+              old_value=getattr(trial, name), new_value=value, reason=f"measured by the run ({measures.status})")
+        setattr(trial, name, value)
+    create_event(session, type="run_result", source="station", t_ns=measures.ended_ns, trial_id=trial.id,
+                 subject_id=trial.subject_id, payload=measures.payload)
+
+
+def measures_from_events(session: Session, trial: Trial, *, status: str) -> RunMeasures | None:
+    """What the loop recorded live for a trial whose run never reported (the station died): the wrong
+    hits and collisions are events written as they happened; None when it has none of them."""
+    events = session.scalars(select(Event).where(Event.trial_id == trial.id,
+                                                 Event.type.in_((WRONG_HIT, COLLISION)))).all()
+    if not events:
+        return None
+    hits = [e for e in events if e.type == WRONG_HIT]
+    collisions = [e for e in events if e.type == COLLISION]
+    peg = trial.task == "peg"
+    return RunMeasures(
+        status=status, ended_ns=max(e.t_ns for e in events), sim_wrong_hits=len(hits) if peg else None,
+        collisions_count=None if peg else len(collisions),
+        collisions_duration_s=None if peg else sum(float((e.payload or {}).get("duration_s") or 0.0)
+                                                  for e in collisions),
+        completion_time_s=None, payload={"status": status, "from_events": True},
+    )
+
+
+def _check_completion_time(trial: Trial, completion_time_s: float | None) -> None:
+    if completion_time_s is None:
+        return
+    ran_s = (trial.ended_ns - trial.started_ns) / 1e9
+    if completion_time_s > ran_s:
+        raise InvalidError(f"completion_time_s {completion_time_s:g} s is longer than trial {trial.id} ran "
+                           f"({ran_s:.3f} s on the station's clock); the task time lies inside the trial")
 
 
 def finish_trial(
@@ -295,27 +388,39 @@ def finish_trial(
     collisions_count: int | None = None,
     collisions_duration_s: float | None = None,
     wrong_movements: int | None = None,
+    measures: RunMeasures | None = None,
     who: str = "experimenter",
 ) -> Trial:
-    """End a running trial as completed (a success) or failed, with its summary (committed)."""
+    """End a running trial as completed (a success) or failed, with its summary (committed).
+
+    ``wrong_movements`` is the conductor's count when given by hand (it corrects the count of their
+    presses, audited); ``measures`` is what the loop's run measured; values given by hand win over it.
+    """
     if trial.status != "running":
         raise ConflictError(f"trial {trial.id} is {trial.status}, not running")
     trial.ended_ns = time.monotonic_ns()
     trial.ended_at = utcnow()
+    if measures is None or completion_time_s is not None:
+        _check_completion_time(trial, completion_time_s)
     summary = refresh_trial_summary(session, trial)
+    if measures is not None:
+        attach_run_measures(session, trial, measures)
+        if completion_time_s is None:
+            completion_time_s = measures.completion_time_s
     if wrong_movements is not None and wrong_movements != summary.wrong_movements:
-        # The station's own count (contact detection) wins over the button presses; keep both in the audit.
         audit(
             session, who=who, action="update", table_name="trials", row_id=trial.id, field="wrong_movements",
-            old_value=summary.wrong_movements, new_value=wrong_movements, reason="count given at finish",
+            old_value=summary.wrong_movements, new_value=wrong_movements,
+            reason="conductor's count given at finish differs from their presses",
         )
         trial.wrong_movements = wrong_movements
     trial.status = outcome
     trial.completion_time_s = completion_time_s
-    if collisions_count is not None:
-        trial.collisions_count = collisions_count
-    if collisions_duration_s is not None:
-        trial.collisions_duration_s = collisions_duration_s
+    for name, value in (("collisions_count", collisions_count), ("collisions_duration_s", collisions_duration_s)):
+        if value is not None and getattr(trial, name) != value:
+            audit(session, who=who, action="update", table_name="trials", row_id=trial.id, field=name,
+                  old_value=getattr(trial, name), new_value=value, reason="given at finish")
+            setattr(trial, name, value)
     audit(
         session, who=who, action="update", table_name="trials", row_id=trial.id, field="status",
         old_value="running", new_value=outcome,
@@ -324,12 +429,16 @@ def finish_trial(
     return trial
 
 
-def interrupt_trial(session: Session, trial: Trial, *, reason: str, who: str = "experimenter") -> Trial:
+def interrupt_trial(session: Session, trial: Trial, *, reason: str, who: str = "experimenter",
+                    measures: RunMeasures | None = None) -> Trial:
+    """End a running trial as interrupted (it will be redone), keeping what its run measured (committed)."""
     if trial.status != "running":
         raise ConflictError(f"trial {trial.id} is {trial.status}, not running")
     trial.ended_ns = time.monotonic_ns()
     trial.ended_at = utcnow()
     refresh_trial_summary(session, trial)
+    if measures is not None:
+        attach_run_measures(session, trial, measures)
     trial.status = "interrupted"
     trial.interrupted_reason = reason
     audit(
@@ -338,6 +447,36 @@ def interrupt_trial(session: Session, trial: Trial, *, reason: str, who: str = "
     )
     session.commit()
     return trial
+
+
+def record_layout(session: Session, trial: Trial, *, wire_path: str | None, start_plate: str | None,
+                  finish_plate: str | None, tool: str | None) -> None:
+    """The board a trial runs on, as the loop set it up (committed; audited, the station decided it)."""
+    for name, value in (("wire_path", wire_path), ("start_plate", start_plate), ("finish_plate", finish_plate),
+                        ("tool", tool)):
+        if value is not None and getattr(trial, name) != value:
+            audit(session, who="station", action="update", table_name="trials", row_id=trial.id, field=name,
+                  old_value=getattr(trial, name), new_value=value, reason="set up by the run")
+            setattr(trial, name, value)
+    session.commit()
+
+
+def activate_model(session: Session, model: MappingModel, *, who: str, reason: str | None = None) -> bool:
+    """Make ``model`` its subject's mapping in use: the one place models are (de)activated, audited both
+    ways (not committed). False when it already was the active one."""
+    others = session.scalars(select(MappingModel).where(
+        MappingModel.subject_id == model.subject_id, MappingModel.active.is_(True),
+        MappingModel.id != model.id)).all()
+    for other in others:
+        other.active = False
+        audit(session, who=who, action="update", table_name="mapping_models", row_id=other.id, field="active",
+              old_value=True, new_value=False, reason=f"model {model.id} activated")
+    if model.active:
+        return False
+    model.active = True
+    audit(session, who=who, action="update", table_name="mapping_models", row_id=model.id, field="active",
+          old_value=False, new_value=True, reason=reason)
+    return True
 
 
 def correct_fields(

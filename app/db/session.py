@@ -3,6 +3,8 @@
 Why this module: the recorder thread and the web requests write to the same database at once. On
 SQLite that only works well in WAL mode (readers never block the writer) with a busy timeout (a second
 writer waits instead of failing) and foreign keys switched on (SQLite leaves them off by default).
+Acknowledged means durable: SQLite runs ``synchronous=FULL`` and PostgreSQL ``synchronous_commit=on``,
+so a record the API answered 201 for is on disk before the answer.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
@@ -25,8 +27,10 @@ class SQLiteOptions:
 
     # How long a writer waits for another writer's transaction before "database is locked", ms.
     busy_timeout_ms: int = 10_000
-    # NORMAL is durable across process crashes in WAL mode (only an OS crash can lose the last commit).
-    synchronous: str = "NORMAL"
+    # FULL: every commit is on disk (the WAL fsynced) before it returns, so what the API acknowledged
+    # survives an OS crash or a power cut too, not only a process crash (NORMAL's guarantee). The
+    # recorder commits samples in batches of 50 ms, so the extra fsync costs it little.
+    synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "FULL"
 
 
 def make_engine(url: str, *, sqlite: SQLiteOptions | None = None, echo: bool = False) -> Engine:
@@ -58,7 +62,10 @@ def make_engine(url: str, *, sqlite: SQLiteOptions | None = None, echo: bool = F
             logger.warning("PostgreSQL driver %s; the station is tested with psycopg 3", parsed.drivername)
         if parsed.get_driver_name() == "":
             parsed = parsed.set(drivername="postgresql+psycopg")
-        return create_engine(parsed, echo=echo, pool_pre_ping=True)
+        # synchronous_commit=on (PostgreSQL's default, set here so a server default cannot weaken it):
+        # a commit returns only after its WAL is flushed, so an acknowledged answer is durable.
+        return create_engine(parsed, echo=echo, pool_pre_ping=True,
+                             connect_args={"options": "-c synchronous_commit=on"})
     raise ValueError(f"unsupported database URL {url!r}: use sqlite:///... or postgresql+psycopg://...")
 
 

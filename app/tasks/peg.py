@@ -255,6 +255,15 @@ class PegScoring:
         return tuple(self._done)
 
     @property
+    def wrong_hit_count(self) -> int:
+        return len(self._wrong)
+
+    @property
+    def wrong_hits(self) -> tuple[WrongHit, ...]:
+        """The wrong hits so far, in order (the loop records each one as it happens)."""
+        return tuple(self._wrong)
+
+    @property
     def failed(self) -> bool:
         return bool(self._failures)
 

@@ -147,6 +147,16 @@ class WireScoring:
         return self._phase
 
     @property
+    def collision_count(self) -> int:
+        """Closed collisions so far (one still touching is counted when it ends)."""
+        return len(self._intervals)
+
+    @property
+    def intervals(self) -> tuple[Collision, ...]:
+        """The closed collisions so far, in order (the loop records each one as it ends)."""
+        return tuple(self._intervals)
+
+    @property
     def alarm(self) -> bool:
         """Red light and buzzer: on while the ring touches the wire (the physical circuit)."""
         return self._touching

@@ -22,9 +22,11 @@ def build_app(session_factory: sessionmaker[Session], definition) -> object:
     """The routers over a database, as the lead's create_app wires them (state set, router included)."""
     from fastapi import FastAPI
 
+    from app.api.deps import install_error_handlers
     from app.api.study import router
 
     app = FastAPI()
+    install_error_handlers(app)
     app.include_router(router)
     app.state.sessionmaker = session_factory
     app.state.study_definition = definition
