@@ -25,11 +25,14 @@ from typing import Any
 from sqlalchemy import Engine, Table, select
 
 from app.db.models import (
+    SAMPLE_BUTTON_COLUMNS,
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,
     SAMPLE_JOINT_COLUMNS,
     SAMPLE_NEWTON_COLUMNS,
     SAMPLE_POSE_COLUMNS,
+    SAMPLE_SIGNAL_COLUMNS,
+    AuditChain,
     AuditLog,
     Break,
     CalibrationCapture,
@@ -40,6 +43,7 @@ from app.db.models import (
     QuestionnaireAnswer,
     SampleRow,
     Schedule,
+    Study,
     StudySession,
     Subject,
     Trial,
@@ -73,30 +77,46 @@ def _at(meaning: str) -> tuple[str, str]:
 
 
 def _ns(meaning: str) -> tuple[str, str]:
-    return ("ns, monotonic", meaning + " (station's time.monotonic_ns(); same clock as samples.t_ns)")
+    return ("ns, monotonic", meaning + " (the station's monotonic clock, time.monotonic_ns(): one clock for "
+            "every *_ns column of every file, so differences between them are durations)")
 
 
 _SAMPLE_ENTRIES: dict[str, tuple[str, str]] = {
     "id": _ID,
     "trial_id": ("", "trials.id the sample belongs to (empty for calibration samples)"),
     "capture_id": ("", "calibration_captures.id the sample belongs to (empty for trial samples)"),
-    "t_ns": _ns("time the sample was taken"),
-    "seq": ("", "device sequence number of the pedal frame"),
+    "t_ns": _ns("the control tick (trial samples) or the frame's arrival (capture samples)"),
+    "seq": ("", "sequence number of the device frame in use: the pedal's for pedal samples, the button "
+                "box's for button samples (-1 before the first frame)"),
+    "buttons_mask": ("bit mask 0-255", "button trials and button-round captures: the buttons held "
+                     "(SPEC section 2 bit order); empty for pedal samples"),
+    "speed_level": ("", "button trials: the button box's speed level in use (index into the SPEC's "
+                    "speeds); empty for pedal samples"),
 }
 for _i, _c in enumerate(SAMPLE_COUNT_COLUMNS, 1):
-    _SAMPLE_ENTRIES[_c] = ("ADC counts", f"raw reading of load cell F{_i}")
+    _SAMPLE_ENTRIES[_c] = ("ADC counts", f"pedal: raw reading of load cell F{_i}; empty for button samples")
 for _i, _c in enumerate(SAMPLE_NEWTON_COLUMNS, 1):
-    _SAMPLE_ENTRIES[_c] = ("N", f"load cell F{_i} force, tared (0 at rest)")
+    _SAMPLE_ENTRIES[_c] = ("N", f"pedal: load cell F{_i} force, tared (0 at rest); empty for button samples")
 for _c, _meaning in zip(
-    SAMPLE_COMMAND_COLUMNS,
+    SAMPLE_SIGNAL_COLUMNS,
     ("foot wrench Fx (SPEC section 3 signs)", "foot wrench Fy", "foot wrench Fz", "foot moment M about z"),
     strict=True,
 ):
-    _SAMPLE_ENTRIES[_c] = ("N·m" if _c == "cmd_m" else "N", "mapped command: " + _meaning)
+    _SAMPLE_ENTRIES[_c] = ("N·m" if _c == "signal_m" else "N",
+                           "pedal: mapped signal before the rate law (the subject's mapping, or statics): "
+                           + _meaning + "; empty for button samples")
+for _c, _meaning in zip(
+    SAMPLE_COMMAND_COLUMNS, ("vx", "vy", "vz", "yaw rate wz"), strict=True,
+):
+    _SAMPLE_ENTRIES[_c] = ("rad/s" if _c == "cmd_wz" else "mm/s",
+                           f"velocity command {_meaning} sent to the arm this tick, after the rate law "
+                           "(pedal) or the button law (buttons) and the safety gate (0 while stopped); "
+                           "world frame; empty for capture samples")
 for _c, _meaning in zip(SAMPLE_POSE_COLUMNS, ("x", "y", "z", "yaw"), strict=True):
-    _SAMPLE_ENTRIES[_c] = ("rad" if _c == "tool_yaw" else "mm", f"tool pose {_meaning} in the robot base frame")
+    _SAMPLE_ENTRIES[_c] = ("rad" if _c == "tool_yaw" else "mm",
+                           f"tool pose {_meaning} in the robot base frame after the tick (empty for captures)")
 for _i, _c in enumerate(SAMPLE_JOINT_COLUMNS, 1):
-    _SAMPLE_ENTRIES[_c] = ("rad", f"IRB120 joint {_i} angle")
+    _SAMPLE_ENTRIES[_c] = ("rad", f"IRB120 joint {_i} angle after the tick (empty for captures)")
 
 _TRIAL_SLOT = _cols(
     task=("", "peg (A3.4.1) or wire (A3.4.2)"),
@@ -105,6 +125,13 @@ _TRIAL_SLOT = _cols(
 )
 
 EXPORTS: dict[str, tuple[Table, dict[str, tuple[str, str]]]] = {
+    "studies": (Study.__table__, _cols(
+        id=_ID, name=("", "unique name of the study run"),
+        definition_name=("", "name of the study definition (experiments/*.json) it ran under"),
+        definition=("JSON", "the study definition as loaded: every number the protocol ran with"),
+        seed=("", "counterbalancing seed (with schedule.subject_index it reproduces each draw)"),
+        created_at=_at("when the study was created"),
+    )),
     "subjects": (Subject.__table__, _cols(
         id=_ID, study_id=("", "studies.id"), code=("", "pseudonymous subject code"),
         sex=("", "female, male, other or undisclosed"), age=("years", "age at enrolment"),
@@ -152,18 +179,26 @@ EXPORTS: dict[str, tuple[Table, dict[str, tuple[str, str]]]] = {
         id=_ID, model_id=("", "mapping_models.id"), direction=("", "tested direction"),
         n_samples=("samples", "samples tested"), n_correct=("samples", "samples mapped to this direction"),
         accuracy=("fraction 0-1", "n_correct / n_samples"),
-        mean_error_rad=("rad", "mean angle between mapped and intended direction"),
+        mean_error_rad=("rad", "mean angle between mapped and intended direction, when the fit computes it "
+                               "(empty: not computed; the station's fit reports n_correct / n_samples)"),
     )),
     "trials": (Trial.__table__, _cols(
         id=_ID, subject_id=("", "subjects.id"), session_id=("", "sessions.id"), **_TRIAL_SLOT,
         index=("", "1-based attempt number within (subject, task, interface, phase)"),
         day=("day", "protocol day"),
-        arrangement_index=("", "peg arrangement index (peg task only)"),
+        arrangement_index=("", "peg arrangement index (peg task only; experiments/boards/peg_board.json)"),
+        wire_path=("", "wire path id the trial ran on (wire task; experiments/boards/wire_paths.json)"),
+        start_plate=("", "wire: plate the ring started on (a or b)"),
+        finish_plate=("", "wire: plate the ring had to reach (the other one)"),
+        tool=("", "tool on the arm: pin (peg task) or ring (wire task)"),
         status=("", "completed (successful), failed, interrupted, or running"),
         completion_time_s=("s", "peg: first to last light; wire: leaving start plate to touching finish"),
-        wrong_movements=("count", "wrong-area hits (A3.4.1)"),
-        collisions_count=("count", "ring-wire contacts (A3.4.2)"),
-        collisions_duration_s=("s", "total ring-wire contact time"),
+        wrong_movements=("count", "A3.4.1 (2) wrong movements as counted by the experiment conductor's "
+                                  "button (events of type wrong_movement), the report's measure"),
+        sim_wrong_hits=("count", "wrong-area hits the simulation detected (events of type wrong_hit); "
+                                 "empty when the loop did not run the trial; never mixed with wrong_movements"),
+        collisions_count=("count", "ring-wire contacts (A3.4.2; events of type collision)"),
+        collisions_duration_s=("s", "total ring-wire contact time (sum of the collision events' duration_s)"),
         eye_checks_count=("count", "looks at the foot logged by the observer"),
         eye_checks_duration_s=("s", "total duration of those looks"),
         interrupted_reason=("", "why the trial was interrupted"),
@@ -179,7 +214,10 @@ EXPORTS: dict[str, tuple[Table, dict[str, tuple[str, str]]]] = {
         capture_id=("", "calibration_captures.id"),
         type=("", "eye_check_start, eye_check_stop, wrong_movement, note, or a station event"),
         source=("", "experimenter, observer, station or subject"), t_ns=_ns("when it happened"),
-        at=_at("when it happened"), payload=("JSON", "event details (a note's text is in 'text')"),
+        at=_at("when it happened (for station events: the wall clock of that moment, not of the write)"),
+        task_clock_s=("s", "the trial's task clock at that moment (peg: from the first light; wire: from "
+                           "leaving the start plate; 0 before it starts); empty outside a run of the loop"),
+        payload=("JSON", "event details by type: see the rows 'payload[type]' below"),
         idempotency_key=("", "client key that made retried posts count once"),
     )),
     "questionnaires": (QuestionnaireAnswer.__table__, _cols(
@@ -197,7 +235,34 @@ EXPORTS: dict[str, tuple[Table, dict[str, tuple[str, str]]]] = {
         id=_ID, at=_at("when"), who=("", "who made the change"), action=("", "create or update"),
         table_name=("", "table changed"), row_id=("", "id of the row changed"), field=("", "column changed"),
         old_value=("", "value before"), new_value=("", "value after"), reason=("", "why"),
+        prev_hash=("SHA-256 hex", "hash of the previous row (64 zeros for the first)"),
+        hash=("SHA-256 hex", "SHA-256 of the JSON array [prev_hash, at (YYYY-MM-DDTHH:MM:SS.ffffffZ), who, "
+                             "action, table_name, row_id, field, old_value, new_value, reason], compact, UTF-8"),
     )),
+    "audit_chain": (AuditChain.__table__, _cols(
+        id=_ID, rows=("count", "audit_log rows in the chain"),
+        last_hash=("SHA-256 hex", "hash of the last audit_log row: python -m app audit verify checks both"),
+    )),
+}
+
+# What each event type's payload holds (JSON keys), for the codebook.
+EVENT_PAYLOADS: dict[str, str] = {
+    "eye_check_start": "observer: the subject looks at the foot; optional client keys",
+    "eye_check_stop": "observer: the look ends; count and duration go to trials.eye_checks_*",
+    "wrong_movement": "conductor's button (A3.4.1 (2)); counted into trials.wrong_movements",
+    "note": "text: the note",
+    "diagonals_skipped": "reason: why the optional diagonal captures were skipped (may be absent)",
+    "wrong_hit": "simulation: kind_of_hit (side or board), body (what the pin touched), t_s (s from the run's "
+                 "start); t_ns and task_clock_s are the hit's moment",
+    "collision": "simulation: duration_s (s), end_ns (ns, monotonic), end_s (task clock at the end, s), "
+                 "closed_by_finish (true when still touching at the finish plate); t_ns / task_clock_s: start",
+    "run_result": "the run's end: status (completed, stopped, interrupted), run_kind (practice or trial), "
+                  "path_length_mm, started_ns, result (the task scoring's whole result: peg presses, "
+                  "order, wrong_hits, failure_reason; wire intervals, collisions, collision_time_s; "
+                  "stop_reason, stopped_by)",
+    "safety_stop": "reason (stale_input, link_lost, estop, workspace ...), detail",
+    "safety_resume": "reason, detail",
+    "control_error": "error: what failed in the control tick (the run is interrupted)",
 }
 EXPORT_NAMES = tuple(EXPORTS)
 
@@ -262,6 +327,9 @@ def iter_codebook() -> Iterator[str]:
         for column in _columns(name):
             unit, meaning = entries[column]
             writer.writerow([f"{name}.csv", column, unit, safe_text(meaning)])
+            if name == "events" and column == "payload":
+                for type_, keys in EVENT_PAYLOADS.items():
+                    writer.writerow(["events.csv", f"payload[{type_}]", "JSON", safe_text(keys)])
     yield buffer.getvalue()
 
 

@@ -418,8 +418,9 @@ def finish_trial(
     trial.completion_time_s = completion_time_s
     for name, value in (("collisions_count", collisions_count), ("collisions_duration_s", collisions_duration_s)):
         if value is not None and getattr(trial, name) != value:
-            audit(session, who=who, action="update", table_name="trials", row_id=trial.id, field=name,
-                  old_value=getattr(trial, name), new_value=value, reason="given at finish")
+            if measures is not None:  # a value given by hand replaces what the run measured: say so
+                audit(session, who=who, action="update", table_name="trials", row_id=trial.id, field=name,
+                      old_value=getattr(trial, name), new_value=value, reason="given at finish over the run's")
             setattr(trial, name, value)
     audit(
         session, who=who, action="update", table_name="trials", row_id=trial.id, field="status",

@@ -53,7 +53,7 @@ def test_an_eye_check_open_at_the_end_is_closed_by_the_end(client, running) -> N
     start = client.post("/api/events", json={"type": "eye_check_start", "source": "observer"}).json()
     client.post("/api/events", json={"type": "eye_check_start", "source": "observer"})  # pressed twice: one look
     done = client.post(f"/api/trials/{running['id']}/finish", json={"outcome": "completed",
-                                                                   "completion_time_s": 12.0}).json()
+                                                                   "completion_time_s": 0.001}).json()
     assert done["eye_checks_count"] == 1
     assert done["eye_checks_duration_s"] == pytest.approx((done["ended_ns"] - start["t_ns"]) / 1e9)
 

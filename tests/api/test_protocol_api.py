@@ -84,7 +84,7 @@ class Console:
             self.post("/api/events", {"type": "eye_check_stop", "source": "observer"}, 201)
             self.post("/api/events", {"type": "wrong_movement", "subject_id": sid}, 201)
             outcome = "failed" if fail_first_trial else "completed"
-            done = self.post(f"/api/trials/{trial['id']}/finish", {"outcome": outcome, "completion_time_s": 41.5,
+            done = self.post(f"/api/trials/{trial['id']}/finish", {"outcome": outcome, "completion_time_s": 0.001,
                              "collisions_count": 2, "collisions_duration_s": 0.75})
             assert (done["eye_checks_count"], done["wrong_movements"]) == (1, 1)
             assert done["eye_checks_duration_s"] >= 0

@@ -65,8 +65,8 @@ def test_a_second_running_trial_is_a_conflict(client, subject) -> None:
     assert client.post(f"/api/trials/{trial_id}/finish",
                        json={"outcome": "completed", "completion_time_s": -1}).status_code == 422
     assert client.patch(f"/api/trials/{trial_id}", json={"wrong_movements": 1, "reason": "x"}).status_code == 409
-    done = client.post(f"/api/trials/{trial_id}/finish", json={"outcome": "completed", "completion_time_s": 61.25})
-    assert done.status_code == 200 and done.json()["completion_time_s"] == 61.25
+    done = client.post(f"/api/trials/{trial_id}/finish", json={"outcome": "completed", "completion_time_s": 0.002})
+    assert done.status_code == 200 and done.json()["completion_time_s"] == 0.002
     assert client.post(f"/api/trials/{trial_id}/finish", json={"outcome": "completed"}).status_code == 409
     assert client.post(f"/api/trials/{trial_id}/interrupt", json={"reason": "late"}).status_code == 409
     slot = client.post(f"/api/subjects/{subject['id']}/trials", json={**body, "index": done.json()["index"]})

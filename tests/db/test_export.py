@@ -40,7 +40,7 @@ def _populate(session_factory, subject_id: int, make_trial) -> int:
         for seq in range(1_200):
             recorder.record_sample(SampleRecord(
                 t_ns=123_456_789_000 + seq, seq=seq, trial_id=trial_id, counts=tuple(range(seq, seq + 8)),
-                newtons=tuple(-1.5 + k / 3 + seq / 7 for k in range(8)), command=(0.1, -0.2, 1e-9, -7e5),
+                newtons=tuple(-1.5 + k / 3 + seq / 7 for k in range(8)), signal=(0.1, -0.2, 1e-9, -7e5),
                 pose=(300.0 + seq / 9, -2.0, 400.5, -3.0), joints=(0.0, -0.1, 0.2, -0.3, 0.4, -0.5)))
     return trial_id
 
@@ -94,7 +94,7 @@ def test_text_that_looks_like_a_formula_is_neutralised_but_numbers_are_not(engin
     accuracy = _parse("".join(export.iter_csv(engine, "mapping_accuracy")))
     assert accuracy[0]["mean_error_rad"] == "-0.0123"  # a negative number stays a number
     samples = _parse("".join(export.iter_csv(engine, "samples")))
-    assert samples[0]["n1"] == "-1.5" and samples[0]["cmd_m"] == "-700000.0"
+    assert samples[0]["n1"] == "-1.5" and samples[0]["signal_m"] == "-700000.0"
 
 
 def test_ids_are_the_same_across_files(engine, session_factory, subject_id, make_trial) -> None:

@@ -43,7 +43,7 @@ def test_samples_are_written_exactly(session_factory, subject_id, make_trial) ->
         assert (row.trial_id, row.t_ns, row.seq) == (trial_id, s.t_ns, s.seq)
         assert [row.c1, row.c2, row.c3, row.c4, row.c5, row.c6, row.c7, row.c8] == list(s.counts)
         assert [row.n1, row.n2, row.n3, row.n4, row.n5, row.n6, row.n7, row.n8] == list(s.newtons)
-        assert (row.cmd_fx, row.cmd_fy, row.cmd_fz, row.cmd_m) == s.command
+        assert (row.cmd_vx, row.cmd_vy, row.cmd_vz, row.cmd_wz) == s.command
         assert (row.tool_x, row.tool_y, row.tool_z, row.tool_yaw) == s.pose
         assert (row.j1, row.j2, row.j3, row.j4, row.j5, row.j6) == s.joints
 
