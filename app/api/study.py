@@ -63,7 +63,7 @@ from app.study import (
     progress,
     validate_answers,
 )
-from app.study.definition import DominantLegPhase
+from app.study.definition import CalibrationPhase, DominantLegPhase, HabituationPhase, StudyDefinition
 
 logger = logging.getLogger(__name__)
 
@@ -77,10 +77,40 @@ class _Out(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
 
+# Bounds of the free-text and integer fields: what the columns hold (String(n), 32-bit INTEGER).
+Int32 = Annotated[int, Field(ge=-(2**31), le=2**31 - 1)]
+Count = Annotated[int, Field(ge=0, le=2**31 - 1)]
+
+
+def _check_day(definition: StudyDefinition, day: int | None) -> None:
+    """A protocol day must be one of the loaded study definition's days."""
+    if day is None:
+        return
+    days = [d.day for d in definition.days]
+    if day not in days:
+        raise InvalidError(f"day {day} is not a day of study {definition.name!r}; its days are "
+                           f"{', '.join(map(str, days))}")
+
+
+def capture_plan(definition: StudyDefinition, interface: str) -> dict[str, int]:
+    """The captures the definition asks of an interface: direction (or 'round') -> repetitions."""
+    plan: dict[str, int] = {}
+    for _day, ph in definition.phases():
+        if isinstance(ph, CalibrationPhase) and ph.interface == interface:
+            plan["rest"] = max(plan.get("rest", 0), ph.rest.repetitions)
+            for group in (ph.single, ph.diagonal):
+                if group is not None:
+                    for d in group.directions:
+                        plan[d] = max(plan.get(d, 0), group.repetitions)
+        elif isinstance(ph, HabituationPhase) and ph.interface == interface:
+            plan[BUTTON_ROUND] = max(plan.get(BUTTON_ROUND, 0), ph.rounds)
+    return plan
+
+
 # -- studies ------------------------------------------------------------------------------------------
 class StudyIn(StrictIn):
     name: str = Field(min_length=1, max_length=100, description="Unique name of this study run")
-    seed: int | None = Field(None, description="Counterbalancing seed; default: the definition's seed")
+    seed: Int32 | None = Field(None, description="Counterbalancing seed; default: the definition's seed")
 
 
 class StudyOut(_Out):
@@ -240,7 +270,7 @@ def get_next_action(subject_id: int, db: SessionDep, definition: DefinitionDep) 
 
 # -- sessions ---------------------------------------------------------------------------------------------
 class SessionIn(StrictIn):
-    day: int = Field(ge=1, description="Protocol day (1-4 in A3)")
+    day: int = Field(ge=1, le=366, description="Protocol day: one of the study definition's days (1-4 in A3)")
     phase: str = Field("", max_length=40, description="Protocol phase of the sitting (free label)")
 
 
@@ -255,8 +285,10 @@ class SessionOut(_Out):
 
 @router.post("/subjects/{subject_id}/sessions", status_code=201, response_model=SessionOut, tags=["sessions"],
              summary="Open a day's session (one open session per subject)")
-def start_session(subject_id: int, body: SessionIn, db: SessionDep, who: WhoDep) -> StudySession:
+def start_session(subject_id: int, body: SessionIn, db: SessionDep, who: WhoDep,
+                  definition: DefinitionDep) -> StudySession:
     get_or_404(db, Subject, subject_id)
+    _check_day(definition, body.day)
     open_session = db.scalars(select(StudySession).where(
         StudySession.subject_id == subject_id, StudySession.ended_at.is_(None))).first()
     if open_session is not None:
@@ -407,8 +439,9 @@ class CaptureIn(StrictIn):
     direction: str = Field(min_length=1, max_length=40,
                            description=f"'rest', a direction code (F, B, L, R, TU, TD, S, P, diagonals), "
                                        f"or '{BUTTON_ROUND}' for an interface-2 button round")
-    repetition: int = Field(ge=1, description="1-based repetition (the round number for button rounds)")
-    session_id: int | None = None
+    repetition: int = Field(ge=1, le=1000, description="1-based repetition (the round number for button "
+                                                        "rounds), up to the definition's count")
+    session_id: int | None = Field(None, ge=1, le=2**31 - 1)
 
 
 class CaptureFinishIn(StrictIn):
@@ -432,8 +465,17 @@ class CaptureOut(_Out):
 
 @router.post("/subjects/{subject_id}/captures", status_code=201, response_model=CaptureOut,
              tags=["calibration"], summary="Start a calibration capture; the station tags samples with its id")
-def start_capture(subject_id: int, body: CaptureIn, db: SessionDep, who: WhoDep) -> CalibrationCapture:
+def start_capture(subject_id: int, body: CaptureIn, db: SessionDep, who: WhoDep,
+                  definition: DefinitionDep) -> CalibrationCapture:
     get_or_404(db, Subject, subject_id)
+    plan = capture_plan(definition, body.interface)
+    if body.direction not in plan:
+        allowed = ", ".join(plan) or "none"
+        raise InvalidError(f"direction {body.direction!r} is not a {body.interface} capture of study "
+                           f"{definition.name!r}; allowed: {allowed}")
+    if body.repetition > plan[body.direction]:
+        raise InvalidError(f"repetition {body.repetition} of {body.direction!r}: study {definition.name!r} asks "
+                           f"for {plan[body.direction]}")
     running = records.running_capture(db, subject_id=subject_id)
     if running is not None:
         raise ConflictError(f"capture {running.id} is still running; finish it first")
@@ -494,28 +536,34 @@ class EventOut(_Out):
     source: str
     t_ns: int
     at: dt.datetime
+    task_clock_s: float | None = None
     payload: dict[str, Any] | None
     idempotency_key: str | None
 
 
 @router.post("/subjects/{subject_id}/diagonals/skip", response_model=EventOut, tags=["calibration"],
              summary="Skip the optional diagonal captures (recorded as an event)")
-def skip_diagonals(subject_id: int, body: SkipIn, db: SessionDep) -> Event:
+def skip_diagonals(subject_id: int, body: SkipIn, db: SessionDep, who: WhoDep) -> Event:
     get_or_404(db, Subject, subject_id)
-    event, _created = records.create_event(
+    event, created = records.create_event(
         db, type=DIAGONALS_SKIPPED, source="experimenter", subject_id=subject_id,
         payload={"reason": body.reason} if body.reason else None,
         idempotency_key=f"{DIAGONALS_SKIPPED}:{subject_id}",
     )
+    if created:
+        audit(db, who=who, action="create", table_name="events", row_id=event.id, new_value=DIAGONALS_SKIPPED,
+              reason=body.reason)
     db.commit()
     return event
 
 
 # -- mapping models ---------------------------------------------------------------------------------------
-class AccuracyRow(_Out):
+class AccuracyRow(StrictIn):
+    model_config = ConfigDict(from_attributes=True, extra="forbid", allow_inf_nan=False)
+
     direction: str = Field(min_length=1, max_length=40)
-    n_samples: int = Field(ge=0)
-    n_correct: int = Field(ge=0)
+    n_samples: Count
+    n_correct: Count
     accuracy: float | None = Field(None, ge=0, le=1, description="n_correct / n_samples; computed if omitted")
     mean_error_rad: float | None = None
 
@@ -597,20 +645,23 @@ class TrialIn(StrictIn):
     task: Task
     interface: Interface
     phase: TrialPhase
-    index: int | None = Field(None, ge=1, description="Attempt number; default: the next free one")
-    arrangement_index: int | None = Field(None, ge=0, description="Peg arrangement; default: the protocol's")
-    day: int | None = Field(None, ge=1, description="Protocol day; default: the open session's day")
-    session_id: int | None = None
+    index: int | None = Field(None, ge=1, le=10_000, description="Attempt number; default: the next free one")
+    arrangement_index: int | None = Field(None, ge=0, le=10_000,
+                                          description="Peg arrangement; default: the protocol's")
+    day: int | None = Field(None, ge=1, le=366, description="Protocol day; default: the open session's day")
+    session_id: int | None = Field(None, ge=1, le=2**31 - 1)
 
 
 class TrialFinishIn(StrictIn):
     outcome: Literal["completed", "failed"] = Field(
         description="completed = successful trial; failed = ran to the end but did not succeed")
-    completion_time_s: float | None = Field(None, ge=0, description="Task time, s (A3.4.1 / A3.4.2 rules)")
-    collisions_count: int | None = Field(None, ge=0, description="Ring-wire contacts (wire task)")
-    collisions_duration_s: float | None = Field(None, ge=0, description="Total ring-wire contact, s")
-    wrong_movements: int | None = Field(
-        None, ge=0, description="Wrong-area hits; default: the experimenter's wrong-movement events")
+    completion_time_s: float | None = Field(None, ge=0, le=86_400, description="Task time, s (A3.4.1 / A3.4.2 "
+                                            "rules); no longer than the trial ran on the station's clock")
+    collisions_count: Count | None = Field(None, description="Ring-wire contacts (wire task)")
+    collisions_duration_s: float | None = Field(None, ge=0, le=86_400, description="Total ring-wire contact, s")
+    wrong_movements: Count | None = Field(
+        None, description="The conductor's count of wrong movements (A3.4.1 (2)); default: their "
+                          "wrong-movement events. The simulation's own count is sim_wrong_hits")
 
 
 class TrialInterruptIn(StrictIn):
@@ -618,12 +669,12 @@ class TrialInterruptIn(StrictIn):
 
 
 class TrialPatch(StrictIn):
-    completion_time_s: float | None = Field(None, ge=0)
-    wrong_movements: int | None = Field(None, ge=0)
-    collisions_count: int | None = Field(None, ge=0)
-    collisions_duration_s: float | None = Field(None, ge=0)
-    eye_checks_count: int | None = Field(None, ge=0)
-    eye_checks_duration_s: float | None = Field(None, ge=0)
+    completion_time_s: float | None = Field(None, ge=0, le=86_400)
+    wrong_movements: Count | None = None
+    collisions_count: Count | None = None
+    collisions_duration_s: float | None = Field(None, ge=0, le=86_400)
+    eye_checks_count: Count | None = None
+    eye_checks_duration_s: float | None = Field(None, ge=0, le=86_400)
     status: Literal["completed", "failed"] | None = None
     reason: str = Field(min_length=1, description="Why the record is corrected (kept in the audit log)")
 
@@ -638,9 +689,14 @@ class TrialOut(_Out):
     index: int
     day: int | None
     arrangement_index: int | None
+    wire_path: str | None = None
+    start_plate: str | None = None
+    finish_plate: str | None = None
+    tool: str | None = None
     status: str
     completion_time_s: float | None
     wrong_movements: int
+    sim_wrong_hits: int | None = None
     collisions_count: int
     collisions_duration_s: float
     eye_checks_count: int
@@ -657,6 +713,12 @@ class TrialOut(_Out):
 def start_trial(subject_id: int, body: TrialIn, db: SessionDep, definition: DefinitionDep,
                 who: WhoDep) -> Trial:
     subject = get_or_404(db, Subject, subject_id)
+    _check_day(definition, body.day)
+    if body.arrangement_index is not None and body.task == "peg":
+        n = definition.tasks.peg.arrangements
+        if body.arrangement_index >= n:
+            raise InvalidError(f"arrangement_index {body.arrangement_index}: study {definition.name!r} has "
+                               f"{n} peg arrangements (0..{n - 1})")
     opened = _open_session(db, subject_id)
     index, arrangement = body.index, body.arrangement_index
     if body.phase != "practice" and (index is None or arrangement is None):
@@ -716,6 +778,11 @@ def patch_trial(trial_id: int, body: TrialPatch, db: SessionDep, who: WhoDep) ->
     if trial.status == "running":
         raise ConflictError(f"trial {trial_id} is running; correct it after it ends")
     changes = body.model_dump(exclude_unset=True, exclude={"reason"})
+    if changes.get("completion_time_s") is not None and trial.ended_ns is not None:
+        ran_s = (trial.ended_ns - trial.started_ns) / 1e9
+        if changes["completion_time_s"] > ran_s:
+            raise InvalidError(f"completion_time_s {changes['completion_time_s']:g} s is longer than trial "
+                               f"{trial_id} ran ({ran_s:.3f} s on the station's clock)")
     records.correct_fields(db, trial, changes, who=who, reason=body.reason, allowed=tuple(changes))
     return trial
 
@@ -725,8 +792,9 @@ class BreakIn(StrictIn):
     task: Task
     interface: Interface
     phase: TrialPhase
-    after_successes: int = Field(ge=1, description="The success count the break follows")
-    duration_s: float | None = Field(None, ge=0, description="Prescribed length; default: the definition's")
+    after_successes: int = Field(ge=1, le=10_000, description="The success count the break follows")
+    duration_s: float | None = Field(None, ge=0, le=86_400,
+                                     description="Prescribed length; default: the definition's")
 
 
 class BreakOut(_Out):
@@ -743,10 +811,20 @@ class BreakOut(_Out):
 
 @router.post("/subjects/{subject_id}/breaks", status_code=201, response_model=BreakOut, tags=["trials"],
              summary="Start a prescribed break")
-def start_break(subject_id: int, body: BreakIn, db: SessionDep, definition: DefinitionDep) -> Break:
-    get_or_404(db, Subject, subject_id)
+def start_break(subject_id: int, db: SessionDep, definition: DefinitionDep, who: WhoDep,
+                body: BreakIn | None = None) -> Break:
+    """Without a body, the break the protocol's next action says is due (the usual case)."""
+    subject = get_or_404(db, Subject, subject_id)
     if records.running_trial(db, subject_id=subject_id) is not None:
         raise ConflictError("a trial is running; a break starts after it ends")
+    if body is None:
+        action = next_action(definition, subject_facts(db, subject))
+        if action.kind != "break":
+            raise ConflictError(f"no break is due for subject {subject_id}: the next action is {action.kind!r} "
+                                f"({action.instruction}); give task, interface, phase and after_successes to "
+                                "record another break")
+        body = BreakIn(task=action.task, interface=action.interface, phase=action.phase,
+                       after_successes=action.after_successes, duration_s=action.duration_s)
     duration = body.duration_s
     if duration is None:
         try:
@@ -756,16 +834,21 @@ def start_break(subject_id: int, body: BreakIn, db: SessionDep, definition: Defi
     row = Break(subject_id=subject_id, task=body.task, interface=body.interface, phase=body.phase,
                 after_successes=body.after_successes, duration_s=duration)
     db.add(row)
+    db.flush()
+    audit(db, who=who, action="create", table_name="breaks", row_id=row.id,
+          new_value=f"{body.task}/{body.interface}/{body.phase} after {body.after_successes}, {duration:g} s")
     db.commit()
     return row
 
 
 @router.post("/breaks/{break_id}/end", response_model=BreakOut, tags=["trials"], summary="End a break")
-def end_break(break_id: int, db: SessionDep) -> Break:
+def end_break(break_id: int, db: SessionDep, who: WhoDep) -> Break:
     row = get_or_404(db, Break, break_id)
     if row.ended_at is not None:
         raise ConflictError(f"break {break_id} already ended")
     row.ended_at = utcnow()
+    audit(db, who=who, action="update", table_name="breaks", row_id=row.id, field="ended_at",
+          new_value=row.ended_at.isoformat())
     db.commit()
     return row
 
@@ -788,16 +871,30 @@ class EventIn(StrictIn):
 @router.post("/events", status_code=201, response_model=EventOut, tags=["events"],
              summary="Record an eye check start/stop, a wrong movement or a note, on the server clock",
              responses={200: {"description": "A retry: the event recorded earlier under the same key"}})
-def post_event(body: EventIn, db: SessionDep, response: Response,
+def post_event(body: EventIn, db: SessionDep, response: Response, request: Request, who: WhoDep,
                idempotency_key: Annotated[str | None, Header(max_length=100)] = None) -> Event:
     key = body.idempotency_key or idempotency_key
     event, created = records.record_person_event(
         db, type=body.type, source=body.source, subject_id=body.subject_id, trial_id=body.trial_id,
-        text=body.text, payload=body.payload, idempotency_key=key,
+        text=body.text, payload=body.payload, idempotency_key=key, task_clock_s=_task_clock_now(request),
+        who=who if who != "experimenter" else body.source,
     )
     if not created:
         response.status_code = status.HTTP_200_OK
     return event
+
+
+def _task_clock_now(request: Request) -> float | None:
+    """The running task's clock now, from the loop's latest snapshot (100 Hz) advanced to this moment."""
+    station = getattr(request.app.state, "station", None)
+    teleop = getattr(station, "teleop", None)
+    run = (teleop.snapshot() or {}).get("run") if teleop is not None else None
+    if not run or run.get("clock_s") is None:
+        return None
+    clock = float(run["clock_s"])
+    if clock > 0 and run.get("phase") == "running":  # the clock is going: add the time since the snapshot
+        clock += max(0.0, (time.monotonic_ns() - int(teleop.snapshot().get("t_ns", 0))) / 1e9)
+    return clock
 
 
 @router.get("/events", response_model=list[EventOut], tags=["events"], summary="Events, oldest first")

@@ -25,7 +25,6 @@ from typing import Any
 from sqlalchemy import Engine, Table, select
 
 from app.db.models import (
-    SAMPLE_BUTTON_COLUMNS,
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,
     SAMPLE_JOINT_COLUMNS,
