@@ -823,8 +823,11 @@ def start_break(subject_id: int, db: SessionDep, definition: DefinitionDep, who:
             raise ConflictError(f"no break is due for subject {subject_id}: the next action is {action.kind!r} "
                                 f"({action.instruction}); give task, interface, phase and after_successes to "
                                 "record another break")
+        if action.started_at is not None:
+            raise ConflictError(f"the due break is already running since {action.started_at.isoformat()}")
+        after = int((action.reason or "").removeprefix("after_").removesuffix("_successes") or action.successes)
         body = BreakIn(task=action.task, interface=action.interface, phase=action.phase,
-                       after_successes=action.after_successes, duration_s=action.duration_s)
+                       after_successes=after, duration_s=action.duration_s)
     duration = body.duration_s
     if duration is None:
         try:

@@ -741,6 +741,22 @@ def _block_progress_text(
     return f"{task}, {interface} ({phase}): {n}/{ph.successes_required} successful"
 
 
+def say_duration(seconds: float) -> str:
+    """A duration as people say it: "5 s", "3 min", "1 min 30 s", "1 h 5 min" (never "0.0833333 min")."""
+    total = round(float(seconds), 1)
+    if total < 60:
+        return f"{total:g} s"
+    whole = round(total)
+    hours, rest = divmod(whole, 3600)
+    minutes, secs = divmod(rest, 60)
+    parts = [f"{hours} h"] if hours else []
+    if minutes:
+        parts.append(f"{minutes} min")
+    if secs:
+        parts.append(f"{secs} s")
+    return " ".join(parts)
+
+
 def _layout_text(arrangement: int | None, wire_path: str | None) -> str:
     return f"peg arrangement {arrangement}" if arrangement is not None else f"wire path {wire_path}"
 
@@ -775,7 +791,7 @@ def _block_action(definition: StudyDefinition, facts: SubjectFacts, step: PlanSt
             kind="practice",
             duration_s=ph.practice_s,
             instruction=f"Practice before the {ph.task} task with {who}: the subject places the foot "
-            f"comfortably and tries a few movements for {ph.practice_s / 60:g} min. "
+            f"comfortably and tries a few movements for {say_duration(ph.practice_s)}. "
             f"Board: {_layout_text(arrangement, wire_path)}.",
             **common,
         )
@@ -802,7 +818,7 @@ def _block_action(definition: StudyDefinition, facts: SubjectFacts, step: PlanSt
                 duration_s=ph.break_s,
                 started_at=started,
                 reason=f"after_{b}_successes",
-                instruction=f"Break of {ph.break_s / 60:g} min after {b} successful {ph.task} trials "
+                instruction=f"Break of {say_duration(ph.break_s)} after {b} successful {ph.task} trials "
                 f"({'running' if started else 'start it now'}).{change}",
                 **common,
             )
@@ -827,7 +843,7 @@ def _block_action(definition: StudyDefinition, facts: SubjectFacts, step: PlanSt
         "after_failure": "Next trial (the last one did not succeed)",
         "after_break": "Next trial after the break",
     }[reason]
-    limit_text = f", time limit {limit / 60:g} min" if limit else ""
+    limit_text = f", time limit {say_duration(limit)}" if limit else ""
     return Action(
         kind="trial",
         trial_index=next_index,
