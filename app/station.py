@@ -14,7 +14,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -62,6 +62,7 @@ class Station:
         self.recorder = recorder
         self.sessionmaker = sessionmaker
         self.captures: CaptureRecorder | None = None
+        self.button_captures: CaptureRecorder | None = None
         self.geometry = geometry
         self.calibration = (Calibration.load(settings.calibration_file) if settings.calibration_file
                             else Calibration.default())
@@ -115,6 +116,9 @@ class Station:
             self.teleop.start()
         if self.pedal is not None and self.recorder is not None and self.sessionmaker is not None:
             self.captures = CaptureRecorder(self).start()
+        if self.buttons is not None and self.recorder is not None and self.sessionmaker is not None:
+            # button-round captures (A3.3, interface 2) keep the box's frames as the pedal's keep its cells
+            self.button_captures = CaptureRecorder(self, interface="buttons").start()
         if s.viser_port:
             from app.viewer import Viewer
 
@@ -137,9 +141,10 @@ class Station:
             self.viewer = None
         if self.teleop is not None:
             self.teleop.stop()
-        if self.captures is not None:
-            self.captures.stop()
-            self.captures = None
+        for follower in (self.captures, self.button_captures):
+            if follower is not None:
+                follower.stop()
+        self.captures = self.button_captures = None
         for link in (self.pedal, self.buttons):
             if link is not None:
                 link.stop()
@@ -337,7 +342,8 @@ def _jsonable(v: Any) -> Any:
 
 
 class CaptureRecorder:
-    """Records the pedal at full rate into the calibration capture that is running in the database.
+    """Records a device at full rate into the calibration capture of its interface running in the database:
+    the pedal's counts, tared newtons and statics signal, or the button box's masks (button rounds).
 
     The database is the truth: the experimenter starts and finishes captures through the study API, and
     this thread follows. Samples are tagged by time (the capture's monotonic start and end), so the
@@ -348,8 +354,9 @@ class CaptureRecorder:
     POLL_S = 0.2
     HOLD_NS = 300_000_000  # keep samples this long before writing, so a capture's end is known first
 
-    def __init__(self, station: Station) -> None:
+    def __init__(self, station: Station, *, interface: Literal["pedal", "buttons"] = "pedal") -> None:
         self.station = station
+        self.interface = interface
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._buf: deque = deque(maxlen=20_000)
@@ -357,9 +364,14 @@ class CaptureRecorder:
         self._sent_ns = 0
         self.samples_recorded = 0
 
+    @property
+    def _link(self) -> SerialLink | None:
+        return self.station.pedal if self.interface == "pedal" else self.station.buttons
+
     def start(self) -> CaptureRecorder:
-        assert self.station.pedal is not None
-        self._q = self.station.pedal.subscribe(maxsize=50_000)
+        link = self._link
+        assert link is not None
+        self._q = link.subscribe(maxsize=50_000)
         self._thread = threading.Thread(target=self._run, name="capture-recorder", daemon=True)
         self._thread.start()
         return self
@@ -368,8 +380,8 @@ class CaptureRecorder:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(3)
-        if self.station.pedal is not None:
-            self.station.pedal.unsubscribe(self._q)
+        if self._link is not None:
+            self._link.unsubscribe(self._q)
         self._drain()
         if self._active is not None:  # the station stops during a capture: keep what it recorded
             try:
@@ -403,7 +415,7 @@ class CaptureRecorder:
 
         with self.station.sessionmaker() as session:
             cap = running_capture(session)
-            current = (cap.id, cap.started_ns) if cap is not None and cap.interface == "pedal" else None
+            current = (cap.id, cap.started_ns) if cap is not None and cap.interface == self.interface else None
             if self._active is not None and current != self._active:
                 done = session.get(CalibrationCapture, self._active[0])
                 end = done.ended_ns if done is not None and done.ended_ns else time.monotonic_ns()
@@ -422,12 +434,19 @@ class CaptureRecorder:
             rows.append(buf.popleft())
         if not rows:
             return
+        recorder = self.station.recorder
+        assert recorder is not None
+        if self.interface == "buttons":
+            for tm in rows:
+                recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, buttons=(tm.msg.mask, None),
+                                                    capture_id=capture_id))
+            self.samples_recorded += len(rows)
+            self._sent_ns = rows[-1].t_ns
+            return
         counts = np.asarray([tm.msg.adc for tm in rows], float)
         tared = self.station.tared(counts)  # vectorised over rows
         # the statics command column, from the pedal's home linearisation (the fit reads the cells)
         signal = tared @ command_matrix(self.station.geometry)
-        recorder = self.station.recorder
-        assert recorder is not None
         for tm, t, c in zip(rows, tared, signal, strict=True):
             recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, counts=tm.msg.adc, newtons=t,
                                                 signal=c, capture_id=capture_id))

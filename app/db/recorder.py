@@ -131,7 +131,7 @@ def sample_to_tuple(sample: SampleRecord | Mapping[str, Any]) -> tuple[Any, ...]
             continue
         if len(group) != len(names):
             raise ValueError(f"expected {len(names)} {attribute} values, got {len(group)}")
-        values.extend(cast(v) for v in group)
+        values.extend(None if v is None else cast(v) for v in group)  # a button capture has no level
     return tuple(values)
 
 

@@ -111,11 +111,16 @@ def create_event(
         subject_id = session.scalar(select(Trial.subject_id).where(Trial.id == trial_id))
     if subject_id is None and capture_id is not None:
         subject_id = session.scalar(select(CalibrationCapture.subject_id).where(CalibrationCapture.id == capture_id))
+    now_ns, now_at = time.monotonic_ns(), utcnow()
+    if t_ns is None:
+        t_ns = now_ns
+    if at is None:  # the wall clock of the moment t_ns, not of this write
+        at = now_at - dt.timedelta(microseconds=(now_ns - t_ns) / 1000)
     event = Event(
         type=type,
         source=source,
-        t_ns=time.monotonic_ns() if t_ns is None else t_ns,
-        at=at or utcnow(),
+        t_ns=t_ns,
+        at=at,
         subject_id=subject_id,
         trial_id=trial_id,
         capture_id=capture_id,

@@ -1,0 +1,161 @@
+"""Issue #8 through the running station: what a run measures ends up on its trial, whatever ends it.
+
+A real station (virtual pedal and button box behind ptys, pybullet, the recorder on a SQLite file): the
+conductor presses wrong movements while the simulation detects the pin's wrong hits; the trial is ended
+by hand; both counts, the layout, the events' context and every tick's input and command are recorded.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import time
+from pathlib import Path
+
+import pytest
+from sqlalchemy import select
+
+from app.control.buttons import DOWN, RIGHT
+from app.db.models import Event, SampleRow
+from app.settings import Settings
+from tests.app.conftest import wait_for
+
+TINY = Path(__file__).resolve().parents[2] / "experiments" / "tiny.json"
+
+
+@pytest.fixture
+def station_settings(tmp_path) -> Settings:
+    """The tiny study (practice 5 s), so a practice runs to its end within the test."""
+    return Settings(data_dir=tmp_path / "data", viser_port=0, study_file=TINY, _env_file=None)
+
+
+def _subject(client) -> int:
+    study = client.post("/api/studies", json={"name": f"e2e {time.monotonic_ns()}"}).json()
+    return client.post(f"/api/studies/{study['id']}/subjects", json={"code": "E2E", "sex": "male"}).json()["id"]
+
+
+def _rows(client, model, *where):
+    client.app.state.recorder.flush(10)
+    with client.app.state.sessionmaker() as s:
+        return s.scalars(select(model).where(*where).order_by(model.id)).all()
+
+
+def _live(client) -> dict:
+    return client.get("/api/teleop/state").json()["snapshot"]
+
+
+def test_a_hand_finished_peg_trial_keeps_both_wrong_counts_its_layout_and_every_button_tick(client):
+    sid = _subject(client)
+    assert client.put("/api/teleop/button-level", json={"level": 2}).status_code == 200  # 50 mm/s (SPEC §2)
+    trial = client.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "buttons",
+                                                            "phase": "task", "arrangement_index": 1})
+    assert trial.status_code == 201, trial.text
+    tid = trial.json()["id"]
+    client.put("/api/virtual/buttons", json={"mask": 0})
+    assert client.post(f"/api/trials/{tid}/run", json={}).status_code == 200
+    # the conductor's button, twice (A3.4.1 (2))
+    for _ in range(2):
+        assert client.post("/api/events", json={"type": "wrong_movement", "subject_id": sid}).status_code == 201
+    # between two holes, then down onto the board plate: a wrong hit the simulation sees
+    client.put("/api/virtual/buttons", json={"mask": RIGHT})
+    time.sleep(0.6)
+    client.put("/api/virtual/buttons", json={"mask": DOWN})
+    wait_for(lambda: (_live(client)["run"] or {}).get("wrong_hits", 0) >= 1, 15, step=0.05)
+    client.put("/api/virtual/buttons", json={"mask": 0})
+    sim_hits = _live(client)["run"]["wrong_hits"]
+
+    done = client.post(f"/api/trials/{tid}/finish", json={"outcome": "failed"})
+    assert done.status_code == 200, done.text
+    rec = done.json()
+    # finding 1 and 2: both counts, neither writes the other, and the hand finish keeps the sim's
+    assert rec["wrong_movements"] == 2
+    assert rec["sim_wrong_hits"] is not None and rec["sim_wrong_hits"] >= sim_hits >= 1
+    # finding 3: the layout
+    assert (rec["arrangement_index"], rec["tool"]) == (1, "pin")
+
+    events = _rows(client, Event, Event.trial_id == tid)
+    hits = [e for e in events if e.type == "wrong_hit"]
+    assert len(hits) == rec["sim_wrong_hits"]
+    results = [e for e in events if e.type == "run_result"]
+    assert len(results) == 1 and results[0].payload["result"]["n_wrong_hits"] == rec["sim_wrong_hits"]
+    # finding 5: every event has its subject, trial, and the moment it happened on both clocks
+    started_at = dt.datetime.fromisoformat(rec["started_at"])
+    ended_at = dt.datetime.fromisoformat(rec["ended_at"])
+    for e in events:
+        assert e.subject_id == sid and e.trial_id == tid, e.type
+        assert rec["started_ns"] <= e.t_ns <= rec["ended_ns"], e.type
+        assert started_at <= e.at <= ended_at + dt.timedelta(milliseconds=5), e.type
+    for hit in hits:
+        assert hit.task_clock_s is not None
+        # UTC and monotonic time of the hit agree with the trial's own pair (within a tick and a write)
+        offset_s = (hit.t_ns - rec["started_ns"]) / 1e9
+        assert abs((hit.at - started_at).total_seconds() - offset_s) < 0.05
+
+    # finding 4: per tick, what drove the arm and what was sent
+    samples = _rows(client, SampleRow, SampleRow.trial_id == tid)
+    assert len(samples) > 500
+    assert all(s.buttons_mask is not None and s.speed_level == 2 for s in samples)
+    assert all(s.signal_fx is None and s.c1 is None for s in samples), "no pedal columns in a button trial"
+    down = [s for s in samples if s.buttons_mask == DOWN]
+    assert down, "the held DOWN button is in the samples"
+    moving = [s for s in down if s.cmd_vz != 0.0]
+    assert moving and all(s.cmd_vz == -50.0 for s in moving), "the gated command: 50 mm/s down (level 2)"
+    assert any(s.cmd_vx == 50.0 for s in samples if s.buttons_mask == RIGHT)
+
+
+def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(client):
+    wait_for(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
+    sid = _subject(client)
+    tid = client.post(f"/api/subjects/{sid}/trials", json={"task": "wire", "interface": "pedal",
+                                                          "phase": "task"}).json()["id"]
+    r = client.post(f"/api/trials/{tid}/run", json={"wire_path": "w120x70", "start_plate": "b"})
+    assert r.status_code == 200, r.text
+    client.put("/api/virtual/foot", json={"fx": 8.0})
+    time.sleep(1.0)
+    client.put("/api/virtual/foot", json={})
+    out = client.post(f"/api/trials/{tid}/interrupt", json={"reason": "subject sneezed"},
+                      headers={"X-Station-User": "observer-1"})
+    assert out.status_code == 200, out.text
+    rec = out.json()
+    assert (rec["status"], rec["wire_path"], rec["start_plate"], rec["finish_plate"], rec["tool"]) == (
+        "interrupted", "w120x70", "b", "a", "ring")
+    assert rec["collisions_count"] is not None
+    events = _rows(client, Event, Event.trial_id == tid, Event.type == "run_result")
+    assert len(events) == 1 and events[0].payload["result"]["stopped_by"] == "observer-1"
+    samples = _rows(client, SampleRow, SampleRow.trial_id == tid)
+    assert len(samples) > 500
+    assert all(s.c1 is not None and s.n1 is not None and s.signal_fx is not None for s in samples)
+    assert all(s.buttons_mask is None for s in samples)
+    pushed = [s for s in samples if s.signal_fx > 4.0]  # the 8 N push to the right, through statics
+    assert pushed and any(s.cmd_vx > 0 for s in pushed), "the push was sent to the arm as +x velocity"
+
+
+def test_a_practice_ends_at_its_practice_time_with_a_countdown(client):
+    sid = _subject(client)
+    tid = client.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "buttons",
+                                                          "phase": "practice"}).json()["id"]
+    r = client.post(f"/api/trials/{tid}/run", json={})
+    assert r.status_code == 200 and r.json()["duration_s"] == 5.0  # tiny.json practice_s
+    first = _live(client)["run"]["remaining_s"]
+    time.sleep(0.5)
+    second = _live(client)["run"]["remaining_s"]
+    assert 0 < second < first <= 5.0
+    wait_for(lambda: client.get(f"/api/trials/{tid}").json()["status"] != "running", 10, step=0.1)
+    rec = client.get(f"/api/trials/{tid}").json()
+    assert rec["status"] == "completed"
+    ran_s = (rec["ended_ns"] - rec["started_ns"]) / 1e9
+    assert 5.0 <= ran_s < 7.0, ran_s
+
+
+def test_a_button_round_capture_records_the_boxs_frames(client):
+    sid = _subject(client)
+    client.put("/api/virtual/buttons", json={"mask": RIGHT})
+    cap = client.post(f"/api/subjects/{sid}/captures", json={"interface": "buttons", "direction": "round",
+                                                            "repetition": 1}).json()
+    time.sleep(0.8)
+    client.put("/api/virtual/buttons", json={"mask": 0})
+    client.post(f"/api/captures/{cap['id']}/finish", json={"status": "completed"})
+    time.sleep(0.6)  # the follower writes a capture once its end is known
+    samples = _rows(client, SampleRow, SampleRow.capture_id == cap["id"])
+    assert len(samples) > 50
+    assert {s.buttons_mask for s in samples} <= {0, RIGHT} and RIGHT in {s.buttons_mask for s in samples}
+    assert all(s.c1 is None for s in samples)
