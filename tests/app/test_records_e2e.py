@@ -159,3 +159,9 @@ def test_a_button_round_capture_records_the_boxs_frames(client):
     assert len(samples) > 50
     assert {s.buttons_mask for s in samples} <= {0, RIGHT} and RIGHT in {s.buttons_mask for s in samples}
     assert all(s.c1 is None for s in samples)
+
+
+def test_a_nan_sent_to_the_virtual_foot_is_a_422_not_a_reset_connection(client):
+    r = client.put("/api/virtual/foot", content='{"fx": NaN}', headers={"content-type": "application/json"})
+    assert r.status_code == 422 and "finite" in r.text
+    assert client.get("/api/health").status_code == 200
