@@ -36,7 +36,8 @@ def _rows(n: int) -> list[SampleRecord]:
     return [
         SampleRecord(
             t_ns=10**12 + i * 1_000_000, seq=i, counts=tuple(500 + (i + k) % 50 for k in range(8)),
-            newtons=tuple(0.01 * ((i + k) % 300) - 1.5 for k in range(8)), command=(0.5, -0.25, 1.0, 0.01),
+            newtons=tuple(0.01 * ((i + k) % 300) - 1.5 for k in range(8)), signal=(0.5, -0.25, 1.0, 0.01),
+            command=(12.5, 0.0, -3.0, 0.0),
             pose=(300.0, 0.0, 450.0, 0.1), joints=(0.0, 0.1, -0.2, 0.3, -0.4, 0.5),
         )
         for i in range(n)
