@@ -541,7 +541,8 @@ class Teleop:
         self._publish(now, state)
         return {"started_ns": now, "tcp_mm": list(state.tcp_mm), "wire_path": spec.wire_path,
                 "start_plate": spec.start_plate if spec.task == "wire" else None,
-                "finish_plate": spec.finish_plate, "tool": spec.tool}
+                "finish_plate": spec.finish_plate, "tool": spec.tool,
+                "arrangement": spec.arrangement if spec.task == "peg" else None}
 
     def _run_done(self) -> bool:
         s = self._scoring

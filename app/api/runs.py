@@ -85,7 +85,8 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
         started = teleop.start_run(spec, mapping=choice)
     except (TeleopError, ValueError) as exc:
         raise HTTPException(409 if isinstance(exc, TeleopError) else 422, str(exc)) from None
-    records.record_layout(db, trial, wire_path=started.get("wire_path"), start_plate=started.get("start_plate"),
+    records.record_layout(db, trial, arrangement_index=started.get("arrangement"),
+                          wire_path=started.get("wire_path"), start_plate=started.get("start_plate"),
                           finish_plate=started.get("finish_plate"), tool=started.get("tool"))
     return {"trial_id": trial.id, "mapping": choice[1] if choice else "buttons", "duration_s": practice_s,
             **started}

@@ -456,10 +456,10 @@ def interrupt_trial(session: Session, trial: Trial, *, reason: str, who: str = "
 
 
 def record_layout(session: Session, trial: Trial, *, wire_path: str | None, start_plate: str | None,
-                  finish_plate: str | None, tool: str | None) -> None:
+                  finish_plate: str | None, tool: str | None, arrangement_index: int | None = None) -> None:
     """The board a trial runs on, as the loop set it up (committed; audited, the station decided it)."""
-    for name, value in (("wire_path", wire_path), ("start_plate", start_plate), ("finish_plate", finish_plate),
-                        ("tool", tool)):
+    for name, value in (("arrangement_index", arrangement_index), ("wire_path", wire_path),
+                        ("start_plate", start_plate), ("finish_plate", finish_plate), ("tool", tool)):
         if value is not None and getattr(trial, name) != value:
             audit(session, who="station", action="update", table_name="trials", row_id=trial.id, field=name,
                   old_value=getattr(trial, name), new_value=value, reason="set up by the run")

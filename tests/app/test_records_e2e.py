@@ -8,6 +8,7 @@ by hand; both counts, the layout, the events' context and every tick's input and
 from __future__ import annotations
 
 import datetime as dt
+import json
 import time
 from pathlib import Path
 
@@ -165,3 +166,79 @@ def test_a_nan_sent_to_the_virtual_foot_is_a_422_not_a_reset_connection(client):
     r = client.put("/api/virtual/foot", content='{"fx": NaN}', headers={"content-type": "application/json"})
     assert r.status_code == 422 and "finite" in r.text
     assert client.get("/api/health").status_code == 200
+
+
+def _export(client) -> dict[str, list[dict]]:
+    import csv
+    import io
+    import zipfile
+
+    client.app.state.recorder.flush(10)
+    r = client.get("/api/export/all.zip")
+    assert r.status_code == 200
+    with zipfile.ZipFile(io.BytesIO(r.content)) as z:
+        return {n.removesuffix(".csv"): list(csv.DictReader(io.StringIO(z.read(n).decode("utf-8"))))
+                for n in z.namelist()}
+
+
+def test_an_analyst_gets_every_a3_measure_of_each_trial_from_the_export_alone(client):
+    """Done-when of issue #8: per trial, both wrong-movement counts, the layout, eye checks (count and
+    duration), collisions (count and seconds), and per tick the input and the command, both interfaces."""
+    wait_for(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
+    sid = _subject(client)
+    client.put("/api/teleop/button-level", json={"level": 2})
+    peg = client.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "buttons",
+                                                          "phase": "task"}).json()["id"]
+    client.post(f"/api/trials/{peg}/run", json={})
+    client.post("/api/events", json={"type": "eye_check_start", "source": "observer"})
+    client.post("/api/events", json={"type": "wrong_movement"})
+    client.put("/api/virtual/buttons", json={"mask": RIGHT})
+    time.sleep(0.6)
+    client.put("/api/virtual/buttons", json={"mask": DOWN})
+    wait_for(lambda: (_live(client)["run"] or {}).get("wrong_hits", 0) >= 1, 15, step=0.05)
+    client.put("/api/virtual/buttons", json={"mask": 0})
+    client.post("/api/events", json={"type": "eye_check_stop", "source": "observer"})
+    client.post(f"/api/trials/{peg}/finish", json={"outcome": "failed"})
+
+    wire = client.post(f"/api/subjects/{sid}/trials", json={"task": "wire", "interface": "pedal",
+                                                           "phase": "task"}).json()["id"]
+    client.post(f"/api/trials/{wire}/run", json={"wire_path": "w120x90"})
+    client.put("/api/virtual/foot", json={"fx": 8.0})
+    time.sleep(0.8)
+    client.put("/api/virtual/foot", json={})
+    client.post(f"/api/trials/{wire}/finish", json={"outcome": "failed"})
+
+    files = _export(client)
+    trials = {int(t["id"]): t for t in files["trials"]}
+    events = files["events"]
+    samples = files["samples"]
+    codebook = {(r["file"], r["column"]) for r in files["codebook"]}
+    for name, rows in files.items():
+        if name != "codebook" and rows:
+            assert all((f"{name}.csv", c) in codebook for c in rows[0]), name
+
+    p = trials[peg]
+    presses = [e for e in events if e["trial_id"] == str(peg) and e["type"] == "wrong_movement"]
+    hits = [e for e in events if e["trial_id"] == str(peg) and e["type"] == "wrong_hit"]
+    assert int(p["wrong_movements"]) == len(presses) == 1
+    assert int(p["sim_wrong_hits"]) == len(hits) >= 1
+    assert (p["tool"], p["arrangement_index"]) == ("pin", "0")
+    starts = [e for e in events if e["trial_id"] == str(peg) and e["type"] == "eye_check_start"]
+    stops = [e for e in events if e["trial_id"] == str(peg) and e["type"] == "eye_check_stop"]
+    assert int(p["eye_checks_count"]) == len(starts) == 1
+    # reproducible from the export: the look's duration is its stop minus its start on the one clock
+    assert float(p["eye_checks_duration_s"]) == (int(stops[0]["t_ns"]) - int(starts[0]["t_ns"])) / 1e9
+
+    w = trials[wire]
+    assert (w["wire_path"], w["start_plate"], w["finish_plate"], w["tool"]) == ("w120x90", "a", "b", "ring")
+    collisions = [e for e in events if e["trial_id"] == str(wire) and e["type"] == "collision"]
+    assert int(w["collisions_count"]) == len(collisions)
+    total = sum(float(json.loads(e["payload"])["duration_s"]) for e in collisions)
+    assert abs(float(w["collisions_duration_s"]) - total) < 1e-9
+
+    peg_ticks = [s for s in samples if s["trial_id"] == str(peg)]
+    wire_ticks = [s for s in samples if s["trial_id"] == str(wire)]
+    assert peg_ticks and all(s["buttons_mask"] != "" and s["cmd_vz"] != "" for s in peg_ticks)
+    assert any(float(s["cmd_vz"]) < 0 for s in peg_ticks), "the DOWN button's command is in the ticks"
+    assert wire_ticks and all(s["c1"] != "" and s["n1"] != "" and s["signal_fx"] != "" and s["cmd_vx"] != ""
+                              for s in wire_ticks)
