@@ -224,12 +224,11 @@ def stop_run_of_trial(request: Request, trial_id: int, reason: str, *, who: str 
     """When the study API ends a trial that the loop is running, the run stops with it and its measures
     come back (``RunMeasures``, or None when no run was going): the route writes them into the trial
     with its own outcome, so nothing the run measured is lost (the run's on_finish writes nothing)."""
-    from app.station import run_measures
-
     station = getattr(request.app.state, "station", None)
     teleop = getattr(station, "teleop", None)
     if teleop is None:
         return None
+    from app.station import run_measures  # here: the records-only app (tests, tools) never loads the station
     try:
         result = teleop.stop_run(reason, trial_id=trial_id, detach=True, by=who)  # None unless its run
     except Exception as exc:  # the loop refused or is gone: the record is ended all the same

@@ -119,7 +119,7 @@ def set_button_level(body: LevelIn, teleop: TeleopDep) -> dict:
 @router.get("/results", summary="Results of the latest runs (newest last)")
 def results(teleop: TeleopDep) -> list[dict]:
     return [{"task": r.spec.task, "interface": r.spec.interface, "kind": r.spec.kind, "status": r.status,
-             "trial_id": r.spec.trial_id, "path_length_mm": r.path_length_mm, "result": r.result}
+             "trial_id": r.trial_id, "path_length_mm": r.path_length_mm, "result": r.result}
             for r in list(teleop.results)]
 
 

@@ -72,9 +72,14 @@ def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping
         assert np.all(np.diff(seq) == 1), d
         assert len(t) >= 0.8 * window_s * 1000, (d, len(t), window_s)
 
-    r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"})
+    r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"},
+                    headers={"X-Station-User": "fitter"})
     assert r.status_code == 201, r.text
     fit = r.json()
+    # the activation is audited as the one who asked (issue #8, finding 9)
+    audit = client.get("/api/audit", params={"table": "mapping_models", "row_id": fit["model_id"]}).json()
+    assert [(e["who"], e["field"], e["new_value"]) for e in audit] == [
+        ("fitter", None, "statics"), ("fitter", "active", "True")]
     rows = {a["direction"]: a for a in fit["accuracy"]}
     assert set(SINGLES) <= set(rows)
     # pure single-axis wrenches through the mechanics model: statics recovers each push on its own axis,

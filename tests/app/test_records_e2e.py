@@ -76,6 +76,8 @@ def test_a_hand_finished_peg_trial_keeps_both_wrong_counts_its_layout_and_every_
     events = _rows(client, Event, Event.trial_id == tid)
     hits = [e for e in events if e.type == "wrong_hit"]
     assert len(hits) == rec["sim_wrong_hits"]
+    ran = [r for r in client.get("/api/teleop/results").json() if r["trial_id"] == tid]
+    assert len(ran) == 1 and ran[0]["status"] == "stopped", "the run's result names its trial"
     results = [e for e in events if e.type == "run_result"]
     assert len(results) == 1 and results[0].payload["result"]["n_wrong_hits"] == rec["sim_wrong_hits"]
     # finding 5: every event has its subject, trial, and the moment it happened on both clocks
