@@ -44,6 +44,31 @@ def _live(client) -> dict:
     return client.get("/api/teleop/state").json()["snapshot"]
 
 
+def _hold(client, mask: int, done, timeout: float) -> None:
+    """Hold buttons until ``done()``. A safety stop (stale input on a loaded machine) holds the arm until
+    the input is neutral (SPEC §9): then let go, wait for the resume and press again, as a subject would."""
+    t0 = time.monotonic()
+    client.put("/api/virtual/buttons", json={"mask": mask})
+    try:
+        while not done():
+            assert time.monotonic() - t0 < timeout, f"not reached within {timeout} s: {_live(client)}"
+            if _live(client)["safety"]["stopped"]:
+                client.put("/api/virtual/buttons", json={"mask": 0})
+                wait_for(lambda: not _live(client)["safety"]["stopped"], 10, step=0.02)
+                client.put("/api/virtual/buttons", json={"mask": mask})
+            time.sleep(0.02)
+    finally:
+        client.put("/api/virtual/buttons", json={"mask": 0})
+
+
+def _drive_into_the_board(client) -> None:
+    """Buttons: 30 mm right (between two holes, pitch 60 mm), then down until the pin hits the plate,
+    a wrong hit the simulation sees. Ended on the arm's state, not the clock."""
+    x0 = _live(client)["tcp_mm"][0]
+    _hold(client, RIGHT, lambda: _live(client)["tcp_mm"][0] >= x0 + 30, 30)
+    _hold(client, DOWN, lambda: (_live(client)["run"] or {}).get("wrong_hits", 0) >= 1, 60)
+
+
 def test_a_hand_finished_peg_trial_keeps_both_wrong_counts_its_layout_and_every_button_tick(client):
     sid = _subject(client)
     assert client.put("/api/teleop/button-level", json={"level": 2}).status_code == 200  # 50 mm/s (SPEC §2)
@@ -56,12 +81,7 @@ def test_a_hand_finished_peg_trial_keeps_both_wrong_counts_its_layout_and_every_
     # the conductor's button, twice (A3.4.1 (2))
     for _ in range(2):
         assert client.post("/api/events", json={"type": "wrong_movement", "subject_id": sid}).status_code == 201
-    # between two holes, then down onto the board plate: a wrong hit the simulation sees
-    client.put("/api/virtual/buttons", json={"mask": RIGHT})
-    time.sleep(0.6)
-    client.put("/api/virtual/buttons", json={"mask": DOWN})
-    wait_for(lambda: (_live(client)["run"] or {}).get("wrong_hits", 0) >= 1, 15, step=0.05)
-    client.put("/api/virtual/buttons", json={"mask": 0})
+    _drive_into_the_board(client)
     sim_hits = _live(client)["run"]["wrong_hits"]
 
     done = client.post(f"/api/trials/{tid}/finish", json={"outcome": "failed"})
@@ -194,11 +214,7 @@ def test_an_analyst_gets_every_a3_measure_of_each_trial_from_the_export_alone(cl
     client.post(f"/api/trials/{peg}/run", json={})
     client.post("/api/events", json={"type": "eye_check_start", "source": "observer"})
     client.post("/api/events", json={"type": "wrong_movement"})
-    client.put("/api/virtual/buttons", json={"mask": RIGHT})
-    time.sleep(0.6)
-    client.put("/api/virtual/buttons", json={"mask": DOWN})
-    wait_for(lambda: (_live(client)["run"] or {}).get("wrong_hits", 0) >= 1, 15, step=0.05)
-    client.put("/api/virtual/buttons", json={"mask": 0})
+    _drive_into_the_board(client)
     client.post("/api/events", json={"type": "eye_check_stop", "source": "observer"})
     client.post(f"/api/trials/{peg}/finish", json={"outcome": "failed"})
 
