@@ -62,7 +62,7 @@ def check_text(value: str, where: str) -> None:
         raise BadInputError(where, "text contains a lone surrogate (not valid Unicode)") from None
 
 
-def check_json_value(value: Any, where: str = "body") -> None:
+def check_json_value(value: Any, *, where: str = "body") -> None:
     """Walk a parsed JSON body: finite numbers, 64-bit integers, storable text, wherever they appear."""
     if isinstance(value, bool) or value is None:
         return
@@ -77,10 +77,10 @@ def check_json_value(value: Any, where: str = "body") -> None:
     elif isinstance(value, dict):
         for key, item in value.items():
             check_text(key, f"{where}.{key!r}")
-            check_json_value(item, f"{where}.{key}")
+            check_json_value(item, where=f"{where}.{key}")
     elif isinstance(value, list):
         for i, item in enumerate(value):
-            check_json_value(item, f"{where}[{i}]")
+            check_json_value(item, where=f"{where}[{i}]")
 
 
 def check_request_values(path_params: dict[str, Any], query: list[tuple[str, str]]) -> None:

@@ -62,10 +62,21 @@ def make_engine(url: str, *, sqlite: SQLiteOptions | None = None, echo: bool = F
             logger.warning("PostgreSQL driver %s; the station is tested with psycopg 3", parsed.drivername)
         if parsed.get_driver_name() == "":
             parsed = parsed.set(drivername="postgresql+psycopg")
-        # synchronous_commit=on (PostgreSQL's default, set here so a server default cannot weaken it):
-        # a commit returns only after its WAL is flushed, so an acknowledged answer is durable.
-        return create_engine(parsed, echo=echo, pool_pre_ping=True,
-                             connect_args={"options": "-c synchronous_commit=on"})
+        engine = create_engine(parsed, echo=echo, pool_pre_ping=True)
+
+        @event.listens_for(engine, "connect")
+        def _durable_commits(dbapi_connection: Any, connection_record: Any) -> None:
+            # synchronous_commit=on (PostgreSQL's default, set here so a server or role setting cannot
+            # weaken it): a commit returns only after its WAL is flushed. Outside a transaction, so no
+            # rollback undoes it.
+            autocommit = dbapi_connection.autocommit
+            dbapi_connection.autocommit = True
+            try:
+                dbapi_connection.execute("SET synchronous_commit = on")
+            finally:
+                dbapi_connection.autocommit = autocommit
+
+        return engine
     raise ValueError(f"unsupported database URL {url!r}: use sqlite:///... or postgresql+psycopg://...")
 
 

@@ -188,12 +188,31 @@ def test_breaks_skips_and_events_are_audited_with_who(client, subject, running) 
 
 
 # -- finding 11: acknowledged means durable -------------------------------------------------------------------------
-def test_commits_are_fully_durable_on_both_backends(engine) -> None:
-    with engine.connect() as c:
-        if engine.dialect.name == "sqlite":
+def test_commits_are_fully_durable_on_both_backends(db_url, engine) -> None:
+    from sqlalchemy import create_engine
+
+    from app.db.session import make_engine
+
+    if engine.dialect.name == "sqlite":
+        with engine.connect() as c:
             assert c.execute(text("PRAGMA synchronous")).scalar() == 2  # FULL
-        else:
+        return
+    # a server whose database defaults to asynchronous commits: the station's connections still wait
+    database = engine.url.database
+    with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as c:
+        c.execute(text(f'ALTER DATABASE "{database}" SET synchronous_commit = off'))
+    plain = create_engine(engine.url)
+    station = make_engine(db_url)
+    try:
+        with plain.connect() as c:
+            assert c.execute(text("SHOW synchronous_commit")).scalar() == "off"
+        with station.connect() as c:
             assert c.execute(text("SHOW synchronous_commit")).scalar() == "on"
+            c.rollback()
+            assert c.execute(text("SHOW synchronous_commit")).scalar() == "on", "kept past a rollback"
+    finally:
+        plain.dispose()
+        station.dispose()
 
 
 # -- finding 12: the export describes every column and reproduces its numbers --------------------------------------
