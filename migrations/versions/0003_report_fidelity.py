@@ -1,7 +1,7 @@
 """Report fidelity: which data an accuracy row was scored on, the rate a model was fitted at, a trial's foot.
 
 Revision ID: 0003
-Revises: 0001
+Revises: 0002
 Create Date: 2026-12-15 17:40:00+00:00
 
 - ``mapping_accuracy.evaluation`` (held_out | diagonal_test | training): the report's accuracy is measured
@@ -20,7 +20,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0003"
-down_revision: str | None = "0001"
+down_revision: str | None = "0002"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
