@@ -13,15 +13,18 @@ from app.settings import Settings
 
 
 def main() -> int:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         settings = Settings()
     except ValidationError as exc:
         print(f"error: bad STATION_* setting:\n{exc}", file=sys.stderr)
         return 2
+    logging.basicConfig(level=settings.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     print(f"station: http://{settings.host}:{settings.port}  (pedal: {settings.pedal_port}, "
           f"database: {settings.db_url})", flush=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    # uvicorn's own access log would be one INFO line per request: the app logs requests at DEBUG
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
+                access_log=False)
     return 0
 
 

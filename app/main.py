@@ -7,8 +7,10 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import RedirectResponse
 
+from app.api import intake
 from app.api import runs as run_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
@@ -21,6 +23,8 @@ from app.station import Station
 from app.study import load_study
 
 log = logging.getLogger(__name__)
+
+MODEL_ROUTE = r"/api/subjects/[0-9]+/mapping-models"  # the one route whose bodies are big by nature
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -68,6 +72,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
+    app.add_exception_handler(RequestValidationError, intake.validation_error)
+    intake.offload_body_parsing(app)
+    # the last added is the outermost: a body over the limit is refused before anything reads it
+    app.add_middleware(intake.AccessLog)
+    app.add_middleware(intake.BodyLimit, max_bytes=settings.max_body_bytes,
+                       larger={MODEL_ROUTE: settings.max_model_body_bytes})
 
     @app.get("/", include_in_schema=False)
     def index() -> RedirectResponse:

@@ -49,6 +49,14 @@ class Settings(BaseSettings):
         "web server's GIL; frames reach it one queue hop later). Default: a thread of the station process, "
         "which measured better on a 2-core machine (README, benchmarks).")
     study_file: Path | None = Field(None, description="Study definition JSON; default experiments/a3.json.")
+    max_body_bytes: int = Field(
+        1 << 20, ge=1024, description="Largest request body accepted (bytes); a larger one is answered 413 "
+        "before it is read, so no client can hold the server (and the e-stop) with a flood.")
+    max_model_body_bytes: int = Field(
+        8 << 20, ge=1024, description="Largest body of POST /api/subjects/{id}/mapping-models: a kNN "
+        "model carries its training samples (6 000 of them are about 1.5 MB of JSON).")
+    log_level: Literal["debug", "info", "warning"] = Field(
+        "info", description="Station log level; 'debug' adds one line per HTTP request.")
     environment: Literal["development", "production"] = Field(
         "development", description="'production' refuses virtual devices."
     )

@@ -1,0 +1,248 @@
+"""What a client sends, before a route sees it: body limits, parsing off the event loop, short errors.
+
+The e-stop route runs on the event loop itself, so anything else that holds the loop holds the e-stop.
+A 10 MB JSON array once kept it waiting 7 s: the body was read, parsed and validated on the loop and
+echoed back whole in the 422. Here:
+
+- `BodyLimit` refuses a body over its limit with 413 before reading it (from Content-Length; a body
+  without one is counted as it arrives and refused the moment it passes the limit);
+- `offload_body_parsing` parses (and, for a single body model, validates) bodies of more than
+  `OFFLOAD_BYTES` in a worker thread; the route then gets the finished value;
+- `validation_error` answers 422 with the location, message and a short excerpt of each bad value,
+  never the value itself;
+- `AccessLog` logs every request at DEBUG (the station log at INFO says what happened, not who asked).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import time
+from collections.abc import Awaitable, Callable, Iterable
+from typing import Any
+
+import anyio
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute, request_response
+from starlette.requests import ClientDisconnect
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+log = logging.getLogger(__name__)
+access_log = logging.getLogger("app.access")
+
+OFFLOAD_BYTES = 64 * 1024  # parsing this much JSON takes ~0.5 ms: below it the thread hop costs more
+REFUSAL_LOG_S = 10.0  # at most one log line per this many seconds about refused bodies
+EXCERPT_CHARS = 60  # enough to recognise the value, never enough to echo a flood back
+
+
+def excerpt(value: Any, limit: int = EXCERPT_CHARS) -> str:
+    """A short, printable stand-in for a client's value: its repr cut to `limit` characters."""
+    if isinstance(value, list | tuple | dict) and len(value) > limit:
+        # repr of a huge container costs as much as the container: describe it instead
+        head = list(value)[:8] if not isinstance(value, dict) else list(value)[:4]
+        text = f"{type(value).__name__} of {len(value)} items, starting {head!r}"
+    elif isinstance(value, bytes | bytearray | str) and len(value) > 4 * limit:
+        text = repr(value[: 4 * limit])
+    else:
+        text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def short_errors(errors: Iterable[dict[str, Any]], *, keep: int = 10) -> list[dict[str, Any]]:
+    """Validation errors with `input` replaced by an excerpt; at most `keep` of them and a count."""
+    out: list[dict[str, Any]] = []
+    n = 0
+    for err in errors:
+        n += 1
+        if len(out) >= keep:
+            continue
+        item: dict[str, Any] = {"type": err.get("type"), "loc": list(err.get("loc", ())), "msg": err.get("msg")}
+        if "input" in err and err["input"] != {}:
+            item["input_excerpt"] = excerpt(err["input"])
+        ctx = err.get("ctx")
+        if ctx:
+            item["ctx"] = {str(k): excerpt(v) if not isinstance(v, int | float) else v for k, v in ctx.items()}
+        out.append(item)
+    if n > keep:
+        out.append({"type": "more", "loc": [], "msg": f"{n - keep} more errors not shown"})
+    return out
+
+
+async def validation_error(request: Request, exc: Exception) -> JSONResponse:
+    """422 for a body, query or path value that does not fit, naming the field, never echoing the value."""
+    errors = exc.errors() if isinstance(exc, RequestValidationError) else []
+    return JSONResponse({"detail": short_errors(errors)}, status_code=422)
+
+
+class BodyLimit:
+    """Pure ASGI middleware: 413 for a request body over the limit of its route, before reading it."""
+
+    def __init__(self, app: ASGIApp, *, max_bytes: int, larger: dict[str, int] | None = None) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+        # path pattern -> a larger limit, for the routes whose bodies are big by nature
+        self.larger = [(re.compile(p), n) for p, n in (larger or {}).items()]
+        self.refused = 0
+        self._logged_at = -REFUSAL_LOG_S
+
+    def limit_for(self, scope: Scope) -> int:
+        path = scope.get("path", "")
+        for pattern, n in self.larger:
+            if pattern.fullmatch(path):
+                return n
+        return self.max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.limit_for(scope)
+        declared = _content_length(scope)
+        if declared is not None and declared > limit:
+            await self._refuse(scope, send, declared, limit)
+            return
+        seen = 0
+        started = False
+
+        async def counted_receive() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > limit:
+                    raise _TooLarge(seen)
+            return message
+
+        async def watched_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counted_receive, watched_send)
+        except _TooLarge as exc:
+            if started:
+                raise
+            await self._refuse(scope, send, exc.seen, limit, streamed=True)
+
+    async def _refuse(self, scope: Scope, send: Send, size: int, limit: int, *, streamed: bool = False) -> None:
+        what = f"more than {size} bytes so far" if streamed else f"{size} bytes"
+        self.refused += 1
+        now = time.monotonic()
+        if now - self._logged_at >= REFUSAL_LOG_S:  # a flood is one line per interval, not one per request
+            log.warning("refused a request body of %s to %s %s (limit %d bytes; %d refused so far)", what,
+                        scope.get("method"), scope.get("path"), limit, self.refused)
+            self._logged_at = now
+        body = json.dumps({"detail": f"request body of {what} is over this route's limit of {limit} bytes "
+                                     "(STATION_MAX_BODY_BYTES)"}).encode()
+        # close the connection: the rest of the body is never read, so the stream cannot be reused
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                                (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": body})
+
+
+class _TooLarge(Exception):
+    def __init__(self, seen: int) -> None:
+        super().__init__(seen)
+        self.seen = seen
+
+
+def _content_length(scope: Scope) -> int | None:
+    for name, value in scope.get("headers", ()):
+        if name == b"content-length":
+            try:
+                return int(value)
+            except ValueError:
+                return None
+    return None
+
+
+class AccessLog:
+    """Pure ASGI middleware: one DEBUG line per request (method, path, status, duration)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not access_log.isEnabledFor(logging.DEBUG):
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        status = 0
+
+        async def watched_send(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, watched_send)
+        finally:
+            access_log.debug("%s %s -> %s in %.1f ms", scope.get("method"), scope.get("path"), status or "-",
+                             (time.perf_counter() - t0) * 1e3)
+
+
+Handler = Callable[[Request], Awaitable[Any]]
+
+
+def offload_body_parsing(app: FastAPI, *, threshold: int = OFFLOAD_BYTES) -> None:
+    """Make every JSON route of `app` parse (and validate) bodies over `threshold` off the event loop.
+
+    Call after the routers are included. The route's own handler still runs, on the finished value: a
+    single body model validated in the thread passes FastAPI's check again without being walked."""
+    for route in app.router.routes:
+        if isinstance(route, APIRoute) and route.body_field is not None:
+            route.app = request_response(_offloading(route, route.get_route_handler(), threshold))
+
+
+def _offloading(route: APIRoute, handler: Handler, threshold: int) -> Handler:
+    body_params = route.dependant.body_params
+    # one body model, not embedded: the body *is* the model, so it can be validated whole in the thread
+    single = len(body_params) == 1 and not getattr(route, "_embed_body_fields", True)
+    field = route.body_field
+
+    def parse(body: bytes) -> tuple[Any, list[dict[str, Any]] | None]:
+        value = json.loads(body)
+        if single and field is not None:
+            validated, errors = field.validate(value, {}, loc=("body",))
+            if errors:
+                return None, list(errors)
+            return validated, None
+        return value, None
+
+    async def run(request: Request) -> Any:
+        if not _is_json(request.headers.get("content-type")):
+            return await handler(request)
+        try:
+            body = await request.body()
+        except ClientDisconnect:
+            return await handler(request)
+        if len(body) < threshold:
+            return await handler(request)
+        try:
+            value, errors = await anyio.to_thread.run_sync(parse, body)
+        except json.JSONDecodeError as exc:
+            return JSONResponse({"detail": [{"type": "json_invalid", "loc": ["body", exc.pos],
+                                             "msg": f"JSON decode error: {exc.msg}"}]}, status_code=422)
+        except UnicodeDecodeError:
+            return JSONResponse({"detail": [{"type": "json_invalid", "loc": ["body"],
+                                             "msg": "the body is not UTF-8 JSON"}]}, status_code=422)
+        if errors is not None:
+            return JSONResponse({"detail": short_errors(errors)}, status_code=422)
+        request._json = value  # what FastAPI's `await request.json()` returns: parsed once, off the loop
+        return await handler(request)
+
+    return run
+
+
+def _is_json(content_type: str | None) -> bool:
+    if not content_type:
+        return True  # FastAPI reads a body without a content type as JSON
+    main = content_type.split(";", 1)[0].strip().lower()
+    return main == "application/json" or (main.startswith("application/") and main.endswith("+json"))

@@ -1,0 +1,184 @@
+"""What a client sends: body limits (413 before the body is read), short 422s, parsing off the loop."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+
+import pytest
+from fastapi import FastAPI
+from fastapi.exceptions import RequestValidationError
+from fastapi.testclient import TestClient
+from pydantic import BaseModel
+
+from app.api import intake
+
+MIB = 1 << 20
+
+
+def _big_array(n_bytes: int) -> bytes:
+    """The measured attack of the issue: a JSON array `[1,1,…]` of about n_bytes."""
+    return b"[" + b"1," * (n_bytes // 2 - 1) + b"1]"
+
+
+# --- the real station -----------------------------------------------------------------------------
+def test_oversize_body_is_413_with_a_message(client: TestClient) -> None:
+    r = client.post("/api/events", content=_big_array(10 * MIB), headers={"content-type": "application/json"})
+    assert r.status_code == 413
+    assert str(1 * MIB) in r.json()["detail"]  # the default limit, 1 MiB, is named in the answer
+    assert len(r.content) < 400
+
+
+def test_invalid_body_under_the_limit_is_422_without_the_input(client: TestClient) -> None:
+    body = _big_array(900_000)
+    r = client.post("/api/events", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 422
+    assert len(r.content) < 2000  # 10 MB came back whole before; now only an excerpt
+    err = r.json()["detail"][0]
+    assert err["loc"] == ["body"]
+    assert "list of 450000 items" in err["input_excerpt"]
+
+
+def test_bad_json_under_the_limit_is_422(client: TestClient) -> None:
+    r = client.post("/api/events", content=b'{"type": "note", ' + b" " * 200_000,
+                    headers={"content-type": "application/json"})
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["type"] == "json_invalid"
+
+
+def test_small_invalid_body_keeps_field_and_excerpt(client: TestClient) -> None:
+    r = client.post("/api/events", json={"type": "x" * 5000})
+    assert r.status_code == 422
+    err = r.json()["detail"][0]
+    assert err["loc"] == ["body", "type"]
+    assert len(err["input_excerpt"]) <= intake.EXCERPT_CHARS
+    assert "x" * 5000 not in r.text
+
+
+def test_mapping_model_route_allows_more_than_the_default(client: TestClient) -> None:
+    # 2 MiB is over the default 1 MiB and under the model route's 8 MiB: it passes the limit and is
+    # refused for what it is (no such subject), not for its size
+    model = {"method": "knn-cells", "model": {"x": [[1.5] * 8] * 50_000}, "accuracy": []}
+    body = json.dumps(model).encode()
+    assert MIB < len(body) < 8 * MIB
+    r = client.post("/api/subjects/999999/mapping-models", content=body,
+                    headers={"content-type": "application/json"})
+    assert r.status_code == 404
+    r = client.post("/api/events", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 413
+
+
+def test_estop_still_works_after_refusals(client: TestClient) -> None:
+    for _ in range(3):
+        assert client.post("/api/events", content=_big_array(2 * MIB),
+                           headers={"content-type": "application/json"}).status_code == 413
+    assert client.post("/api/teleop/estop").status_code == 200
+
+
+# --- the middleware itself ------------------------------------------------------------------------
+def test_body_limit_refuses_before_reading() -> None:
+    """A declared length over the limit is answered without one receive() call."""
+    reads: list[str] = []
+    sent: list[dict] = []
+
+    async def app(scope, receive, send) -> None:  # would read the body
+        await receive()
+        raise AssertionError("the app must not run")
+
+    async def receive() -> dict:
+        reads.append("read")
+        return {"type": "http.request", "body": b"", "more_body": False}
+
+    async def send(message: dict) -> None:
+        sent.append(message)
+
+    mw = intake.BodyLimit(app, max_bytes=1000)
+    scope = {"type": "http", "method": "POST", "path": "/api/events",
+             "headers": [(b"content-length", b"5000")]}
+    asyncio.run(mw(scope, receive, send))
+    assert reads == []
+    assert sent[0]["status"] == 413
+
+
+def test_body_limit_counts_a_body_without_length() -> None:
+    """Chunked: refused as soon as the count passes the limit, the rest never read."""
+    chunks = [b"x" * 400] * 10
+    reads: list[int] = []
+    sent: list[dict] = []
+
+    async def app(scope, receive, send) -> None:
+        while (await receive()).get("more_body"):
+            pass
+        raise AssertionError("the limit must stop the read")
+
+    async def receive() -> dict:
+        reads.append(1)
+        return {"type": "http.request", "body": chunks[len(reads) - 1], "more_body": len(reads) < len(chunks)}
+
+    async def send(message: dict) -> None:
+        sent.append(message)
+
+    mw = intake.BodyLimit(app, max_bytes=1000)
+    asyncio.run(mw({"type": "http", "method": "POST", "path": "/x", "headers": []}, receive, send))
+    assert len(reads) == 3  # 1200 bytes > 1000 after the third chunk
+    assert sent[0]["status"] == 413
+
+
+class _Item(BaseModel):
+    name: str
+    values: list[float]
+
+
+def _small_app() -> FastAPI:
+    app = FastAPI()
+
+    @app.post("/items")
+    async def items(body: _Item) -> dict:
+        return {"n": len(body.values)}
+
+    app.add_exception_handler(RequestValidationError, intake.validation_error)
+    intake.offload_body_parsing(app, threshold=1000)
+    return app
+
+
+@pytest.mark.parametrize("n", [5, 20_000])
+def test_offloaded_parse_gives_the_route_the_same_value(n: int) -> None:
+    app = _small_app()
+    with TestClient(app) as c:
+        r = c.post("/items", json={"name": "a", "values": [0.5] * n})
+        assert r.status_code == 200 and r.json() == {"n": n}
+        bad = c.post("/items", json={"name": "a", "values": ["no"] * n})
+        assert bad.status_code == 422
+        assert bad.json()["detail"][0]["loc"] == ["body", "values", 0]
+        assert len(bad.json()["detail"]) <= 11  # at most ten errors and a count of the rest
+
+
+def test_large_bodies_are_parsed_off_the_event_loop(monkeypatch) -> None:
+    """json.loads of a large body runs on a worker thread, never the loop's thread."""
+    app = _small_app()
+    threads: list[int] = []
+    real_loads = json.loads
+
+    def spying_loads(s, *a, **k):
+        threads.append(threading.get_ident())
+        return real_loads(s, *a, **k)
+
+    loop_thread: list[int] = []
+
+    @app.middleware("http")
+    async def note_loop(request, call_next):
+        loop_thread.append(threading.get_ident())
+        return await call_next(request)
+
+    monkeypatch.setattr(intake.json, "loads", spying_loads)
+    with TestClient(app) as c:
+        assert c.post("/items", json={"name": "a", "values": [0.5] * 20_000}).status_code == 200
+    assert threads and loop_thread
+    assert loop_thread[0] not in threads
+
+
+def test_excerpt_is_short_for_any_value() -> None:
+    assert intake.excerpt([1] * 10**6).startswith("list of 1000000 items")
+    assert len(intake.excerpt("y" * 10**6)) <= intake.EXCERPT_CHARS
+    assert intake.excerpt(3) == "3"
