@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from app.teleop import MappingChoice, RunResult, RunSpec, TeleopConfig, TeleopError
+from hardware import lifeline
 from hardware.link import SerialLink, TimedMessage
 
 log = logging.getLogger(__name__)
@@ -224,6 +225,7 @@ def _child_main(config: TeleopConfig, has_pedal: bool, has_buttons: bool, frames
                 out: Any) -> None:
     """The control process: a Teleop fed from the frame queue, answering requests from the pipe."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    lifeline.watch_parent()  # the station's death ends the loop, however the station dies
     from app.teleop import Teleop
 
     links = {"pedal": LinkView() if has_pedal else None, "buttons": LinkView() if has_buttons else None}

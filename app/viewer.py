@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from app.viz.scene import SceneSetup, SceneView, VizSnapshot, board_viz, wire_viz
+from hardware import lifeline
 
 if TYPE_CHECKING:
     from app.station import Station
@@ -28,6 +29,7 @@ log = logging.getLogger(__name__)
 def _viewer_process(setup: SceneSetup, host: str, port: int, inbox: Any) -> None:
     """The view process: a SceneView fed from `inbox`; only the newest snapshot is drawn."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    lifeline.watch_parent()  # the station's death ends the view, however the station dies
     view = SceneView(setup, host=host, port=port)
     view.start()
     try:

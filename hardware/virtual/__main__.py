@@ -1,6 +1,7 @@
 """`python -m hardware.virtual pedal|buttons [...]`: start a virtual device behind a pty.
 
-The first line on stdout is `PORT <pty path>`; then the device runs until SIGTERM / Ctrl-C.
+The first line on stdout is `PORT <pty path>`; then the device runs until SIGTERM / Ctrl-C (or, with
+`--watch-stdin`, until stdin closes).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--link", type=Path, help="keep a stable symlink to the pty here (like /dev/serial/by-id)")
         s.add_argument("--control", type=Path, help="UNIX datagram socket for JSON control commands")
         s.add_argument("--seed", type=int, default=0, help="seed of the noise generator")
+        s.add_argument("--watch-stdin", action="store_true",
+                       help="exit when stdin closes (the station passes a pipe, so its death ends the device)")
         if kind == "pedal":
             s.add_argument("--noise", type=float, default=1.5, help="ADC noise, standard deviation in counts")
             s.add_argument("--calibration", type=Path, help="calibration JSON (default: the shipped file)")

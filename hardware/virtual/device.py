@@ -28,7 +28,7 @@ from typing import Literal
 
 import numpy as np
 
-from hardware import protocol
+from hardware import lifeline, protocol
 from hardware.virtual.script import DIRECTION_WRENCH, Track
 
 log = logging.getLogger(__name__)
@@ -91,6 +91,7 @@ class VirtualDevice:
         self._retime = False
         self._last_frame = b""
         self._plug_request: str | None = None
+        self._unsent = b""  # the tail of a frame the pty buffer had no room for
 
     # --- pty -------------------------------------------------------------------------------------
     def plug(self) -> str:
@@ -100,6 +101,7 @@ class VirtualDevice:
         self.port = os.ttyname(slave)
         os.close(slave)  # the host opens it by name; with no reader, writes are discarded by the kernel
         self.master = master
+        self._unsent = b""
         self.state.plugged = True
         if self.link is not None:
             tmp = self.link.with_name(self.link.name + ".tmp")
@@ -128,16 +130,23 @@ class VirtualDevice:
                              channels=channels, firmware=FIRMWARE[self.state.kind])
 
     def _write(self, data: bytes) -> bool:
+        """Write one frame without ever blocking; False when it was dropped.
+
+        When the kernel buffer takes only part of a frame, the rest is kept and goes out first on a
+        later write (frames are never torn), and frames that find it still waiting are dropped. A
+        blocking write here once kept a device alive after its station died: nobody read, so the write
+        never returned and the SIGTERM flag was never seen."""
         if self.master is None:
             return False
         try:
+            if self._unsent:
+                n = os.write(self.master, self._unsent)
+                self._unsent = self._unsent[n:]
+                if self._unsent:
+                    return False
             n = os.write(self.master, data)
-            if n < len(data):  # the buffer took part of it: finish the frame, or the host sees it torn
-                os.set_blocking(self.master, True)
-                try:
-                    os.write(self.master, data[n:])
-                finally:
-                    os.set_blocking(self.master, False)
+            if n < len(data):
+                self._unsent = data[n:]
             return True
         except BlockingIOError:
             return False
@@ -287,8 +296,7 @@ class VirtualDevice:
         self.open_control()
         self.plug()
         print(f"PORT {self.port}", flush=True)
-        signal.signal(signal.SIGTERM, self._stop)
-        signal.signal(signal.SIGINT, self._stop)
+        lifeline.on_sigterm(self._stop)  # ends the process within a second even if the loop is stuck
         # the handlers only ask: the loop unplugs and replugs between frames, never mid-write
         signal.signal(signal.SIGUSR1, lambda *_: setattr(self, "_plug_request", "unplug"))
         signal.signal(signal.SIGUSR2, lambda *_: setattr(self, "_plug_request", "replug"))
@@ -395,5 +403,7 @@ def main_device(kind: DeviceKind, args: object) -> int:  # called by __main__
                         calibration_file=getattr(a, "calibration", None))
     if track is not None:
         dev.state.track_t0 = time.monotonic()
+    if getattr(a, "watch_stdin", False):
+        lifeline.watch_parent(fd=sys.stdin.fileno())  # the station holds the other end: its death is EOF
     dev.run()
     return 0

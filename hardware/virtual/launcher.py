@@ -63,7 +63,7 @@ class VirtualProcess:
 
     def start(self) -> VirtualProcess:
         cmd = [sys.executable, "-m", "hardware.virtual", self.kind, "--rate", str(self.rate_hz),
-               "--link", str(self.link), "--control", str(self.control_path), "--seed", str(self.seed)]
+               "--link", str(self.link), "--control", str(self.control_path), "--seed", str(self.seed), "--watch-stdin"]
         if self.script:
             cmd += ["--script", self.script]
         if self.noise_counts is not None and self.kind == "pedal":
@@ -75,7 +75,10 @@ class VirtualProcess:
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         self.log_path = self.run_dir / f"{self.kind}.log"
         self._log = self.log_path.open("w")  # never a pipe nobody drains
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._log, text=True, env=env)
+        # stdin is the lifeline: only this process holds its write end, so the device sees EOF and
+        # exits when we die, however we die (SIGKILL included)
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
+                                     text=True, env=env)
         deadline = time.monotonic() + self.start_timeout_s
         line = ""
         assert self.proc.stdout is not None
@@ -145,8 +148,11 @@ class VirtualProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=3)
-        if self.proc is not None and self.proc.stdout is not None:
-            self.proc.stdout.close()
+        if self.proc is not None:
+            for pipe in (self.proc.stdin, self.proc.stdout):
+                if pipe is not None:
+                    with contextlib.suppress(OSError):
+                        pipe.close()
         if getattr(self, "_log", None) is not None:
             self._log.close()
             self._log = None

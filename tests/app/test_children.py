@@ -1,0 +1,140 @@
+"""Children never outlive the station: a SIGKILLed station leaves no process behind; SIGTERM ends each.
+
+The station runs as `make run` runs it (`python -m app`), with both virtual devices, the 3D view and
+the control loop in a process of its own, so every kind of child is there to be orphaned.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from hardware import lifeline
+from hardware.virtual.launcher import VirtualProcess
+from tests.app.conftest import free_port, wait_for
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _stat(pid: int) -> tuple[int, str] | None:
+    """(parent pid, state) of a process, None when it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    rest = text[text.rindex(")") + 2:].split()  # the name in parentheses may hold spaces
+    return int(rest[1]), rest[0]
+
+
+def alive(pid: int) -> bool:
+    st = _stat(pid)
+    return st is not None and st[1] not in ("Z", "X")  # a zombie has ended; only its entry is left
+
+
+def descendants(root: int) -> set[int]:
+    parents: dict[int, int] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            st = _stat(int(entry.name))
+            if st is not None:
+                parents[int(entry.name)] = st[0]
+    found: set[int] = set()
+    frontier = {root}
+    while frontier:
+        frontier = {pid for pid, ppid in parents.items() if ppid in frontier} - found
+        found |= frontier
+    return found
+
+
+def cmdline(pid: int) -> str:
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    return ""
+
+
+@pytest.fixture
+def station_process(tmp_path):
+    port = free_port()
+    env = {**os.environ, "STATION_DATA_DIR": str(tmp_path / "data"), "STATION_PORT": str(port),
+           "STATION_VISER_PORT": str(free_port()), "STATION_CONTROL_PROCESS": "true",
+           "PYTHONPATH": str(REPO)}
+    env.pop("STATION_DATABASE_URL", None)  # the station's own SQLite file in its data folder
+    log = (tmp_path / "station.log").open("w")
+    proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=tmp_path, env=env, stdout=log,
+                            stderr=subprocess.STDOUT)
+    children: set[int] = set()
+    try:
+        yield proc, f"http://127.0.0.1:{port}", children
+    finally:
+        for pid in [proc.pid, *children]:  # only what this test started, by pid
+            if alive(pid):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+        proc.wait(10)
+        log.close()
+
+
+def _up(base: str) -> bool:
+    try:
+        return bool(httpx.get(f"{base}/api/health", timeout=2).json()["link"]["connected"])
+    except (httpx.HTTPError, KeyError, TypeError, ValueError):
+        return False
+
+
+def test_sigkilled_station_leaves_no_child(station_process) -> None:
+    proc, base, children = station_process
+    wait_for(lambda: _up(base), 90, step=0.2)
+    # every kind of child is running: both devices, the view and the control loop (and multiprocessing's
+    # resource tracker, which ends on its own when its pipe closes)
+    wait_for(lambda: len([p for p in descendants(proc.pid) if "multiprocessing" in cmdline(p)]) >= 2, 30)
+    children |= descendants(proc.pid)
+    lines = [cmdline(p) for p in children]
+    assert sum("hardware.virtual" in c for c in lines) == 2, lines
+    assert sum("multiprocessing.spawn" in c for c in lines) >= 2, lines  # the view and the control loop
+
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(5)
+    deadline = time.monotonic() + 2.0  # the issue's bound: no child left 2 s after the SIGKILL
+    while time.monotonic() < deadline and any(alive(p) for p in children):
+        time.sleep(0.05)
+    left = {p: cmdline(p) for p in children if alive(p)}
+    assert not left, f"children outlived the station: {left}"
+
+
+def test_sigterm_ends_a_device_whose_pty_nobody_reads(tmp_path) -> None:
+    """The device's pty buffer is full and nobody reads: SIGTERM still ends it within the grace time."""
+    vp = VirtualProcess("pedal", rate_hz=2000, run_dir=tmp_path / "run").start()
+    try:
+        fd = os.open(vp.port, os.O_RDWR | os.O_NOCTTY)  # a host that opens the port and never reads
+        try:
+            # at 2000 frames/s the kernel buffer is full within a second or two: frames start dropping
+            wait_for(lambda: vp.command(action="status")["frames_dropped"] > 100, 20, step=0.05)
+            t0 = time.monotonic()
+            assert vp.proc is not None
+            vp.proc.send_signal(signal.SIGTERM)
+            vp.proc.wait(lifeline.GRACE_S + 2.0)
+            assert time.monotonic() - t0 < lifeline.GRACE_S + 2.0
+        finally:
+            os.close(fd)
+    finally:
+        vp.stop()
+
+
+def test_device_ends_when_its_lifeline_closes(tmp_path) -> None:
+    """Closing the device's stdin (what the kernel does when the station dies) ends the device."""
+    vp = VirtualProcess("buttons", rate_hz=200, run_dir=tmp_path / "run").start()
+    try:
+        assert vp.proc is not None and vp.proc.stdin is not None
+        vp.proc.stdin.close()
+        vp.proc.wait(lifeline.GRACE_S + 2.0)
+        assert vp.proc.returncode is not None
+    finally:
+        vp.stop()
