@@ -73,7 +73,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
     app.add_exception_handler(RequestValidationError, intake.validation_error)
-    intake.offload_body_parsing(app)
     # the last added is the outermost: a body over the limit is refused before anything reads it
     app.add_middleware(intake.AccessLog)
     app.add_middleware(intake.BodyLimit, max_bytes=settings.max_body_bytes,

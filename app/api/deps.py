@@ -15,11 +15,11 @@ from typing import Annotated, Any
 
 from fastapi import Depends, Header, HTTPException, Request, Response
 from fastapi.responses import JSONResponse
-from fastapi.routing import APIRoute
 from sqlalchemy import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app.api.intake import OffloadingRoute
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
 from app.study import QuestionnaireError, StudyDefinition
@@ -27,8 +27,9 @@ from app.study import QuestionnaireError, StudyDefinition
 logger = logging.getLogger(__name__)
 
 
-class RecordErrorRoute(APIRoute):
-    """An APIRoute whose handler answers record errors with 4xx JSON ``{"detail": message}``."""
+class RecordErrorRoute(OffloadingRoute):
+    """An APIRoute whose handler answers record errors with 4xx JSON ``{"detail": message}`` (and parses
+    large bodies off the event loop, as every route does)."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handler = super().get_route_handler()

@@ -6,8 +6,8 @@ echoed back whole in the 422. Here:
 
 - `BodyLimit` refuses a body over its limit with 413 before reading it (from Content-Length; a body
   without one is counted as it arrives and refused the moment it passes the limit);
-- `offload_body_parsing` parses (and, for a single body model, validates) bodies of more than
-  `OFFLOAD_BYTES` in a worker thread; the route then gets the finished value;
+- `OffloadingRoute` (the route class of every router) parses, and for a single body model validates,
+  bodies of more than `OFFLOAD_BYTES` in a worker thread; the route then gets the finished value;
 - `validation_error` answers 422 with the location, message and a short excerpt of each bad value,
   never the value itself;
 - `AccessLog` logs every request at DEBUG (the station log at INFO says what happened, not who asked).
@@ -19,14 +19,14 @@ import json
 import logging
 import re
 import time
-from collections.abc import Awaitable, Callable, Iterable
+from collections.abc import Awaitable, Callable, Coroutine, Iterable
 from typing import Any
 
 import anyio
-from fastapi import FastAPI, Request
+from fastapi import Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
-from fastapi.routing import APIRoute, request_response
+from fastapi.responses import JSONResponse, Response
+from fastapi.routing import APIRoute
 from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -191,21 +191,22 @@ class AccessLog:
 Handler = Callable[[Request], Awaitable[Any]]
 
 
-def offload_body_parsing(app: FastAPI, *, threshold: int = OFFLOAD_BYTES) -> None:
-    """Make every JSON route of `app` parse (and validate) bodies over `threshold` off the event loop.
+class OffloadingRoute(APIRoute):
+    """An APIRoute that parses (and validates) JSON bodies over `OFFLOAD_BYTES` in a worker thread.
 
-    Call after the routers are included. The route's own handler still runs, on the finished value: a
-    single body model validated in the thread passes FastAPI's check again without being walked."""
-    for route in app.router.routes:
-        if isinstance(route, APIRoute) and route.body_field is not None:
-            route.app = request_response(_offloading(route, route.get_route_handler(), threshold))
+    FastAPI parses and validates a body on the event loop. Here a large one is parsed in a thread; a
+    single body model is validated there too, and the route's own handler then gets the finished value
+    (a validated model passes FastAPI's check again without being walked). Every router of the app uses
+    this class (`RecordErrorRoute` derives from it)."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        return _offloading(self, super().get_route_handler(), OFFLOAD_BYTES)
 
 
-def _offloading(route: APIRoute, handler: Handler, threshold: int) -> Handler:
-    body_params = route.dependant.body_params
-    # one body model, not embedded: the body *is* the model, so it can be validated whole in the thread
-    single = len(body_params) == 1 and not getattr(route, "_embed_body_fields", True)
+def _offloading(route: APIRoute, handler: Handler, threshold: int) -> Any:
     field = route.body_field
+    # one body model, not embedded: the body *is* the model, so it can be validated whole in the thread
+    single = len(route.dependant.body_params) == 1 and not getattr(route, "_embed_body_fields", True)
 
     def parse(body: bytes) -> tuple[Any, list[dict[str, Any]] | None]:
         value = json.loads(body)
@@ -217,7 +218,7 @@ def _offloading(route: APIRoute, handler: Handler, threshold: int) -> Handler:
         return value, None
 
     async def run(request: Request) -> Any:
-        if not _is_json(request.headers.get("content-type")):
+        if field is None or not _is_json(request.headers.get("content-type")):
             return await handler(request)
         try:
             body = await request.body()

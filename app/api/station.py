@@ -9,11 +9,12 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
 
+from app.api.intake import OffloadingRoute
 from app.station import Station
 from hardware.virtual.launcher import VirtualDeviceError
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="")
+router = APIRouter(prefix="", route_class=OffloadingRoute)
 LIVE_HZ = 30
 
 

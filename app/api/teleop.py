@@ -8,9 +8,10 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
 
+from app.api.intake import OffloadingRoute
 from app.teleop import RunSpec, Teleop, TeleopError
 
-router = APIRouter(prefix="/api/teleop", tags=["teleoperation"])
+router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], route_class=OffloadingRoute)
 STATE_HZ = 30
 
 

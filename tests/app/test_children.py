@@ -9,19 +9,15 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-import httpx
 import pytest
 
 from hardware import lifeline
 from hardware.virtual.launcher import VirtualProcess
-from tests.app.conftest import free_port, wait_for
-
-REPO = Path(__file__).resolve().parents[2]
+from tests.app.conftest import wait_for
+from tests.app.station_process import free_port, station_process
 
 
 def _stat(pid: int) -> tuple[int, str] | None:
@@ -61,37 +57,21 @@ def cmdline(pid: int) -> str:
 
 
 @pytest.fixture
-def station_process(tmp_path):
-    port = free_port()
-    env = {**os.environ, "STATION_DATA_DIR": str(tmp_path / "data"), "STATION_PORT": str(port),
-           "STATION_VISER_PORT": str(free_port()), "STATION_CONTROL_PROCESS": "true",
-           "PYTHONPATH": str(REPO)}
-    env.pop("STATION_DATABASE_URL", None)  # the station's own SQLite file in its data folder
-    log = (tmp_path / "station.log").open("w")
-    proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=tmp_path, env=env, stdout=log,
-                            stderr=subprocess.STDOUT)
+def station(tmp_path):
     children: set[int] = set()
-    try:
-        yield proc, f"http://127.0.0.1:{port}", children
-    finally:
-        for pid in [proc.pid, *children]:  # only what this test started, by pid
-            if alive(pid):
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
-        proc.wait(10)
-        log.close()
+    with station_process(tmp_path, extra_env={"STATION_VISER_PORT": str(free_port()),
+                                              "STATION_CONTROL_PROCESS": "true"}) as (proc, base):
+        try:
+            yield proc, base, children
+        finally:
+            for pid in children:  # only what this test started, by pid
+                if alive(pid):
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGKILL)
 
 
-def _up(base: str) -> bool:
-    try:
-        return bool(httpx.get(f"{base}/api/health", timeout=2).json()["link"]["connected"])
-    except (httpx.HTTPError, KeyError, TypeError, ValueError):
-        return False
-
-
-def test_sigkilled_station_leaves_no_child(station_process) -> None:
-    proc, base, children = station_process
-    wait_for(lambda: _up(base), 90, step=0.2)
+def test_sigkilled_station_leaves_no_child(station) -> None:
+    proc, _base, children = station
     # every kind of child is running: both devices, the view and the control loop (and multiprocessing's
     # resource tracker, which ends on its own when its pipe closes)
     wait_for(lambda: len([p for p in descendants(proc.pid) if "multiprocessing" in cmdline(p)]) >= 2, 30)

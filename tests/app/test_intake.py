@@ -132,17 +132,17 @@ class _Item(BaseModel):
 
 def _small_app() -> FastAPI:
     app = FastAPI()
+    app.router.route_class = intake.OffloadingRoute
 
     @app.post("/items")
     async def items(body: _Item) -> dict:
         return {"n": len(body.values)}
 
     app.add_exception_handler(RequestValidationError, intake.validation_error)
-    intake.offload_body_parsing(app, threshold=1000)
     return app
 
 
-@pytest.mark.parametrize("n", [5, 20_000])
+@pytest.mark.parametrize("n", [5, 20_000])  # under and over OFFLOAD_BYTES
 def test_offloaded_parse_gives_the_route_the_same_value(n: int) -> None:
     app = _small_app()
     with TestClient(app) as c:
@@ -176,6 +176,26 @@ def test_large_bodies_are_parsed_off_the_event_loop(monkeypatch) -> None:
         assert c.post("/items", json={"name": "a", "values": [0.5] * 20_000}).status_code == 200
     assert threads and loop_thread
     assert loop_thread[0] not in threads
+
+
+def test_the_station_parses_large_bodies_off_its_event_loop(client: TestClient, monkeypatch) -> None:
+    """Every router of the station uses the offloading route class: a large body never parses on the loop."""
+    parsed_on: list[int] = []
+    real_loads = json.loads
+
+    def spying_loads(s, *a, **k):
+        if len(s) > intake.OFFLOAD_BYTES:
+            parsed_on.append(threading.get_ident())
+        return real_loads(s, *a, **k)
+
+    loop_thread = client.portal.call(threading.get_ident)  # the thread the app's event loop runs on
+    monkeypatch.setattr(intake.json, "loads", spying_loads)
+    body = _big_array(900_000)
+    for path in ("/api/events", "/api/virtual/foot", "/api/teleop/run", "/api/subjects/1/mapping-models"):
+        r = client.request("PUT" if path.endswith("foot") else "POST", path, content=body,
+                           headers={"content-type": "application/json"})
+        assert r.status_code == 422, (path, r.status_code)
+    assert len(parsed_on) == 4 and loop_thread not in parsed_on
 
 
 def test_excerpt_is_short_for_any_value() -> None:

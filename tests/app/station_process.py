@@ -1,0 +1,64 @@
+"""A station as `make run` starts it (`python -m app` in a process of its own), for tests and benchmarks
+that need real HTTP, real signals, or a server that shares no GIL with its clients."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def connected(base: str) -> bool:
+    """True once the station answers and its pedal link is up."""
+    try:
+        return bool(httpx.get(f"{base}/api/health", timeout=2).json()["link"]["connected"])
+    except (httpx.HTTPError, KeyError, TypeError, ValueError):
+        return False
+
+
+@contextlib.contextmanager
+def station_process(data_dir: Path, *, extra_env: dict[str, str] | None = None,
+                    start_timeout_s: float = 90.0) -> Iterator[tuple[subprocess.Popen, str]]:
+    """Start `python -m app` on a free port with its data in `data_dir`; yield (process, base URL) once
+    the pedal is connected; SIGKILL it (by pid) on the way out if it is still running."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    env = {**os.environ, "STATION_DATA_DIR": str(data_dir / "data"), "STATION_PORT": str(port),
+           "STATION_VISER_PORT": "0", "PYTHONPATH": str(REPO), **(extra_env or {})}
+    env.pop("STATION_DATABASE_URL", None)  # the station's own SQLite file in its data folder
+    base = f"http://127.0.0.1:{port}"
+    with (data_dir / "station.log").open("w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=data_dir, env=env, stdout=log,
+                                stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + start_timeout_s
+            while not connected(base):
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the station did not start: {(data_dir / 'station.log').read_text()[-3000:]}")
+                time.sleep(0.2)
+            yield proc, base
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(15)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(5)
