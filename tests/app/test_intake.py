@@ -6,6 +6,7 @@ import asyncio
 import json
 import threading
 
+import msgspec
 import pytest
 from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
@@ -154,42 +155,36 @@ def test_offloaded_parse_gives_the_route_the_same_value(n: int) -> None:
         assert len(bad.json()["detail"]) <= 11  # at most ten errors and a count of the rest
 
 
+def spy_on_parses(monkeypatch) -> list[int]:
+    """The threads that parse a body larger than OFFLOAD_BYTES, with either parser a route may use."""
+    parsed_on: list[int] = []
+
+    def spying(real):
+        def parse(s, *a, **k):
+            if len(s) > intake.OFFLOAD_BYTES:
+                parsed_on.append(threading.get_ident())
+            return real(s, *a, **k)
+        return parse
+
+    monkeypatch.setattr(json, "loads", spying(json.loads))  # FastAPI's own parse, on the loop
+    monkeypatch.setattr(msgspec.json, "decode", spying(msgspec.json.decode))
+    return parsed_on
+
+
 def test_large_bodies_are_parsed_off_the_event_loop(monkeypatch) -> None:
-    """json.loads of a large body runs on a worker thread, never the loop's thread."""
+    """A large body is parsed on a worker thread, never the loop's thread."""
     app = _small_app()
-    threads: list[int] = []
-    real_loads = json.loads
-
-    def spying_loads(s, *a, **k):
-        threads.append(threading.get_ident())
-        return real_loads(s, *a, **k)
-
-    loop_thread: list[int] = []
-
-    @app.middleware("http")
-    async def note_loop(request, call_next):
-        loop_thread.append(threading.get_ident())
-        return await call_next(request)
-
-    monkeypatch.setattr(intake.json, "loads", spying_loads)
     with TestClient(app) as c:
+        loop_thread = c.portal.call(threading.get_ident)  # the thread the app's event loop runs on
+        parsed_on = spy_on_parses(monkeypatch)
         assert c.post("/items", json={"name": "a", "values": [0.5] * 20_000}).status_code == 200
-    assert threads and loop_thread
-    assert loop_thread[0] not in threads
+    assert parsed_on and loop_thread not in parsed_on
 
 
 def test_the_station_parses_large_bodies_off_its_event_loop(client: TestClient, monkeypatch) -> None:
     """Every router of the station uses the offloading route class: a large body never parses on the loop."""
-    parsed_on: list[int] = []
-    real_loads = json.loads
-
-    def spying_loads(s, *a, **k):
-        if len(s) > intake.OFFLOAD_BYTES:
-            parsed_on.append(threading.get_ident())
-        return real_loads(s, *a, **k)
-
-    loop_thread = client.portal.call(threading.get_ident)  # the thread the app's event loop runs on
-    monkeypatch.setattr(intake.json, "loads", spying_loads)
+    loop_thread = client.portal.call(threading.get_ident)
+    parsed_on = spy_on_parses(monkeypatch)
     body = _big_array(900_000)
     for path in ("/api/events", "/api/virtual/foot", "/api/teleop/run", "/api/subjects/1/mapping-models"):
         r = client.request("PUT" if path.endswith("foot") else "POST", path, content=body,
