@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import threading
 
 import msgspec
@@ -197,3 +198,14 @@ def test_excerpt_is_short_for_any_value() -> None:
     assert intake.excerpt([1] * 10**6).startswith("list of 1000000 items")
     assert len(intake.excerpt("y" * 10**6)) <= intake.EXCERPT_CHARS
     assert intake.excerpt(3) == "3"
+
+
+def test_requests_are_logged_at_debug_only(client: TestClient, caplog) -> None:
+    with caplog.at_level(logging.INFO):
+        client.get("/api/health")
+    assert not [r for r in caplog.records if r.name in ("app.access", "uvicorn.access")]
+    with caplog.at_level(logging.DEBUG, logger="app.access"):
+        client.get("/api/health")
+    lines = [r for r in caplog.records if r.name == "app.access"]
+    assert lines and all(r.levelno == logging.DEBUG for r in lines)
+    assert "GET /api/health -> 200" in lines[-1].getMessage()
