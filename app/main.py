@@ -15,6 +15,7 @@ from app.api import runs as run_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
 from app.api import teleop as teleop_routes
+from app.api.docs import add_offline_docs
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
@@ -65,6 +66,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "IRB120, the peg and wire tasks, and the study records.",
         version="0.1.0",
         lifespan=lifespan,
+        docs_url=None,  # served by add_offline_docs, from local assets
+        redoc_url=None,
     )
     app.state.settings = settings
     app.include_router(station_routes.router)
@@ -72,6 +75,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
+    add_offline_docs(app)
     app.add_exception_handler(RequestValidationError, intake.validation_error)
     # the last added is the outermost: a body over the limit is refused before anything reads it
     app.add_middleware(intake.AccessLog)
