@@ -1,12 +1,9 @@
-# The station image for docker-compose.yml: Python 3.11 with make, the system packages
-# scripts/setup-system.sh wants (so its check is a no-op at start), and the venv `make setup` builds,
-# so `make run` starts at once.
+# The station image for docker-compose.yml: Python 3.11 with make and the venv `make setup-run` builds,
+# so `make run` starts at once. Running needs no database server in the image: the records go to the
+# compose file's `db` service.
 FROM python:3.11
 WORKDIR /srv/station
-RUN apt-get update -qq \
- && apt-get install -y -qq --no-install-recommends postgresql \
- && rm -rf /var/lib/apt/lists/*
 COPY . .
-RUN make setup
+RUN make setup-run
 EXPOSE 8000 8080
 CMD ["make", "run"]

@@ -1,25 +1,40 @@
 # Two commands: `make run` and `make test`. Both set everything up first and are cheap the second time.
+# `make run` needs no root and no database server: it installs the station's Python packages into .venv
+# and nothing else. `make test` (and `make setup`) add the test tools and, with apt-get, PostgreSQL.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+CKSUM  := $(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+RUN_STAMP  := $(VENV)/.installed-run-$(CKSUM)
+TEST_STAMP := $(VENV)/.installed-test-$(CKSUM)
+PIP    := $(PY) -m pip install -q --disable-pip-version-check
 DATA   ?= $(or $(STATION_DATA_DIR),data)
 
-.PHONY: setup system run test lint bench clean
+.PHONY: setup setup-run system-test run test lint bench clean
 
-setup: $(STAMP) system
+setup: $(TEST_STAMP) system-test
 
-$(STAMP): pyproject.toml
-	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --disable-pip-version-check --upgrade pip
-	$(PY) -m pip install -q --disable-pip-version-check -e '.[test]'
-	@rm -f $(VENV)/.installed-*
+setup-run: $(RUN_STAMP)
+
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) --upgrade pip
+
+# what running needs: the station's own dependencies (a test install already has them)
+$(RUN_STAMP): pyproject.toml | $(VENV)/bin/python
+	@if [ ! -f $(TEST_STAMP) ]; then $(PIP) -e . && rm -f $(VENV)/.installed-run-*; fi
 	@touch $@
 
-system:
-	@bash scripts/setup-system.sh
+# what the tests need on top: pytest, ruff, the browser driver...
+$(TEST_STAMP): pyproject.toml | $(VENV)/bin/python
+	$(PIP) -e '.[test]'
+	@rm -f $(VENV)/.installed-*
+	@touch $@ $(RUN_STAMP)
 
-run: setup
+system-test:
+	@bash scripts/setup-test-system.sh
+
+run: setup-run
 	@mkdir -p $(DATA)
 	$(PY) -m app
 

@@ -2,7 +2,7 @@
 
 Why: the station must run the same code on PostgreSQL as on SQLite, and the only honest check is a real
 server. Debian's ``postgresql`` package provides initdb/pg_ctl (``make test`` installs it through
-scripts/setup-system.sh). PostgreSQL refuses to run as root, so when the tests run as root the server
+scripts/setup-test-system.sh). PostgreSQL refuses to run as root, so when the tests run as root the server
 is run as the ``postgres`` OS user (``runuser``), with its data folder owned by that user. It listens on
 127.0.0.1 on a free port with trust authentication and fsync off (speed; the data is thrown away).
 
@@ -39,7 +39,7 @@ def find_pg_bin() -> Path:
         return Path(found).parent
     raise PostgresMissingError(
         "PostgreSQL server binaries (initdb, pg_ctl) not found: run `make test`, whose setup step "
-        "(scripts/setup-system.sh) installs Debian's postgresql package"
+        "(scripts/setup-test-system.sh) installs Debian's postgresql package"
     )
 
 
