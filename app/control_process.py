@@ -28,11 +28,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from app.teleop import MappingChoice, RunResult, RunSpec, TeleopConfig, TeleopError
 from hardware import lifeline
 from hardware.link import SerialLink, TimedMessage
+from hardware.pedal.calibration import Calibration, Tare
+from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
+from hardware.pedal.tare import TareCollector
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,8 @@ class TeleopProcess:
         pedal: SerialLink | None,
         buttons: SerialLink | None,
         config: TeleopConfig,
+        calibration: Calibration | None = None,
+        geometry: PedalGeometry = DEFAULT_GEOMETRY,
         on_sample: Callable[[dict], None] | None = None,
         on_event: Callable[[str, dict], None] | None = None,
         on_finish: Callable[[RunResult], None] | None = None,
@@ -81,8 +84,8 @@ class TeleopProcess:
         self._out = ctx.Queue()
         self._req, child_req = ctx.Pipe()
         self._proc = ctx.Process(target=_child_main, name="control",
-                                 args=(config, pedal is not None, buttons is not None, self._frames, child_req,
-                                       self._out), daemon=True)
+                                 args=(config, calibration or Calibration.default(), geometry, pedal is not None,
+                                       buttons is not None, self._frames, child_req, self._out), daemon=True)
         self._req_lock = threading.Lock()
         self._snapshot: dict[str, Any] = {}
         self._events: deque[dict] = deque(maxlen=200)
@@ -124,9 +127,9 @@ class TeleopProcess:
         frame = _Frame(m.seq, adc=m.adc) if name == "pedal" else _Frame(m.seq, mask=m.mask)
         self._frames.put(("frame", name, frame, tm.t_ns))  # mp.Queue.put never blocks the reader
 
-    def set_tare(self, calibration: Any, rest_newtons: np.ndarray) -> None:
-        """The pedal's tare, for the child's tared newtons (it does not see the station's tare)."""
-        self._frames.put(("tare", calibration, np.asarray(rest_newtons, float)))
+    def set_tare(self, tare: Tare | None) -> None:
+        """The pedal's tare, for the child's tared newtons (it does not see the station's frames' tare)."""
+        self._frames.put(("tare", tare))
 
     # --- requests --------------------------------------------------------------------------------
     def _call(self, method: str, *args: Any, timeout: float = 5.0, **kwargs: Any) -> Any:
@@ -221,23 +224,17 @@ class TeleopProcess:
 
 
 # ------------------------------------------------------------------------------------ the child
-def _child_main(config: TeleopConfig, has_pedal: bool, has_buttons: bool, frames: Any, req: Any,
-                out: Any) -> None:
+def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalGeometry, has_pedal: bool,
+                has_buttons: bool, frames: Any, req: Any, out: Any) -> None:
     """The control process: a Teleop fed from the frame queue, answering requests from the pipe."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     lifeline.watch_parent()  # the station's death ends the loop, however the station dies
     from app.teleop import Teleop
 
     links = {"pedal": LinkView() if has_pedal else None, "buttons": LinkView() if has_buttons else None}
-    tare: dict[str, Any] = {"cal": None, "rest": None}
+    tares = TareCollector(calibration, geometry)  # fed the station's tare; it collects none itself
     pending: list[dict] = []
     lock = threading.Lock()
-
-    def tared(adc: tuple[int, ...]) -> np.ndarray:
-        cal, rest = tare["cal"], tare["rest"]
-        if cal is None:
-            return np.zeros(8)  # no tare yet: neutral (the gate also holds until one arrives)
-        return cal.to_newtons(np.asarray(adc, float)) - rest
 
     def on_sample(row: dict) -> None:
         with lock:
@@ -259,7 +256,7 @@ def _child_main(config: TeleopConfig, has_pedal: bool, has_buttons: bool, frames
     done = threading.Event()
 
     def pre_tick() -> None:  # on the control thread, first thing in every tick
-        _drain_frames(frames, links, tare, teleop)
+        _drain_frames(frames, links, tares, teleop)
         while req.poll():
             method, args, kwargs = req.recv()
             if not _answer(teleop, req, method, args, kwargs):
@@ -269,7 +266,7 @@ def _child_main(config: TeleopConfig, has_pedal: bool, has_buttons: bool, frames
             flushed[0] = time.monotonic()
 
     flushed = [time.monotonic()]
-    teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], tared=tared, config=config,  # type: ignore[arg-type]
+    teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], tared=tares.tared, config=config,  # type: ignore[arg-type]
                     on_sample=on_sample, on_event=lambda k, ev: out.put(("event", k, ev)), on_finish=on_finish,
                     on_snapshot=lambda snap: out.put(("snap", snap)), pre_tick=pre_tick)
     teleop.start()
@@ -280,7 +277,7 @@ def _child_main(config: TeleopConfig, has_pedal: bool, has_buttons: bool, frames
     out.join_thread()
 
 
-def _drain_frames(frames: Any, links: dict[str, LinkView | None], tare: dict[str, Any], teleop: Any) -> None:
+def _drain_frames(frames: Any, links: dict[str, LinkView | None], tares: TareCollector, teleop: Any) -> None:
     while True:
         try:
             msg = frames.get_nowait()
@@ -297,7 +294,7 @@ def _drain_frames(frames: Any, links: dict[str, LinkView | None], tare: dict[str
             if view is not None:
                 view.connected = bool(msg[2])
         elif kind == "tare":
-            tare["cal"], tare["rest"] = msg[1], msg[2]
+            tares.use(msg[1])
         elif kind == "estop":
             teleop.estop(msg[1])
         elif kind == "hold":

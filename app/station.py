@@ -26,13 +26,10 @@ from hardware.link import SerialLink
 from hardware.pedal.calibration import Calibration, Tare
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
 from hardware.pedal.statics import command_matrix
+from hardware.pedal.tare import TareCollector
 from hardware.virtual.launcher import VirtualProcess
 
 log = logging.getLogger(__name__)
-
-REST_TARE_SAMPLES = 200  # automatic tare from the first samples after connect (foot off the pedal)
-TARE_MAX_SPREAD_COUNTS = 20  # ADC noise spans ~10 counts over 200 samples: more is a foot moving
-TARE_MAX_OFFSET_N = 3.0  # a rest reading this far from the spring preloads is a foot resting on it
 
 
 @dataclass
@@ -65,12 +62,8 @@ class Station:
         self.geometry = geometry
         self.calibration = (Calibration.load(settings.calibration_file) if settings.calibration_file
                             else Calibration.default())
-        self.tare: Tare | None = None
-        self._tare_source = "none"
-        self._tare_buf: list[tuple[int, ...]] = []
-        self._tare_rejected = 0
+        self.tares = TareCollector(self.calibration, geometry)
         self._reading_cache: tuple[Any, PedalReading] | None = None
-        self._tare_lock = threading.Lock()
         self.run_dir = Path(settings.data_dir) / "run"
         self.virtual: dict[str, VirtualProcess] = {}
         self.pedal: SerialLink | None = None
@@ -91,7 +84,7 @@ class Station:
         if pedal_url:
             self.pedal = SerialLink(pedal_url, kind=protocol.KIND_PEDAL, baudrate=s.baudrate,
                                     desired_rate_hz=s.pedal_rate_hz, name="pedal")
-            self.pedal.add_listener(self._collect_tare)
+            self.pedal.add_listener(self._on_pedal_frame)
             self.pedal.start()
         if buttons_url:
             self.buttons = SerialLink(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
@@ -105,6 +98,7 @@ class Station:
             from app.control_process import TeleopProcess
 
             self.teleop = TeleopProcess(pedal=self.pedal, buttons=self.buttons, config=config,
+                                        calibration=self.calibration, geometry=self.geometry,
                                         on_sample=self._on_sample, on_event=self._on_event,
                                         on_finish=self._on_finish)
             self.teleop.start()
@@ -148,52 +142,29 @@ class Station:
         self.virtual.clear()
 
     # --- tare ------------------------------------------------------------------------------------
-    def _collect_tare(self, tm) -> None:
-        if self.tare is not None and self._tare_source != "pending":
-            return
-        with self._tare_lock:
-            self._tare_buf.append(tm.msg.adc)
-            if len(self._tare_buf) < REST_TARE_SAMPLES:
-                return
-            batch = np.asarray(self._tare_buf, float)
-            self._tare_buf = []
-            rest = self.calibration.to_newtons(batch.mean(axis=0))
-            spread = float(np.ptp(batch, axis=0).max())
-            off = float(np.max(np.abs(rest - self.geometry.rest_forces_n)))
-            # a foot resting on or moving the pedal is no rest: its push would read as neutral later
-            if spread > TARE_MAX_SPREAD_COUNTS or off > TARE_MAX_OFFSET_N:
-                self._tare_rejected += 1
-                if self._tare_rejected in (1, 10) or self._tare_rejected % 100 == 0:
-                    log.warning("pedal tare refused (%d so far): spread %.0f counts, %.1f N from the "
-                                "preloads; take the foot off the pedal", self._tare_rejected, spread, off)
-                return
-            self.tare = Tare.from_counts(batch, self.calibration)
-            self._tare_source = "auto" if self._tare_source == "none" else "requested"
-            log.info("pedal tared from %d rest samples", REST_TARE_SAMPLES)
-        if self.teleop is not None:
+    @property
+    def tare(self) -> Tare | None:
+        return self.tares.tare
+
+    def _on_pedal_frame(self, tm: Any) -> None:
+        if self.tares.add(tm.msg.adc) is not None and self.teleop is not None:
             self._send_tare()
             self.teleop.hold("pedal tared")
 
     def _send_tare(self) -> None:
         """The control process computes its own tared newtons: give it the rest reading in use."""
         if hasattr(self.teleop, "set_tare"):
-            rest = self.tare.rest_newtons if self.tare is not None else self.geometry.rest_forces_n
-            self.teleop.set_tare(self.calibration, rest)  # type: ignore[union-attr]
+            self.teleop.set_tare(self.tares.tare)  # type: ignore[union-attr]
 
     def request_tare(self) -> None:
         """Take a new tare from the next samples; the foot must be off the pedal (not during a run)."""
         if self.teleop is not None and (self.teleop.snapshot() or {}).get("run"):
             raise RuntimeError("a run is in progress: tare before or after it, with the foot off the pedal")
-        with self._tare_lock:
-            self._tare_buf = []
-            self._tare_source = "pending"
+        self.tares.request()
 
     def tared(self, counts: Any) -> np.ndarray:
         """Tared newtons of samples (..., 8) (preloads subtracted until the first tare is taken)."""
-        c = np.asarray(counts, float)
-        if self.tare is not None:
-            return self.tare.tared(c)
-        return self.calibration.to_newtons(c) - self.geometry.rest_forces_n
+        return self.tares.tared(counts)
 
     # --- recording hooks (called on the control thread: enqueue only) ---------------------------
     def _on_sample(self, row: dict) -> None:
@@ -230,7 +201,7 @@ class Station:
             return cached[1]  # the viewer and every /ws/live client share one conversion per frame
         counts = np.asarray(tm.msg.adc, float)
         reading = convert_reading(tm.msg.seq, tm.t_ns, counts, self.calibration.to_newtons(counts),
-                                  self.tared(counts), self.geometry, tared_from=self._tare_source)
+                                  self.tared(counts), self.geometry, tared_from=self.tares.source)
         self._reading_cache = (tm, reading)
         return reading
 

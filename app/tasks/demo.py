@@ -37,7 +37,6 @@ import argparse
 import json
 import logging
 import math
-import queue
 import sys
 import time
 from collections.abc import Callable
@@ -52,8 +51,9 @@ from app.sim.boards import PegBoard, WireBoard, load_peg_board, load_tools, load
 from app.teleop import RunResult, RunSpec, Teleop, TeleopConfig
 from hardware import protocol
 from hardware.link import SerialLink
-from hardware.pedal.calibration import Calibration, Tare
+from hardware.pedal.calibration import Calibration
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
+from hardware.pedal.tare import TareCollector
 from hardware.virtual.launcher import VirtualProcess
 
 log = logging.getLogger(__name__)
@@ -374,24 +374,6 @@ def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
         time.sleep(0.01)
 
 
-def _tare(link: SerialLink, calibration: Calibration, samples: int = 200) -> Tare:
-    """Rest tare from the first samples with the foot off the pedal (as the station's automatic tare)."""
-    q = link.subscribe(maxsize=10 * samples)
-    try:
-        rows: list[tuple[int, ...]] = []
-        deadline = time.monotonic() + 10.0
-        while len(rows) < samples:
-            if time.monotonic() > deadline:
-                raise DemoError(f"only {len(rows)} of {samples} rest samples for the tare in 10 s")
-            try:
-                rows.append(q.get(timeout=0.5).msg.adc)
-            except queue.Empty:
-                continue
-        return Tare.from_counts(np.asarray(rows, float), calibration)
-    finally:
-        link.unsubscribe(q)
-
-
 def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
     """Run one trial; returns (exit code, the JSON-ready report)."""
     t_wall = time.monotonic()
@@ -408,16 +390,15 @@ def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
         kind = protocol.KIND_PEDAL if opts.interface == "pedal" else protocol.KIND_BUTTONS
         link = SerialLink(device.url, kind=kind, desired_rate_hz=rate, name=opts.interface).start()
         _wait(lambda: link.connected and link.latest is not None, 15.0, f"the virtual {opts.interface}")
+        tares = TareCollector(Calibration.default(), DEFAULT_GEOMETRY)  # as the station's automatic tare
         if opts.interface == "pedal":
-            tare = _tare(link, Calibration.default())
-
-            def tared(counts: tuple[int, ...]) -> np.ndarray:
-                return tare.tared(np.asarray(counts, float))
-        else:
-            def tared(counts: tuple[int, ...]) -> np.ndarray:
-                return np.zeros(8)  # never called: the buttons carry no cells
+            link.add_listener(tares.listener)
+            try:
+                tares.wait(10.0)
+            except TimeoutError as exc:
+                raise DemoError(str(exc)) from None
         teleop = Teleop(pedal=link if opts.interface == "pedal" else None,
-                        buttons=link if opts.interface == "buttons" else None, tared=tared,
+                        buttons=link if opts.interface == "buttons" else None, tared=tares.tared,
                         config=TeleopConfig()).start()
         if opts.interface == "pedal":
             hand = PedalHand(device)

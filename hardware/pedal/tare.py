@@ -1,0 +1,111 @@
+"""The pedal's tare, taken once for everyone: the station, the control process and the demo.
+
+The rest reading is the mean of a batch of samples with the foot off the pedal. A batch whose counts
+spread (a foot moving) or whose rest sits far from the spring preloads (a foot resting on the pedal) is
+refused: that push would read as neutral afterwards. Until a tare is taken, tared newtons are the
+calibrated newtons less the design preloads, so the readings are near zero at rest from the first frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Literal
+
+import numpy as np
+
+from hardware.pedal.calibration import Calibration, Tare
+from hardware.pedal.geometry import PedalGeometry
+
+log = logging.getLogger(__name__)
+
+TareSource = Literal["none", "auto", "requested", "pending", "given"]
+
+REST_TARE_SAMPLES = 200  # automatic tare from the first samples after connect (foot off the pedal)
+TARE_MAX_SPREAD_COUNTS = 20  # ADC noise spans ~10 counts over 200 samples: more is a foot moving
+TARE_MAX_OFFSET_N = 3.0  # a rest reading this far from the spring preloads is a foot resting on it
+
+
+class TareCollector:
+    """Collects rest samples into a `Tare` and turns counts into tared newtons (thread-safe).
+
+    Feed it every pedal sample with `add` (a link listener: `collector.listener`); `request()` takes a
+    new tare from the next samples; `use()` sets a tare taken elsewhere (the control process gets the
+    station's); `wait()` blocks until one is taken (the demo)."""
+
+    def __init__(self, calibration: Calibration, geometry: PedalGeometry, *, samples: int = REST_TARE_SAMPLES,
+                 max_spread_counts: float = TARE_MAX_SPREAD_COUNTS,
+                 max_offset_n: float = TARE_MAX_OFFSET_N) -> None:
+        self.calibration = calibration
+        self.geometry = geometry
+        self.samples = samples
+        self.max_spread_counts = max_spread_counts
+        self.max_offset_n = max_offset_n
+        self.tare: Tare | None = None
+        self.source: TareSource = "none"
+        self.rejected = 0
+        self._buf: list[tuple[int, ...]] = []
+        self._lock = threading.Lock()
+        self._taken = threading.Event()
+
+    @property
+    def collecting(self) -> bool:
+        return self.tare is None or self.source == "pending"
+
+    def add(self, counts: tuple[int, ...]) -> Tare | None:
+        """One sample's counts; returns the new tare when this sample completes an accepted batch."""
+        if not self.collecting:
+            return None
+        with self._lock:
+            self._buf.append(counts)
+            if len(self._buf) < self.samples:
+                return None
+            batch = np.asarray(self._buf, float)
+            self._buf = []
+            rest = self.calibration.to_newtons(batch.mean(axis=0))
+            spread = float(np.ptp(batch, axis=0).max())
+            off = float(np.max(np.abs(rest - self.geometry.rest_forces_n)))
+            if spread > self.max_spread_counts or off > self.max_offset_n:
+                self.rejected += 1
+                if self.rejected in (1, 10) or self.rejected % 100 == 0:
+                    log.warning("pedal tare refused (%d so far): spread %.0f counts, %.1f N from the "
+                                "preloads; take the foot off the pedal", self.rejected, spread, off)
+                return None
+            self.tare = Tare.from_counts(batch, self.calibration)
+            self.source = "auto" if self.source == "none" else "requested"
+        log.info("pedal tared from %d rest samples", self.samples)
+        self._taken.set()
+        return self.tare
+
+    def listener(self, tm: object) -> None:
+        """A link listener (`SerialLink.add_listener`): feeds each frame's counts."""
+        self.add(tm.msg.adc)  # type: ignore[attr-defined]
+
+    def request(self) -> None:
+        """Take a new tare from the next samples (the foot must be off the pedal)."""
+        with self._lock:
+            self._buf = []
+            self.source = "pending"
+            self._taken.clear()
+
+    def use(self, tare: Tare | None) -> None:
+        """Use a tare taken elsewhere (None: the design preloads again)."""
+        with self._lock:
+            self.tare = tare
+            self.source = "given" if tare is not None else "none"
+            self._buf = []
+
+    def wait(self, timeout_s: float) -> Tare:
+        """Block until a tare is taken; TimeoutError naming what was refused otherwise."""
+        if not self._taken.wait(timeout_s) or self.tare is None:
+            raise TimeoutError(f"no rest tare within {timeout_s:.0f} s ({self.rejected} batches refused: "
+                               "is the foot off the pedal?)")
+        return self.tare
+
+    def tared(self, counts: object) -> np.ndarray:
+        """Tared newtons of samples (..., 8): less the rest reading, or the design preloads before a tare."""
+        c = np.asarray(counts, float)
+        tare = self.tare
+        if tare is not None:
+            return tare.tared(c)
+        return self.calibration.to_newtons(c) - self.geometry.rest_forces_n
