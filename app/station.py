@@ -112,7 +112,10 @@ class Station:
         if s.viser_port:
             from app.viewer import Viewer
 
-            self.viewer = Viewer(self, host=s.host, port=s.viser_port).start()
+            self.viewer = Viewer(loop=self.teleop, pedal_reading=self.pedal_reading,
+                                 rest_forces_n=self.geometry.rest_forces_n,
+                                 base_yaw_rad=self.teleop.config.arm.base_yaw_rad, host=s.host,
+                                 port=s.viser_port).start()
 
     def _device_url(self, kind: str, port: str, rate: int) -> str | None:
         if port == "none":

@@ -13,15 +13,13 @@ import multiprocessing as mp
 import queue
 import threading
 import time
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
 from app.viz.scene import SceneSetup, SceneView, VizSnapshot, board_viz, wire_viz
 from hardware import lifeline
-
-if TYPE_CHECKING:
-    from app.station import Station
 
 log = logging.getLogger(__name__)
 
@@ -101,14 +99,32 @@ class _ViewProxy:
         self._q.close()
 
 
-class Viewer:
-    """Owns the view process and the thread that feeds it."""
+class LoopView(Protocol):
+    """What the view reads of the control loop: its snapshots and the boards it scores on."""
 
-    def __init__(self, station: Station, *, host: str, port: int, rate_hz: float = 40.0,
+    @property
+    def peg_spec(self) -> Any: ...
+
+    @property
+    def wire_boards(self) -> dict[str, Any]: ...
+
+    def snapshot(self) -> dict[str, Any]: ...
+
+
+class Viewer:
+    """Owns the view process and the thread that feeds it.
+
+    It is given what it shows, not the station: the loop's snapshots and boards (`loop`), the pedal's
+    converted reading (`pedal_reading`, None without a pedal) and the forces to draw at rest."""
+
+    def __init__(self, *, loop: LoopView, pedal_reading: Callable[[], Any], rest_forces_n: Any,
+                 base_yaw_rad: float, host: str, port: int, rate_hz: float = 40.0,
                  in_process: bool = False) -> None:
-        self.station = station
+        self.loop = loop
+        self.pedal_reading = pedal_reading
+        self.rest_forces_n = tuple(float(f) for f in rest_forces_n)
         self.rate_hz = rate_hz
-        setup = SceneSetup(robot_base_yaw_rad=station.teleop.config.arm.base_yaw_rad)
+        setup = SceneSetup(robot_base_yaw_rad=base_yaw_rad)
         self.view: Any = (SceneView(setup, host=host, port=port) if in_process
                           else _ViewProxy(setup, host, port))
         self._stop = threading.Event()
@@ -139,7 +155,7 @@ class Viewer:
         key = (run.get("task"), run.get("arrangement"), run.get("wire_path"))
         if key == self._boards_key:
             return
-        tele = self.station.teleop
+        tele = self.loop
         if run.get("task") == "wire":
             name = run.get("wire_path") or next(iter(tele.wire_boards))
             self.view.set_boards(board=None, wire=wire_viz(tele.wire_boards[name]))
@@ -165,15 +181,15 @@ class Viewer:
                 nxt = time.monotonic()
 
     def _update(self) -> None:
-        snap = self.station.teleop.snapshot()
+        snap = self.loop.snapshot()
         if not snap:
             return
         run = snap.get("run")
         self._sync_boards(run)
-        reading = self.station.pedal_reading()
+        reading = self.pedal_reading()
         pose = (0.0, 0.0, 0.0, 0.0)
         mode = "elastic"
-        forces = tuple(self.station.geometry.rest_forces_n)
+        forces = self.rest_forces_n
         if reading is not None:
             p = reading.pose
             pose = (p["x_mm"], p["y_mm"], float(np.radians(p["yaw_deg"])), float(np.radians(p["pitch_deg"])))
