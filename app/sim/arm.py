@@ -43,6 +43,7 @@ from app.sim.irb120 import (
     fk_and_jacobian,
 )
 from app.sim.scene import build_peg_board, load_robot
+from app.transforms import orientation_error, quat_xyzw_from_matrix, rot_z
 
 logger = logging.getLogger(__name__)
 
@@ -94,45 +95,10 @@ class ArmState:
     events: tuple[SimEvent, ...]
 
 
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _rot_z_down(a: float) -> np.ndarray:
     """Rz(a) @ R_DOWN without the matrix product: tool z down, tool x at yaw a."""
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
-
-
-def _orientation_error(R: np.ndarray, R_d: np.ndarray) -> np.ndarray:
-    """Small-angle rotation vector taking R to R_d (world frame): 1/2 sum_i r_i x d_i.
-
-    Written as the axial vector of M = R_d R^T - R R_d^T (= sum_i [r_i x d_i]x): one 3x3 product
-    instead of three np.cross calls, which cost ~60 µs per tick in numpy's generic code path.
-    """
-    M = R_d @ R.T
-    return 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
-
-
-def _quat_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Rotation matrix -> quaternion (x, y, z, w), on plain floats: it runs every control tick."""
-    (a, b, c), (d, e, f), (g, h, k) = R.tolist()
-    tr = a + e + k
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        return ((h - f) / s, (c - g) / s, (d - b) / s, 0.25 * s)
-    m = [[a, b, c], [d, e, f], [g, h, k]]
-    diag = (a, e, k)
-    i = diag.index(max(diag))
-    j, n = (i + 1) % 3, (i + 2) % 3
-    s = math.sqrt(1.0 + m[i][i] - m[j][j] - m[n][n]) * 2
-    q = [0.0, 0.0, 0.0, 0.0]
-    q[i] = 0.25 * s
-    q[j] = (m[j][i] + m[i][j]) / s
-    q[n] = (m[n][i] + m[i][n]) / s
-    q[3] = (m[n][j] - m[j][n]) / s
-    return (q[0], q[1], q[2], q[3])
 
 
 def tool_yaw(R_world_tcp: np.ndarray) -> float:
@@ -151,7 +117,7 @@ class DLSController:
         self.config = config
         self.T_flange_tcp = T_flange_tcp
         yaw = config.base_yaw_rad
-        self.R_world_base = _rot_z(yaw)
+        self.R_world_base = rot_z(yaw)
         self._W = np.array([1 / config.length_scale_mm] * 3 + [1.0] * 3)
         self._lo = JOINT_LOWER_RAD + config.joint_margin_rad
         self._hi = JOINT_UPPER_RAD - config.joint_margin_rad
@@ -213,7 +179,7 @@ class DLSController:
         # Feedback on the error at the start of the tick; the feed-forward (v, wz) covers this tick's
         # advance of the desired pose (using the advanced pose here would count the advance twice).
         e_p = self.p_d - T[:3, 3]
-        e_o = _orientation_error(T[:3, :3], _rot_z_down(self.yaw_d))
+        e_o = orientation_error(T[:3, :3], _rot_z_down(self.yaw_d))
         self.p_d = self.p_d + v_world * dt
         self.yaw_d = self.yaw_d + wz * dt
         kp, ko = cfg.position_gain_per_s, cfg.orientation_gain_per_s
@@ -267,10 +233,10 @@ class DLSController:
         Raises ValueError if the pose is unreachable within joint limits.
         """
         q = (Q_SEED if q_seed is None else np.asarray(q_seed, dtype=float)).copy()
-        R_d = _rot_z(yaw_rad) @ R_DOWN
+        R_d = rot_z(yaw_rad) @ R_DOWN
         for _ in range(iterations):
             T, J = self.world_fk(q)
-            e = np.concatenate([tcp_mm - T[:3, 3], _orientation_error(T[:3, :3], R_d)])
+            e = np.concatenate([tcp_mm - T[:3, 3], orientation_error(T[:3, :3], R_d)])
             if np.linalg.norm(e[:3]) < tol_mm and np.linalg.norm(e[3:]) < 1e-6:
                 return q
             Js = self._W[:, None] * J
@@ -492,7 +458,7 @@ class ArmSim:
             q_rad=tuple(self._ctl.q.tolist()),
             qd_rad_s=tuple(qd.tolist()),
             tcp_mm=(float(T[0, 3]), float(T[1, 3]), float(T[2, 3])),
-            tcp_quat_xyzw=_quat_xyzw(T[:3, :3]),
+            tcp_quat_xyzw=quat_xyzw_from_matrix(T[:3, :3]),
             tool_yaw_rad=tool_yaw(T[:3, :3]),
             tcp_velocity_mm_s=(float(vel[0]), float(vel[1]), float(vel[2])),
             limited=limited,

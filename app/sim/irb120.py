@@ -20,6 +20,8 @@ from typing import Literal
 
 import numpy as np
 
+from app.transforms import rot_y, rot_z, rpy_from_matrix, se3, translation
+
 logger = logging.getLogger(__name__)
 
 ToolName = Literal["none", "pin", "ring"]
@@ -188,25 +190,10 @@ class ToolSet:
 # ---------------------------------------------------------------------------------------------- URDF
 
 
-def _rpy_from_matrix(R: np.ndarray) -> tuple[float, float, float]:
-    """URDF fixed-axis roll/pitch/yaw with R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    pitch = math.atan2(-R[2, 0], math.hypot(R[0, 0], R[1, 0]))
-    if abs(math.cos(pitch)) < 1e-9:  # gimbal lock: put everything into yaw
-        return 0.0, pitch, math.atan2(-R[0, 1], R[1, 1])
-    return math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])
-
-
 def _origin(T: np.ndarray) -> str:
     x, y, z = (T[:3, 3] / 1000.0).tolist()
-    r, p, yw = _rpy_from_matrix(T[:3, :3])
+    r, p, yw = rpy_from_matrix(T[:3, :3])
     return f'<origin xyz="{x:.9g} {y:.9g} {z:.9g}" rpy="{r:.12g} {p:.12g} {yw:.12g}"/>'
-
-
-def _rot_z(theta: float) -> np.ndarray:
-    T = np.eye(4)
-    c, s = math.cos(theta), math.sin(theta)
-    T[:2, :2] = [[c, -s], [s, c]]
-    return T
 
 
 def _after_rotation(row: DHRow) -> np.ndarray:
@@ -231,19 +218,6 @@ def _sphere(radius_mm: float, T: np.ndarray, *, rgba: str, collide: bool = True)
     return vis + col
 
 
-def _translate(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, 3] = (x, y, z)
-    return T
-
-
-def _rot_y(theta: float) -> np.ndarray:
-    T = np.eye(4)
-    c, s = math.cos(theta), math.sin(theta)
-    T[0, 0], T[0, 2], T[2, 0], T[2, 2] = c, s, -s, c
-    return T
-
-
 _ORANGE = "1 0.45 0.05 1"
 _GREY = "0.25 0.25 0.25 1"
 _STEEL = "0.75 0.75 0.8 1"
@@ -255,9 +229,9 @@ def _link_shapes(row: DHRow) -> str:
     rotated by theta): a housing at the joint, a rod along z for d and a rod along x for a."""
     parts = [_cyl(60.0, 45.0, np.eye(4), rgba=_ORANGE)]
     if row.d_mm > 0:
-        parts.append(_cyl(row.d_mm, 35.0, _translate(z=row.d_mm / 2), rgba=_ORANGE))
+        parts.append(_cyl(row.d_mm, 35.0, translation(z=row.d_mm / 2), rgba=_ORANGE))
     if row.a_mm > 0:
-        parts.append(_cyl(row.a_mm, 30.0, _translate(x=row.a_mm / 2, z=row.d_mm) @ _rot_y(math.pi / 2), rgba=_ORANGE))
+        parts.append(_cyl(row.a_mm, 30.0, translation(x=row.a_mm / 2, z=row.d_mm) @ se3(rot_y(math.pi / 2)), rgba=_ORANGE))
     return "".join(parts)
 
 
@@ -265,7 +239,7 @@ def _tool_shapes(tool: ToolName, tools: ToolSet) -> str:
     """Visual and collision shapes of a tool in the flange frame (tool along +z of the flange)."""
     if tool == "pin":
         L, r = tools.pin.length_mm, tools.pin.diameter_mm / 2
-        return _cyl(L, r, _translate(z=L / 2), rgba=_STEEL)
+        return _cyl(L, r, translation(z=L / 2), rgba=_STEEL)
     if tool == "ring":
         ring = tools.ring
         L, r = ring.stem_length_mm, ring.stem_diameter_mm / 2
@@ -273,12 +247,12 @@ def _tool_shapes(tool: ToolName, tools: ToolSet) -> str:
         # The stem stops at the ring's top; the ring lies in the flange y-z plane (axis = flange x).
         # URDF has no torus: spheres around the centre circle render it and give pybullet a shape.
         # Contacts with the wire are computed exactly in numpy (app.sim.contacts), not from these.
-        parts = [_cyl(L - Rc, r, _translate(z=(L - Rc) / 2), rgba=_STEEL)]
+        parts = [_cyl(L - Rc, r, translation(z=(L - Rc) / 2), rgba=_STEEL)]
         n = 24
         for k in range(n):
             a = 2 * math.pi * k / n
             parts.append(
-                _sphere(rt, _translate(y=Rc * math.cos(a), z=L + Rc * math.sin(a)), rgba=_STEEL, collide=False)
+                _sphere(rt, translation(y=Rc * math.cos(a), z=L + Rc * math.sin(a)), rgba=_STEEL, collide=False)
             )
         return "".join(parts)
     return ""
@@ -295,11 +269,11 @@ def urdf_text(tool: ToolName = "none", tools: ToolSet | None = None) -> str:
     out = ['<?xml version="1.0"?>', f'<robot name="irb120_{tool}">']
     out.append(
         f'<link name="base_link">{_INERTIAL}'
-        + _cyl(80.0, 90.0, _translate(z=40.0), rgba=_GREY)
+        + _cyl(80.0, 90.0, translation(z=40.0), rgba=_GREY)
         + "</link>"
     )
     parent = "base_link"
-    T_parent_joint = _rot_z(DH_ROWS[0].theta_offset_rad)
+    T_parent_joint = se3(rot_z(DH_ROWS[0].theta_offset_rad))
     for i, row in enumerate(DH_ROWS):
         name = f"link_{i + 1}"
         out.append(f'<link name="{name}">{_INERTIAL}{_link_shapes(row)}</link>')
@@ -311,8 +285,8 @@ def urdf_text(tool: ToolName = "none", tools: ToolSet | None = None) -> str:
         )
         parent = name
         nxt = DH_ROWS[i + 1].theta_offset_rad if i + 1 < len(DH_ROWS) else 0.0
-        T_parent_joint = _after_rotation(row) @ _rot_z(nxt)
-    out.append(f'<link name="flange">{_INERTIAL}{_cyl(10.0, 30.0, _translate(z=-5.0), rgba=_GREY)}{_tool_shapes(tool, tools)}</link>')
+        T_parent_joint = _after_rotation(row) @ se3(rot_z(nxt))
+    out.append(f'<link name="flange">{_INERTIAL}{_cyl(10.0, 30.0, translation(z=-5.0), rgba=_GREY)}{_tool_shapes(tool, tools)}</link>')
     out.append(
         f'<joint name="flange_fixed" type="fixed"><parent link="{parent}"/><child link="flange"/>'
         f"{_origin(T_parent_joint)}</joint>"

@@ -34,6 +34,9 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from app.transforms import quat_axis_angle, quat_mul, quat_rpy, quat_to_matrix
+from hardware.pedal.geometry import DEFAULT_GEOMETRY
+
 logger = logging.getLogger(__name__)
 
 PedalMode = Literal["elastic", "isometric"]
@@ -43,46 +46,6 @@ Rgb = tuple[int, int, int]
 ASSETS_DIR = Path(__file__).resolve().parents[1] / "sim" / "assets"
 MM = 1e-3  # mm -> m (the scene unit)
 
-# SPEC §4 default pedal geometry (mm): attachment points B_i in the pedal frame, base points A_i.
-SPEC_B_MM = ((0.0, -150.0), (0.0, 150.0), (-60.0, 105.0), (60.0, 105.0), (-60.0, -105.0), (60.0, -105.0))
-SPEC_A_MM = ((0.0, -270.0), (0.0, 270.0), (-180.0, 105.0), (180.0, 105.0), (-180.0, -105.0), (180.0, -105.0))
-
-
-# ------------------------------------------------------------------------------------ rotation maths
-
-
-def quat_mul(a: ArrayLike, b: ArrayLike) -> tuple[float, float, float, float]:
-    """Hamilton product of wxyz quaternions (plain floats: a 4-vector is cheaper in Python than numpy)."""
-    w1, x1, y1, z1 = (float(v) for v in a)  # type: ignore[union-attr]
-    w2, x2, y2, z2 = (float(v) for v in b)  # type: ignore[union-attr]
-    return (
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    )
-
-
-def quat_axis_angle(axis: ArrayLike, angle: float) -> tuple[float, float, float, float]:
-    ax, ay, az = (float(v) for v in axis)  # type: ignore[union-attr]
-    n = math.sqrt(ax * ax + ay * ay + az * az)
-    s = math.sin(angle / 2) / n
-    return (math.cos(angle / 2), ax * s, ay * s, az * s)
-
-
-def quat_rpy(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
-    """URDF rpy (fixed axes X, then Y, then Z): R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    return quat_mul(quat_axis_angle((0, 0, 1), yaw),
-                    quat_mul(quat_axis_angle((0, 1, 0), pitch), quat_axis_angle((1, 0, 0), roll)))
-
-
-def quat_to_matrix(q: ArrayLike) -> NDArray[np.float64]:
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 # ------------------------------------------------------------------------------------------- URDF
@@ -261,8 +224,9 @@ class PedalViz:
 
     offset_mm: tuple[float, float, float] = (-650.0, 250.0, 0.0)
     """World position of the pedal base centre in the view (the pedal is not in the robot's space)."""
-    a_mm: tuple[tuple[float, float], ...] = SPEC_A_MM
-    b_mm: tuple[tuple[float, float], ...] = SPEC_B_MM
+    # the pedal's own geometry (SPEC §4 by default): base points A_i, attachment points B_i, in mm
+    a_mm: tuple[tuple[float, float], ...] = DEFAULT_GEOMETRY.base_points_mm
+    b_mm: tuple[tuple[float, float], ...] = DEFAULT_GEOMETRY.pedal_points_mm
     plate_size_mm: tuple[float, float, float] = (150.0, 330.0, 12.0)
     """Foot plate drawn as a box covering the attachment points."""
     toe_heel_y_mm: tuple[float, float] = (150.0, -150.0)

@@ -185,12 +185,12 @@ def test_two_sims_on_two_threads_are_independent() -> None:
 def test_tool_quaternion_matches_pybullets_rotation_for_random_orientations() -> None:
     import pybullet as pb
 
-    from app.sim.arm import _quat_xyzw
+    from app.transforms import quat_xyzw_from_matrix
 
     rng = np.random.default_rng(7)
     for _ in range(500):
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
         R = np.array(pb.getMatrixFromQuaternion(q.tolist())).reshape(3, 3)
-        got = np.array(_quat_xyzw(R))
+        got = np.array(quat_xyzw_from_matrix(R))
         assert min(np.abs(got - q).max(), np.abs(got + q).max()) < 1e-12  # q and -q are one rotation
