@@ -431,37 +431,6 @@ class FrameDecoder:
 
         for part in parts:
             n = len(part)
-            # Fast path for the stream's bulk: 28 encoded bytes whose first block holds the SAMPLE type.
-            # Every valid SAMPLE frame takes it (its type byte is non-zero data right after the code byte).
-            if n == _SAMPLE_ENCODED and part[1] == SAMPLE and part[0] > 1:
-                raw = bytearray(part)
-                i = 0
-                while True:
-                    j = i + part[i]
-                    if j >= n:
-                        break
-                    raw[j] = 0
-                    i = j
-                if j != n:
-                    decode_errors += 1
-                    continue
-                if crc_hqx(raw[1:26], _CRC_INIT) != raw[26] | (raw[27] << 8):
-                    crc_errors += 1
-                    continue
-                v = unpack_sample(raw, 1)
-                adc = v[3:]
-                if max(adc) > ADC_MAX:
-                    decode_errors += 1
-                    continue
-                seq = v[1]
-                prev = last_seq.get(SAMPLE)
-                last_seq[SAMPLE] = seq
-                if prev is not None and seq != (prev + 1) & _U32:
-                    seq_step(SAMPLE, prev, seq)
-                append(Sample(seq, v[2], adc))
-                samples += 1
-                continue
-
             if n < 4:  # shortest frame: code byte + 1-byte body + 2 crc bytes
                 if n:
                     decode_errors += 1
@@ -472,6 +441,7 @@ class FrameDecoder:
             if n < _COBS_MAX_BLOCK:
                 # No 0xFF block fits, so the decoded frame is part[1:] with each later code byte replaced
                 # by 0x00: walk the code chain (one step per zero) instead of copying block by block.
+                # The one walk of the decoder: every frame of the stream (SAMPLEs included) takes it.
                 raw = bytearray(part)
                 i = 0
                 while True:
@@ -482,6 +452,24 @@ class FrameDecoder:
                     i = j
                 if j != n:
                     decode_errors += 1
+                    continue
+                # Fast path for the stream's bulk: a SAMPLE frame (28 encoded bytes, type byte SAMPLE).
+                if n == _SAMPLE_ENCODED and raw[1] == SAMPLE:
+                    if crc_hqx(raw[1:26], _CRC_INIT) != raw[26] | (raw[27] << 8):
+                        crc_errors += 1
+                        continue
+                    v = unpack_sample(raw, 1)
+                    adc = v[3:]
+                    if max(adc) > ADC_MAX:
+                        decode_errors += 1
+                        continue
+                    seq = v[1]
+                    prev = last_seq.get(SAMPLE)
+                    last_seq[SAMPLE] = seq
+                    if prev is not None and seq != (prev + 1) & _U32:
+                        seq_step(SAMPLE, prev, seq)
+                    append(Sample(seq, v[2], adc))
+                    samples += 1
                     continue
             else:
                 try:
@@ -517,7 +505,7 @@ class FrameDecoder:
                 msg: Message = Buttons(seq, t_us, mask)
             else:
                 try:
-                    msg = decode_body(bytes(raw[1 : blen + 1]))  # never SAMPLE: those take the fast path
+                    msg = decode_body(bytes(raw[1 : blen + 1]))  # a SAMPLE here has a wrong length
                 except ProtocolError:
                     decode_errors += 1
                     continue
