@@ -23,8 +23,9 @@ def main() -> int:
     print(f"station: http://{settings.host}:{settings.port}  (pedal: {settings.pedal_port}, "
           f"database: {settings.db_url})", flush=True)
     # uvicorn's own access log would be one INFO line per request: the app logs requests at DEBUG
+    # a websocket message is held to the body limit too: the routes only send, so nothing larger is needed
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
-                access_log=False)
+                access_log=False, ws_max_size=settings.max_body_bytes)
     return 0
 
 

@@ -50,7 +50,7 @@ class _Frame:
 
 
 class LinkView:
-    """The child's stand-in for a SerialLink: the newest frame and the connection state."""
+    """The child's stand-in for a SerialLink: the newest frame and the connection state (a FrameSource)."""
 
     def __init__(self) -> None:
         self.latest: TimedMessage | None = None
@@ -58,7 +58,7 @@ class LinkView:
 
 
 class TeleopProcess:
-    """Teleop's public interface, with the loop itself in a child process."""
+    """The ControlLoop contract (`app/loop.py`), with the loop itself in a child process."""
 
     def __init__(
         self,
@@ -266,7 +266,7 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
             flushed[0] = time.monotonic()
 
     flushed = [time.monotonic()]
-    teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], tared=tares.tared, config=config,  # type: ignore[arg-type]
+    teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], tared=tares.tared, config=config,
                     on_sample=on_sample, on_event=lambda k, ev: out.put(("event", k, ev)), on_finish=on_finish,
                     on_snapshot=lambda snap: out.put(("snap", snap)), pre_tick=pre_tick)
     teleop.start()

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from app.db.recorder import Recorder, SampleRecord
+from app.loop import ControlLoop
 from app.settings import Settings
 from app.teleop import RunResult, Teleop, TeleopConfig
 from hardware import protocol
@@ -68,7 +69,7 @@ class Station:
         self.virtual: dict[str, VirtualProcess] = {}
         self.pedal: SerialLink | None = None
         self.buttons: SerialLink | None = None
-        self.teleop: Any = None  # Teleop, or TeleopProcess with the same interface
+        self.teleop: ControlLoop | None = None  # Teleop, or TeleopProcess: the same contract
         self.viewer = None
 
     # --- lifecycle -------------------------------------------------------------------------------
@@ -156,8 +157,8 @@ class Station:
 
     def _send_tare(self) -> None:
         """The control process computes its own tared newtons: give it the rest reading in use."""
-        if hasattr(self.teleop, "set_tare"):
-            self.teleop.set_tare(self.tares.tare)  # type: ignore[union-attr]
+        if self.teleop is not None:
+            self.teleop.set_tare(self.tares.tare)
 
     def request_tare(self) -> None:
         """Take a new tare from the next samples; the foot must be off the pedal (not during a run)."""

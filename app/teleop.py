@@ -19,7 +19,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -30,9 +30,12 @@ from app.sim.arm import ArmConfig, ArmSim, ArmState
 from app.sim.boards import load_peg_board, load_wire_boards
 from app.tasks.peg import PegScoring, PegScoringConfig
 from app.tasks.wire import WireScoring
-from hardware.link import SerialLink
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 from hardware.pedal.statics import command_from_tared, command_matrix
+
+if TYPE_CHECKING:
+    from app.loop import FrameSource
+    from hardware.pedal.calibration import Tare
 
 log = logging.getLogger(__name__)
 
@@ -92,8 +95,8 @@ class Teleop:
     def __init__(
         self,
         *,
-        pedal: SerialLink | None,
-        buttons: SerialLink | None,
+        pedal: FrameSource | None,
+        buttons: FrameSource | None,
         tared: Callable[[tuple[int, ...]], np.ndarray],
         config: TeleopConfig | None = None,
         on_sample: Callable[[dict], None] | None = None,
@@ -239,6 +242,9 @@ class Teleop:
 
     def estop(self, source: str = "experimenter") -> None:
         self.gate.estop(source=source)  # thread-safe; takes effect at the next tick
+
+    def set_tare(self, tare: Tare | None) -> None:
+        """Nothing to do: this loop reads the station's tared newtons (`tared`), which use its tare."""
 
     def reset_estop(self, source: str = "experimenter") -> None:
         self.gate.reset_estop(source=source)

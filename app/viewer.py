@@ -14,12 +14,15 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from app.viz.scene import SceneSetup, SceneView, VizSnapshot, board_viz, wire_viz
 from hardware import lifeline
+
+if TYPE_CHECKING:
+    from app.loop import ControlLoop
 
 log = logging.getLogger(__name__)
 
@@ -99,25 +102,13 @@ class _ViewProxy:
         self._q.close()
 
 
-class LoopView(Protocol):
-    """What the view reads of the control loop: its snapshots and the boards it scores on."""
-
-    @property
-    def peg_spec(self) -> Any: ...
-
-    @property
-    def wire_boards(self) -> dict[str, Any]: ...
-
-    def snapshot(self) -> dict[str, Any]: ...
-
-
 class Viewer:
     """Owns the view process and the thread that feeds it.
 
     It is given what it shows, not the station: the loop's snapshots and boards (`loop`), the pedal's
     converted reading (`pedal_reading`, None without a pedal) and the forces to draw at rest."""
 
-    def __init__(self, *, loop: LoopView, pedal_reading: Callable[[], Any], rest_forces_n: Any,
+    def __init__(self, *, loop: ControlLoop, pedal_reading: Callable[[], Any], rest_forces_n: Any,
                  base_yaw_rad: float, host: str, port: int, rate_hz: float = 40.0,
                  in_process: bool = False) -> None:
         self.loop = loop

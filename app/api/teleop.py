@@ -9,20 +9,21 @@ from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSo
 from pydantic import BaseModel, Field
 
 from app.api.intake import OffloadingRoute
-from app.teleop import RunSpec, Teleop, TeleopError
+from app.loop import ControlLoop
+from app.teleop import RunSpec, TeleopError
 
 router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], route_class=OffloadingRoute)
 STATE_HZ = 30
 
 
-def get_teleop(request: Request) -> Teleop:
+def get_teleop(request: Request) -> ControlLoop:
     teleop = request.app.state.station.teleop
     if teleop is None:
         raise HTTPException(503, "the control loop is not running")
     return teleop
 
 
-TeleopDep = Annotated[Teleop, Depends(get_teleop)]
+TeleopDep = Annotated[ControlLoop, Depends(get_teleop)]
 
 
 class RunIn(BaseModel):

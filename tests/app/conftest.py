@@ -33,6 +33,15 @@ def station_settings(tmp_path) -> Settings:
     return Settings(data_dir=tmp_path / "data", viser_port=0, _env_file=None)
 
 
+@pytest.fixture(params=["thread", "process"])
+def both_loops_settings(request, tmp_path) -> Settings:
+    """The station with its control loop in a thread, then in a process: one contract, one set of tests.
+
+    A test module opts in by overriding `station_settings` with it (test_station_api.py does)."""
+    return Settings(data_dir=tmp_path / "data", viser_port=0, control_process=request.param == "process",
+                    _env_file=None)
+
+
 @pytest.fixture
 def client(station_settings) -> Iterator[TestClient]:
     with TestClient(create_app(station_settings)) as c:

@@ -9,11 +9,18 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 from sqlalchemy import func, select
 
 from app.db.models import SampleRow
 from hardware.virtual.script import DIRECTION_WRENCH
 from tests.app.conftest import wait_for
+
+
+@pytest.fixture
+def station_settings(both_loops_settings):
+    """Every test here runs with the loop in a thread and in a process (app/loop.py's contract)."""
+    return both_loops_settings
 
 SINGLES = ("L", "R", "F", "B", "TU", "TD", "S", "P")
 

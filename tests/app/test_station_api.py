@@ -5,9 +5,16 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 from tests.app.conftest import wait_for
+
+
+@pytest.fixture
+def station_settings(both_loops_settings):
+    """Every test here runs with the loop in a thread and in a process (app/loop.py's contract)."""
+    return both_loops_settings
 
 
 def test_health_shows_the_connected_pedal_at_its_rate(client):
