@@ -19,6 +19,7 @@ import asyncio
 import json
 import logging
 import re
+import reprlib
 import time
 import weakref
 from collections.abc import Awaitable, Callable, Coroutine, Iterable
@@ -41,16 +42,19 @@ REFUSAL_LOG_S = 10.0  # at most one log line per this many seconds about refused
 EXCERPT_CHARS = 60  # enough to recognise the value, never enough to echo a flood back
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 2, 8, 8, 4
+_REPR.maxstring = _REPR.maxother = EXCERPT_CHARS
+
+
 def excerpt(value: Any, limit: int = EXCERPT_CHARS) -> str:
-    """A short, printable stand-in for a client's value: its repr cut to `limit` characters."""
-    if isinstance(value, list | tuple | dict) and len(value) > limit:
-        # repr of a huge container costs as much as the container: describe it instead
-        head = list(value)[:8] if not isinstance(value, dict) else list(value)[:4]
-        text = f"{type(value).__name__} of {len(value)} items, starting {head!r}"
-    elif isinstance(value, bytes | bytearray | str) and len(value) > 4 * limit:
-        text = repr(value[: 4 * limit])
-    else:
-        text = repr(value)
+    """A short, printable stand-in for a client's value, at most `limit` characters.
+
+    reprlib stops at a few items and a few levels, so the cost is that of the excerpt, never of the
+    value (a full repr of a large array costs as much as the array); a large container says its size."""
+    text = _REPR.repr(value)
+    if isinstance(value, list | tuple | dict) and len(value) > 8:
+        text = f"{type(value).__name__} of {len(value)} items: {text}"
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 

@@ -39,7 +39,7 @@ def test_invalid_body_under_the_limit_is_422_without_the_input(client: TestClien
     assert len(r.content) < 2000  # 10 MB came back whole before; now only an excerpt
     err = r.json()["detail"][0]
     assert err["loc"] == ["body"]
-    assert "list of 450000 items" in err["input_excerpt"]
+    assert err["input_excerpt"].startswith("list of 450000 items: [1, 1,")
 
 
 def test_bad_json_under_the_limit_is_422(client: TestClient) -> None:
@@ -197,6 +197,7 @@ def test_the_station_parses_large_bodies_off_its_event_loop(client: TestClient, 
 def test_excerpt_is_short_for_any_value() -> None:
     assert intake.excerpt([1] * 10**6).startswith("list of 1000000 items")
     assert len(intake.excerpt("y" * 10**6)) <= intake.EXCERPT_CHARS
+    assert len(intake.excerpt([["z" * 10**6] * 3] * 3)) <= intake.EXCERPT_CHARS  # big items, few of them
     assert intake.excerpt(3) == "3"
 
 
