@@ -31,6 +31,7 @@ from fastapi import Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from fastapi.routing import APIRoute
+from pydantic import BaseModel
 from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -215,8 +216,21 @@ def _offloading(route: APIRoute, handler: Handler, threshold: int) -> Any:
     # one body model, not embedded: the body *is* the model, so it can be validated whole in the thread
     single = len(route.dependant.body_params) == 1 and not getattr(route, "_embed_body_fields", True)
 
+    # a body that is one model must be a JSON object: anything else is refused at its first byte,
+    # before a large array is built only to be thrown away (the issue's `[1,1,…]` flood)
+    body_type = getattr(getattr(field, "field_info", None), "annotation", None)
+    must_be_object = single and isinstance(body_type, type) and issubclass(body_type, BaseModel)
+
     def parse(body: bytes) -> tuple[Any, list[dict[str, Any]] | None]:
-        value = msgspec.json.decode(body)  # the same values as json.loads, in a third of its GIL time
+        if must_be_object:
+            try:
+                value = msgspec.json.decode(body, type=dict)
+            except msgspec.ValidationError:
+                return None, [{"type": "model_attributes_type", "loc": ("body",),
+                               "msg": "Input should be a valid dictionary or object to extract fields from",
+                               "input": body[:EXCERPT_CHARS].decode("utf-8", "replace")}]
+        else:
+            value = msgspec.json.decode(body)  # the same values as json.loads, in a third of its GIL time
         if single and field is not None:
             validated, errors = field.validate(value, {}, loc=("body",))
             if errors:

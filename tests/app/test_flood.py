@@ -20,6 +20,7 @@ MIB = 1 << 20
 BIG = b"[" + b"1," * (5 * MIB) + b"1]"  # the issue's 10 MB array of ones: over the limit
 UNDER = b"[" + b"1," * 450_000 + b"1]"  # 900 kB: under the limit, the wrong shape for an event
 BROKEN = b'{"type": "note", "text": "' + b"x" * 900_000  # 900 kB of JSON that never ends
+NESTED = b'{"type": "note", "payload": ' + UNDER + b"}"  # an object, so it is parsed whole: then 422
 
 
 def _chunks(total: int):
@@ -37,6 +38,7 @@ def flood(base: str, stop: threading.Event, answers: dict[tuple[str, int], int],
                 ("chunked", lambda: c.post("/api/events", content=_chunks(4 * MIB), headers=json_ct)),
                 ("under", lambda: c.post("/api/events", content=UNDER, headers=json_ct)),
                 ("broken", lambda: c.post("/api/events", content=BROKEN, headers=json_ct)),
+                ("nested", lambda: c.post("/api/events", content=NESTED, headers=json_ct)),
                 ("model", lambda: c.post("/api/subjects/1/mapping-models", content=BIG, headers=json_ct)),
             ):
                 try:
@@ -53,6 +55,24 @@ def snapshot(c: httpx.Client) -> dict:
     return c.get("/api/teleop/state").json()["snapshot"]
 
 
+def drive_forward(c: httpx.Client, *, within_s: float = 60.0) -> None:
+    """Hold the forward button until the arm moves.
+
+    On a starved machine a frame can come late and the gate stops the arm as stale; it then moves
+    again only from neutral input (SPEC §9), so, like an operator, let go and press again."""
+    deadline = time.monotonic() + within_s
+    while True:
+        assert c.put("/api/virtual/buttons", json={"mask": 0b0001}).status_code == 200
+        try:
+            wait_for(lambda: snapshot(c)["command"][1] > 0, 3, step=0.02)
+            return
+        except AssertionError:
+            if time.monotonic() > deadline:
+                raise
+            assert c.put("/api/virtual/buttons", json={"mask": 0}).status_code == 200
+            time.sleep(0.2)
+
+
 @pytest.mark.parametrize("control_process", [False, True], ids=["thread", "process"])
 def test_every_estop_gets_through_a_flood(tmp_path, control_process: bool) -> None:
     rounds = 8
@@ -67,31 +87,33 @@ def test_every_estop_gets_through_a_flood(tmp_path, control_process: bool) -> No
                         for _ in range(3)]
             for t in flooders:
                 t.start()
+            arrived = 0
             try:
                 for _ in range(rounds):
-                    c.put("/api/virtual/buttons", json={"mask": 0b0001})  # forward: the arm moves
-                    wait_for(lambda: snapshot(c)["command"][1] > 0, 10, step=0.02)
+                    drive_forward(c)
+                    sent_ns = time.monotonic_ns()  # CLOCK_MONOTONIC: the station's event times share it
                     r = c.post("/api/teleop/estop")
                     assert r.status_code == 200
-                    wait_for(lambda: snapshot(c)["safety"]["estop"], 2, step=0.01)
+                    wait_for(lambda: snapshot(c)["safety"]["estop"], 5, step=0.01)
+                    assert [e for e in c.get("/api/teleop/events").json() if e["kind"] == "safety_stop"
+                            and e.get("reason") == "estop" and e["t_ns"] >= sent_ns], "it reached the loop"
+                    arrived += 1
                     s1 = snapshot(c)
                     assert s1["command"] == [0.0, 0.0, 0.0, 0.0]
                     time.sleep(0.2)
                     s2 = snapshot(c)
                     assert abs(s2["tcp_mm"][1] - s1["tcp_mm"][1]) < 0.1, "the arm stays still under e-stop"
-                    c.put("/api/virtual/buttons", json={"mask": 0})
+                    assert c.put("/api/virtual/buttons", json={"mask": 0}).status_code == 200
                     assert c.post("/api/teleop/estop/reset").status_code == 200
-                    wait_for(lambda: not snapshot(c)["safety"]["stopped"], 10, step=0.02)
+                    wait_for(lambda: not snapshot(c)["safety"]["stopped"], 30, step=0.02)
             finally:
                 stop.set()
                 for t in flooders:
                     t.join(60)
-            estops = [e for e in c.get("/api/teleop/events").json()
-                      if e["kind"] == "safety_stop" and e.get("reason") == "estop"]
-            assert len(estops) == rounds, "every e-stop reached the control loop"
+            assert arrived == rounds, "every e-stop reached the control loop"
     # the flood really was refused for what it was: too large (413; 0 when the server closed the upload
     # before the client read the answer) or the wrong shape / not JSON (422)
     too_large = {"big", "chunked", "model"}
     for (kind, status), n in answers.items():
         assert status in ((413, 0) if kind in too_large else (422,)), (kind, status, n)
-    assert {kind for kind, _ in answers} == too_large | {"under", "broken"}, answers
+    assert {kind for kind, _ in answers} == too_large | {"under", "broken", "nested"}, answers

@@ -39,7 +39,8 @@ def test_invalid_body_under_the_limit_is_422_without_the_input(client: TestClien
     assert len(r.content) < 2000  # 10 MB came back whole before; now only an excerpt
     err = r.json()["detail"][0]
     assert err["loc"] == ["body"]
-    assert err["input_excerpt"].startswith("list of 450000 items: [1, 1,")
+    assert err["type"] == "model_attributes_type"  # the body of an event must be a JSON object
+    assert err["input_excerpt"].startswith("'[1,1,1")  # the start of what came, no more
 
 
 def test_bad_json_under_the_limit_is_422(client: TestClient) -> None:

@@ -1,8 +1,9 @@
 """E-stop under a flood: how long an e-stop takes to reach the control loop while clients flood the server.
 
-A real `python -m app` (thread loop, no 3D view). Three clients send oversize (413) and invalid (422)
-bodies without pause, as in `tests/app/test_flood.py`, each from a process of its own. Latency per e-stop = the control tick that
-records the stop (its event's `t_ns`) − the instant the client sent the request (CLOCK_MONOTONIC is
+A real `python -m app` (thread loop, no 3D view). Three clients, each a process of its own, send
+oversize (413) and invalid (422) bodies without pause, as in `tests/app/test_flood.py`: 10 MB,
+chunked, a 900 kB array, 900 kB of broken JSON, an object holding a 900 kB array. Latency per e-stop =
+the control tick that records the stop (its event's `t_ns`) − the instant the client sent the request (CLOCK_MONOTONIC is
 shared by the processes), and the HTTP answer time beside it. The plain alternative in the same run is
 the same e-stops on the idle server; the issue asks for p99 within 50 ms under flood.
 """
