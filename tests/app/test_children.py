@@ -89,6 +89,23 @@ def test_sigkilled_station_leaves_no_child(station) -> None:
     assert not left, f"children outlived the station: {left}"
 
 
+def test_sigterm_ends_every_child_within_the_grace_time(station) -> None:
+    """Devices, view and control process each end on SIGTERM (multiprocessing's resource tracker ignores
+    SIGTERM by design and ends when its pipe closes, which the SIGKILL test covers)."""
+    proc, _base, children = station
+    wait_for(lambda: len([p for p in descendants(proc.pid) if "multiprocessing.spawn" in cmdline(p)]) >= 2, 30)
+    ours = {p for p in descendants(proc.pid)
+            if "hardware.virtual" in cmdline(p) or "multiprocessing.spawn" in cmdline(p)}
+    children |= ours
+    assert len(ours) == 4, {p: cmdline(p) for p in ours}
+    for pid in ours:
+        os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + lifeline.GRACE_S + 1.0  # one second, and one of slack for a busy host
+    while time.monotonic() < deadline and any(alive(p) for p in ours):
+        time.sleep(0.02)
+    assert not {p: cmdline(p) for p in ours if alive(p)}
+
+
 def test_sigterm_ends_a_device_whose_pty_nobody_reads(tmp_path) -> None:
     """The device's pty buffer is full and nobody reads: SIGTERM still ends it within the grace time."""
     vp = VirtualProcess("pedal", rate_hz=2000, run_dir=tmp_path / "run").start()
