@@ -48,7 +48,7 @@ _REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 2, 8, 8, 4
 _REPR.maxstring = _REPR.maxother = EXCERPT_CHARS
 
 
-def excerpt(value: Any, limit: int = EXCERPT_CHARS) -> str:
+def excerpt(value: Any, *, limit: int = EXCERPT_CHARS) -> str:
     """A short, printable stand-in for a client's value, at most `limit` characters.
 
     reprlib stops at a few items and a few levels, so the cost is that of the excerpt, never of the
