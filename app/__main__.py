@@ -31,13 +31,17 @@ def serve() -> int:
 
     from app.main import create_app
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings = _settings()
     if settings is None:
         return 2
+    logging.basicConfig(level=settings.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     print(f"station: http://{settings.host}:{settings.port}  (pedal: {settings.pedal_port}, "
           f"database: {settings.db_url})", flush=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    # uvicorn's own access log would be one INFO line per request: the app logs requests at DEBUG
+    # a websocket message is held to the body limit too: the routes only send, so nothing larger is needed
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
+                access_log=False, ws_max_size=settings.max_body_bytes)
     return 0
 
 

@@ -9,11 +9,13 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.responses import RedirectResponse
 
+from app.api import intake
 from app.api import runs as run_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
 from app.api import teleop as teleop_routes
 from app.api.deps import install_error_handlers
+from app.api.docs import add_offline_docs
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
@@ -22,6 +24,8 @@ from app.station import Station
 from app.study import load_study
 
 log = logging.getLogger(__name__)
+
+MODEL_ROUTE = r"/api/subjects/[0-9]+/mapping-models"  # the one route whose bodies are big by nature
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -62,6 +66,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "IRB120, the peg and wire tasks, and the study records.",
         version="0.1.0",
         lifespan=lifespan,
+        docs_url=None,  # served by add_offline_docs, from local assets
+        redoc_url=None,
     )
     app.state.settings = settings
     install_error_handlers(app)
@@ -70,6 +76,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
+    add_offline_docs(app)
+    # the last added is the outermost: a body over the limit is refused before anything reads it
+    app.add_middleware(intake.AccessLog)
+    app.add_middleware(intake.BodyLimit, max_bytes=settings.max_body_bytes,
+                       larger={MODEL_ROUTE: settings.max_model_body_bytes})
 
     @app.get("/", include_in_schema=False)
     def index() -> RedirectResponse:

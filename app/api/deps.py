@@ -17,15 +17,14 @@ from collections.abc import Callable, Coroutine, Iterator
 from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, Header, HTTPException, Request, Response
-from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from fastapi.routing import APIRoute
 from pydantic import BaseModel, ConfigDict, model_validator
 from sqlalchemy import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app.api.intake import OFFLOAD_BYTES, OffloadingRoute, is_json, validation_error
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
 from app.study import QuestionnaireError, StudyDefinition
@@ -100,7 +99,8 @@ async def check_request(request: Request) -> None:
     check_request_values(request.path_params, request.query_params.multi_items())
     if request.method in ("POST", "PUT", "PATCH"):
         body = await request.body()  # Starlette caches it: the handler reads the same bytes
-        if body and "json" in request.headers.get("content-type", ""):
+        # a large body is parsed and checked in OffloadingRoute's worker thread, never on the event loop
+        if body and len(body) < OFFLOAD_BYTES and is_json(request.headers.get("content-type")):
             try:
                 parsed = json.loads(body, parse_constant=_reject_constant)
             except (ValueError, UnicodeDecodeError):
@@ -124,36 +124,18 @@ class StrictIn(BaseModel):
         return data
 
 
-def _finite(value: Any) -> Any:
-    """The validation error's echo of the input, made JSON-safe (NaN and bytes become text)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return repr(value)
-    if isinstance(value, dict):
-        return {str(k): _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    if isinstance(value, bytes):
-        return value.decode("utf-8", "replace")
-    if isinstance(value, str):
-        return value.encode("utf-8", "replace").decode("utf-8")
-    return value
-
-
-async def validation_error_handler(request: Request, exc: Exception) -> JSONResponse:
-    """FastAPI's 422, without crashing on an input it cannot encode (a NaN, a lone surrogate)."""
-    errors = exc.errors() if isinstance(exc, RequestValidationError) else [{"msg": str(exc)}]
-    return JSONResponse({"detail": _finite(jsonable_encoder(errors, custom_encoder={bytes: lambda b: b.decode(
-        "utf-8", "replace")}))}, status_code=422)
-
-
 def install_error_handlers(app: FastAPI) -> None:
-    """The app-wide 422 handler (create_app and the tests' apps call this)."""
-    app.add_exception_handler(RequestValidationError, validation_error_handler)
+    """The app-wide 422 handler (create_app and the tests' apps call this): it names the field and quotes
+    a short excerpt of the value, never the value (a NaN or a lone surrogate cannot break it)."""
+    app.add_exception_handler(RequestValidationError, validation_error)
 
 
-class RecordErrorRoute(APIRoute):
+class RecordErrorRoute(OffloadingRoute):
     """An APIRoute whose handler answers record errors with 4xx JSON ``{"detail": message}``, after
-    refusing values no column can keep (:func:`check_request`)."""
+    refusing values no column can keep (:func:`check_request`), and parses large bodies off the event
+    loop (:class:`OffloadingRoute`, which runs the same value check in its worker thread)."""
+
+    value_check = staticmethod(check_json_value)
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handler = super().get_route_handler()
