@@ -12,11 +12,14 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import pages
 from app.api import accounts as account_routes
+from app.api import intake
 from app.api import observer as observer_routes
 from app.api import runs as run_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
 from app.api import teleop as teleop_routes
+from app.api.deps import install_error_handlers
+from app.api.docs import add_offline_docs
 from app.auth import accounts, install
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
@@ -26,6 +29,8 @@ from app.station import Station
 from app.study import load_study
 
 log = logging.getLogger(__name__)
+
+MODEL_ROUTE = r"/api/subjects/[0-9]+/mapping-models"  # the one route whose bodies are big by nature
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -67,12 +72,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "IRB120, the peg and wire tasks, and the study records.",
         version="0.1.0",
         lifespan=lifespan,
+        docs_url=None,  # served by add_offline_docs, from local assets
+        redoc_url=None,
     )
     app.state.settings = settings
+    install_error_handlers(app)
     install(app, settings)
-    app.include_router(pages.router)
-    app.mount("/static", pages.static_files(), name="static")
     app.add_exception_handler(StarletteHTTPException, pages.html_errors)
+    app.include_router(pages.router)
     app.include_router(account_routes.router)
     app.include_router(observer_routes.router)
     app.include_router(station_routes.router)
@@ -80,6 +87,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
+    add_offline_docs(app)
+    app.mount("/static", pages.static_files(), name="static")  # after /static/swagger-ui: it must match first
+    # the last added is the outermost: a body over the limit is refused before anything reads it
+    app.add_middleware(intake.AccessLog)
+    app.add_middleware(intake.BodyLimit, max_bytes=settings.max_body_bytes,
+                       larger={MODEL_ROUTE: settings.max_model_body_bytes})
+
     return app
 
 

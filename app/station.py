@@ -14,11 +14,12 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from app.db.recorder import Recorder, SampleRecord
+from app.loop import ControlLoop
 from app.settings import Settings
 from app.teleop import RunResult, Teleop, TeleopConfig
 from hardware import protocol
@@ -26,13 +27,10 @@ from hardware.link import SerialLink
 from hardware.pedal.calibration import Calibration, Tare
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
 from hardware.pedal.statics import command_matrix
+from hardware.pedal.tare import TareCollector
 from hardware.virtual.launcher import VirtualProcess
 
 log = logging.getLogger(__name__)
-
-REST_TARE_SAMPLES = 200  # automatic tare from the first samples after connect (foot off the pedal)
-TARE_MAX_SPREAD_COUNTS = 20  # ADC noise spans ~10 counts over 200 samples: more is a foot moving
-TARE_MAX_OFFSET_N = 3.0  # a rest reading this far from the spring preloads is a foot resting on it
 
 
 @dataclass
@@ -62,20 +60,17 @@ class Station:
         self.recorder = recorder
         self.sessionmaker = sessionmaker
         self.captures: CaptureRecorder | None = None
+        self.button_captures: CaptureRecorder | None = None
         self.geometry = geometry
         self.calibration = (Calibration.load(settings.calibration_file) if settings.calibration_file
                             else Calibration.default())
-        self.tare: Tare | None = None
-        self._tare_source = "none"
-        self._tare_buf: list[tuple[int, ...]] = []
-        self._tare_rejected = 0
+        self.tares = TareCollector(self.calibration, geometry)
         self._reading_cache: tuple[Any, PedalReading] | None = None
-        self._tare_lock = threading.Lock()
         self.run_dir = Path(settings.data_dir) / "run"
         self.virtual: dict[str, VirtualProcess] = {}
         self.pedal: SerialLink | None = None
         self.buttons: SerialLink | None = None
-        self.teleop: Any = None  # Teleop, or TeleopProcess with the same interface
+        self.teleop: ControlLoop | None = None  # Teleop, or TeleopProcess: the same contract
         self.viewer = None
 
     # --- lifecycle -------------------------------------------------------------------------------
@@ -91,7 +86,7 @@ class Station:
         if pedal_url:
             self.pedal = SerialLink(pedal_url, kind=protocol.KIND_PEDAL, baudrate=s.baudrate,
                                     desired_rate_hz=s.pedal_rate_hz, name="pedal")
-            self.pedal.add_listener(self._collect_tare)
+            self.pedal.add_listener(self._on_pedal_frame)
             self.pedal.start()
         if buttons_url:
             self.buttons = SerialLink(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
@@ -105,6 +100,7 @@ class Station:
             from app.control_process import TeleopProcess
 
             self.teleop = TeleopProcess(pedal=self.pedal, buttons=self.buttons, config=config,
+                                        calibration=self.calibration, geometry=self.geometry,
                                         on_sample=self._on_sample, on_event=self._on_event,
                                         on_finish=self._on_finish)
             self.teleop.start()
@@ -115,10 +111,16 @@ class Station:
             self.teleop.start()
         if self.pedal is not None and self.recorder is not None and self.sessionmaker is not None:
             self.captures = CaptureRecorder(self).start()
+        if self.buttons is not None and self.recorder is not None and self.sessionmaker is not None:
+            # button-round captures (A3.3, interface 2) keep the box's frames as the pedal's keep its cells
+            self.button_captures = CaptureRecorder(self, interface="buttons").start()
         if s.viser_port:
             from app.viewer import Viewer
 
-            self.viewer = Viewer(self, host=s.host, port=s.viser_port).start()
+            self.viewer = Viewer(loop=self.teleop, pedal_reading=self.pedal_reading,
+                                 rest_forces_n=self.geometry.rest_forces_n,
+                                 base_yaw_rad=self.teleop.config.arm.base_yaw_rad, host=s.host,
+                                 port=s.viser_port).start()
 
     def _device_url(self, kind: str, port: str, rate: int) -> str | None:
         if port == "none":
@@ -137,9 +139,10 @@ class Station:
             self.viewer = None
         if self.teleop is not None:
             self.teleop.stop()
-        if self.captures is not None:
-            self.captures.stop()
-            self.captures = None
+        for follower in (self.captures, self.button_captures):
+            if follower is not None:
+                follower.stop()
+        self.captures = self.button_captures = None
         for link in (self.pedal, self.buttons):
             if link is not None:
                 link.stop()
@@ -148,73 +151,51 @@ class Station:
         self.virtual.clear()
 
     # --- tare ------------------------------------------------------------------------------------
-    def _collect_tare(self, tm) -> None:
-        if self.tare is not None and self._tare_source != "pending":
-            return
-        with self._tare_lock:
-            self._tare_buf.append(tm.msg.adc)
-            if len(self._tare_buf) < REST_TARE_SAMPLES:
-                return
-            batch = np.asarray(self._tare_buf, float)
-            self._tare_buf = []
-            rest = self.calibration.to_newtons(batch.mean(axis=0))
-            spread = float(np.ptp(batch, axis=0).max())
-            off = float(np.max(np.abs(rest - self.geometry.rest_forces_n)))
-            # a foot resting on or moving the pedal is no rest: its push would read as neutral later
-            if spread > TARE_MAX_SPREAD_COUNTS or off > TARE_MAX_OFFSET_N:
-                self._tare_rejected += 1
-                if self._tare_rejected in (1, 10) or self._tare_rejected % 100 == 0:
-                    log.warning("pedal tare refused (%d so far): spread %.0f counts, %.1f N from the "
-                                "preloads; take the foot off the pedal", self._tare_rejected, spread, off)
-                return
-            self.tare = Tare.from_counts(batch, self.calibration)
-            self._tare_source = "auto" if self._tare_source == "none" else "requested"
-            log.info("pedal tared from %d rest samples", REST_TARE_SAMPLES)
-        if self.teleop is not None:
+    @property
+    def tare(self) -> Tare | None:
+        return self.tares.tare
+
+    def _on_pedal_frame(self, tm: Any) -> None:
+        if self.tares.add(tm.msg.adc) is not None and self.teleop is not None:
             self._send_tare()
             self.teleop.hold("pedal tared")
 
     def _send_tare(self) -> None:
         """The control process computes its own tared newtons: give it the rest reading in use."""
-        if hasattr(self.teleop, "set_tare"):
-            rest = self.tare.rest_newtons if self.tare is not None else self.geometry.rest_forces_n
-            self.teleop.set_tare(self.calibration, rest)  # type: ignore[union-attr]
+        if self.teleop is not None:
+            self.teleop.set_tare(self.tares.tare)
 
     def request_tare(self) -> None:
         """Take a new tare from the next samples; the foot must be off the pedal (not during a run)."""
         if self.teleop is not None and (self.teleop.snapshot() or {}).get("run"):
             raise RuntimeError("a run is in progress: tare before or after it, with the foot off the pedal")
-        with self._tare_lock:
-            self._tare_buf = []
-            self._tare_source = "pending"
+        self.tares.request()
 
     def tared(self, counts: Any) -> np.ndarray:
         """Tared newtons of samples (..., 8) (preloads subtracted until the first tare is taken)."""
-        c = np.asarray(counts, float)
-        if self.tare is not None:
-            return self.tare.tared(c)
-        return self.calibration.to_newtons(c) - self.geometry.rest_forces_n
+        return self.tares.tared(counts)
 
     # --- recording hooks (called on the control thread: enqueue only) ---------------------------
     def _on_sample(self, row: dict) -> None:
         if self.recorder is None or row.get("trial_id") is None:
             return
         self.recorder.record_sample(SampleRecord(
-            t_ns=row["t_ns"], seq=row["seq"] if row["seq"] is not None else -1, counts=row["counts"],
-            newtons=row["tared"], command=row["signal"], pose=(*row["tcp_mm"], row["yaw_rad"]),
-            joints=row["q_rad"], trial_id=row["trial_id"]))
+            t_ns=row["t_ns"], seq=row["seq"] if row["seq"] is not None else -1, buttons=row.get("buttons"),
+            counts=row["counts"], newtons=row["tared"], signal=row["signal"], command=row["cmd"],
+            pose=(*row["tcp_mm"], row["yaw_rad"]), joints=row["q_rad"], trial_id=row["trial_id"]))
 
     def _on_event(self, kind: str, event: dict) -> None:
         log.info("control event %s: %s", kind, {k: v for k, v in event.items() if k != "kind"})
         if self.recorder is None or kind in ("run_started", "run_finished"):
             return  # runs are recorded as trials; their start and end are the trial's own fields
-        payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id")}
+        payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id", "task_clock_s")}
         self.recorder.record_event(type=kind, source="station", t_ns=event["t_ns"],
-                                   trial_id=event.get("trial_id"), payload=payload)
+                                   trial_id=event.get("trial_id"), payload=_jsonable(payload),
+                                   task_clock_s=event.get("task_clock_s"))
 
     def _on_finish(self, result: RunResult) -> None:
         log.info("run finished: %s %s %s", result.spec.task, result.spec.interface, result.status)
-        trial_id = result.spec.trial_id
+        trial_id = result.spec.trial_id  # None when detached: the route that stopped it writes the result
         if self.recorder is None or trial_id is None:
             return
         self.recorder.submit(lambda session: record_run_result(session, trial_id, result))
@@ -230,7 +211,7 @@ class Station:
             return cached[1]  # the viewer and every /ws/live client share one conversion per frame
         counts = np.asarray(tm.msg.adc, float)
         reading = convert_reading(tm.msg.seq, tm.t_ns, counts, self.calibration.to_newtons(counts),
-                                  self.tared(counts), self.geometry, tared_from=self._tare_source)
+                                  self.tared(counts), self.geometry, tared_from=self.tares.source)
         self._reading_cache = (tm, reading)
         return reading
 
@@ -278,8 +259,26 @@ def pedal_state_from_tared(tared: np.ndarray, geom: PedalGeometry) -> PedalState
     return PedalState(pose=pose, pitch=float(pitch), mode=mode, solid=solid, pitch_at_stop=bool(at_stop))
 
 
+def run_measures(result: RunResult) -> Any:
+    """What a finished run measured, as the records take it (wrong hits and collisions are already
+    events, written as they happened; these are the counts and the whole result for run_result)."""
+    from app.db.records import RunMeasures
+
+    r = result.result
+    peg = result.spec.task == "peg"
+    return RunMeasures(
+        status=result.status, ended_ns=result.ended_ns,
+        sim_wrong_hits=int(r.get("n_wrong_hits", len(r.get("wrong_hits", ())))) if peg else None,
+        collisions_count=None if peg else int(r.get("collisions", 0)),
+        collisions_duration_s=None if peg else float(r.get("collision_time_s", 0.0)),
+        completion_time_s=r.get("completion_time_s"),
+        payload={"status": result.status, "run_kind": result.spec.kind, "path_length_mm": result.path_length_mm,
+                 "started_ns": result.started_ns, "result": _jsonable(r)},
+    )
+
+
 def record_run_result(session: Any, trial_id: int, result: RunResult) -> None:
-    """Write a finished run into its trial: summary fields, the wrong hits and collisions as events."""
+    """Write a run that ended by itself (scored, practice time over, stop, e-stop, error) into its trial."""
     from app.db import records
     from app.db.models import Trial
 
@@ -289,31 +288,18 @@ def record_run_result(session: Any, trial_id: int, result: RunResult) -> None:
                     "missing" if trial is None else trial.status)
         return
     r = result.result
-    for hit in r.get("wrong_hits", ()):
-        hit = hit if isinstance(hit, dict) else getattr(hit, "__dict__", {})
-        records.create_event(session, type="wrong_hit", source="station", t_ns=hit.get("t_ns"),
-                             trial_id=trial_id, payload={k: v for k, v in hit.items() if k != "t_ns"})
-    for c in r.get("intervals", ()):
-        c = c if isinstance(c, dict) else getattr(c, "__dict__", {})
-        records.create_event(session, type="collision", source="station", t_ns=c.get("start_ns"),
-                             trial_id=trial_id, payload={"duration_s": c.get("duration_s"),
-                                                         "end_ns": c.get("end_ns")})
-    records.create_event(session, type="run_result", source="station", t_ns=result.ended_ns, trial_id=trial_id,
-                         payload={"status": result.status, "path_length_mm": result.path_length_mm,
-                                  "result": _jsonable(r)})
+    measures = run_measures(result)
+    who = str(r.get("stopped_by") or "station")
     if result.status != "completed":
-        records.interrupt_trial(session, trial, reason=str(r.get("stop_reason") or result.status), who="station")
+        records.interrupt_trial(session, trial, reason=str(r.get("stop_reason") or result.status), who=who,
+                                measures=measures)
         return
-    if result.spec.task == "peg":
-        records.finish_trial(session, trial, outcome="completed" if r.get("success") else "failed",
-                             completion_time_s=r.get("completion_time_s"),
-                             wrong_movements=int(r.get("n_wrong_hits", len(r.get("wrong_hits", ())))),
+    if result.spec.kind == "practice":
+        records.finish_trial(session, trial, outcome="completed", completion_time_s=None, measures=measures,
                              who="station")
-    else:
-        records.finish_trial(session, trial, outcome="completed" if r.get("success", True) else "failed",
-                             completion_time_s=r.get("completion_time_s"),
-                             collisions_count=int(r.get("collisions", 0)),
-                             collisions_duration_s=float(r.get("collision_time_s", 0.0)), who="station")
+        return
+    records.finish_trial(session, trial, outcome="completed" if r.get("success", True) else "failed",
+                         completion_time_s=None, measures=measures, who="station")
 
 
 def _jsonable(v: Any) -> Any:
@@ -331,7 +317,8 @@ def _jsonable(v: Any) -> Any:
 
 
 class CaptureRecorder:
-    """Records the pedal at full rate into the calibration capture that is running in the database.
+    """Records a device at full rate into the calibration capture of its interface running in the database:
+    the pedal's counts, tared newtons and statics signal, or the button box's masks (button rounds).
 
     The database is the truth: the experimenter starts and finishes captures through the study API, and
     this thread follows. Samples are tagged by time (the capture's monotonic start and end), so the
@@ -342,8 +329,9 @@ class CaptureRecorder:
     POLL_S = 0.2
     HOLD_NS = 300_000_000  # keep samples this long before writing, so a capture's end is known first
 
-    def __init__(self, station: Station) -> None:
+    def __init__(self, station: Station, *, interface: Literal["pedal", "buttons"] = "pedal") -> None:
         self.station = station
+        self.interface = interface
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._buf: deque = deque(maxlen=20_000)
@@ -351,9 +339,14 @@ class CaptureRecorder:
         self._sent_ns = 0
         self.samples_recorded = 0
 
+    @property
+    def _link(self) -> SerialLink | None:
+        return self.station.pedal if self.interface == "pedal" else self.station.buttons
+
     def start(self) -> CaptureRecorder:
-        assert self.station.pedal is not None
-        self._q = self.station.pedal.subscribe(maxsize=50_000)
+        link = self._link
+        assert link is not None
+        self._q = link.subscribe(maxsize=50_000)
         self._thread = threading.Thread(target=self._run, name="capture-recorder", daemon=True)
         self._thread.start()
         return self
@@ -362,8 +355,8 @@ class CaptureRecorder:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(3)
-        if self.station.pedal is not None:
-            self.station.pedal.unsubscribe(self._q)
+        if self._link is not None:
+            self._link.unsubscribe(self._q)
         self._drain()
         if self._active is not None:  # the station stops during a capture: keep what it recorded
             try:
@@ -397,7 +390,7 @@ class CaptureRecorder:
 
         with self.station.sessionmaker() as session:
             cap = running_capture(session)
-            current = (cap.id, cap.started_ns) if cap is not None and cap.interface == "pedal" else None
+            current = (cap.id, cap.started_ns) if cap is not None and cap.interface == self.interface else None
             if self._active is not None and current != self._active:
                 done = session.get(CalibrationCapture, self._active[0])
                 end = done.ended_ns if done is not None and done.ended_ns else time.monotonic_ns()
@@ -416,15 +409,22 @@ class CaptureRecorder:
             rows.append(buf.popleft())
         if not rows:
             return
+        recorder = self.station.recorder
+        assert recorder is not None
+        if self.interface == "buttons":
+            for tm in rows:
+                recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, buttons=(tm.msg.mask, None),
+                                                    capture_id=capture_id))
+            self.samples_recorded += len(rows)
+            self._sent_ns = rows[-1].t_ns
+            return
         counts = np.asarray([tm.msg.adc for tm in rows], float)
         tared = self.station.tared(counts)  # vectorised over rows
         # the statics command column, from the pedal's home linearisation (the fit reads the cells)
-        cmd = tared @ command_matrix(self.station.geometry)
-        recorder = self.station.recorder
-        assert recorder is not None
-        for tm, t, c in zip(rows, tared, cmd, strict=True):
+        signal = tared @ command_matrix(self.station.geometry)
+        for tm, t, c in zip(rows, tared, signal, strict=True):
             recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, counts=tm.msg.adc, newtons=t,
-                                                command=c, capture_id=capture_id))
+                                                signal=c, capture_id=capture_id))
         self.samples_recorded += len(rows)
         self._sent_ns = rows[-1].t_ns
 

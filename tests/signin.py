@@ -50,3 +50,8 @@ def station_client(app: object, role: str = "experimenter") -> Iterator[TestClie
     """A started station (its lifespan runs) and a client signed in as ``role``."""
     with TestClient(app, base_url=BASE_URL) as client:
         yield sign_in(client, role)
+
+
+def as_role(client: TestClient, role: str, name: str | None = None) -> TestClient:
+    """Another client of the same running app, signed in as ``role`` (an admin reading the audit log...)."""
+    return sign_in(TestClient(client.app, base_url=BASE_URL), role, name)

@@ -21,7 +21,15 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import func, select
 
-from app.api.deps import DefinitionDep, EngineDep, RecordErrorRoute, SessionDep, WhoDep, stop_run_of_trial
+from app.api.deps import (
+    DefinitionDep,
+    EngineDep,
+    RecordErrorRoute,
+    SessionDep,
+    StrictIn,
+    WhoDep,
+    stop_run_of_trial,
+)
 from app.auth.deps import Authorized
 from app.db import export, records
 from app.db.facts import BUTTON_ROUND, DIAGONALS_SKIPPED, kicks_of, subject_facts
@@ -57,7 +65,7 @@ from app.study import (
     progress,
     validate_answers,
 )
-from app.study.definition import DominantLegPhase
+from app.study.definition import CalibrationPhase, DominantLegPhase, HabituationPhase, StudyDefinition
 
 logger = logging.getLogger(__name__)
 
@@ -71,10 +79,40 @@ class _Out(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
 
+# Bounds of the free-text and integer fields: what the columns hold (String(n), 32-bit INTEGER).
+Int32 = Annotated[int, Field(ge=-(2**31), le=2**31 - 1)]
+Count = Annotated[int, Field(ge=0, le=2**31 - 1)]
+
+
+def _check_day(definition: StudyDefinition, day: int | None) -> None:
+    """A protocol day must be one of the loaded study definition's days."""
+    if day is None:
+        return
+    days = [d.day for d in definition.days]
+    if day not in days:
+        raise InvalidError(f"day {day} is not a day of study {definition.name!r}; its days are "
+                           f"{', '.join(map(str, days))}")
+
+
+def capture_plan(definition: StudyDefinition, interface: str) -> dict[str, int]:
+    """The captures the definition asks of an interface: direction (or 'round') -> repetitions."""
+    plan: dict[str, int] = {}
+    for _day, ph in definition.phases():
+        if isinstance(ph, CalibrationPhase) and ph.interface == interface:
+            plan["rest"] = max(plan.get("rest", 0), ph.rest.repetitions)
+            for group in (ph.single, ph.diagonal):
+                if group is not None:
+                    for d in group.directions:
+                        plan[d] = max(plan.get(d, 0), group.repetitions)
+        elif isinstance(ph, HabituationPhase) and ph.interface == interface:
+            plan[BUTTON_ROUND] = max(plan.get(BUTTON_ROUND, 0), ph.rounds)
+    return plan
+
+
 # -- studies ------------------------------------------------------------------------------------------
-class StudyIn(BaseModel):
+class StudyIn(StrictIn):
     name: str = Field(min_length=1, max_length=100, description="Unique name of this study run")
-    seed: int | None = Field(None, description="Counterbalancing seed; default: the definition's seed")
+    seed: Int32 | None = Field(None, description="Counterbalancing seed; default: the definition's seed")
 
 
 class StudyOut(_Out):
@@ -112,14 +150,14 @@ def get_study(study_id: int, db: SessionDep) -> Study:
 
 
 # -- subjects and schedule ------------------------------------------------------------------------------
-class SubjectIn(BaseModel):
+class SubjectIn(StrictIn):
     code: str = Field(min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.-]+$",
                       description="Pseudonymous code (letters, digits, _ . -); never a name")
     sex: Sex
     age: int | None = Field(None, ge=0, lt=150, description="Age in years")
 
 
-class SubjectPatch(BaseModel):
+class SubjectPatch(StrictIn):
     code: str | None = Field(None, min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.-]+$")
     sex: Sex | None = None
     age: int | None = Field(None, ge=0, lt=150)
@@ -233,8 +271,8 @@ def get_next_action(subject_id: int, db: SessionDep, definition: DefinitionDep) 
 
 
 # -- sessions ---------------------------------------------------------------------------------------------
-class SessionIn(BaseModel):
-    day: int = Field(ge=1, description="Protocol day (1-4 in A3)")
+class SessionIn(StrictIn):
+    day: int = Field(ge=1, le=366, description="Protocol day: one of the study definition's days (1-4 in A3)")
     phase: str = Field("", max_length=40, description="Protocol phase of the sitting (free label)")
 
 
@@ -249,8 +287,10 @@ class SessionOut(_Out):
 
 @router.post("/subjects/{subject_id}/sessions", status_code=201, response_model=SessionOut, tags=["sessions"],
              summary="Open a day's session (one open session per subject)")
-def start_session(subject_id: int, body: SessionIn, db: SessionDep, who: WhoDep) -> StudySession:
+def start_session(subject_id: int, body: SessionIn, db: SessionDep, who: WhoDep,
+                  definition: DefinitionDep) -> StudySession:
     get_or_404(db, Subject, subject_id)
+    _check_day(definition, body.day)
     open_session = db.scalars(select(StudySession).where(
         StudySession.subject_id == subject_id, StudySession.ended_at.is_(None))).first()
     if open_session is not None:
@@ -291,11 +331,11 @@ def _open_session(db: SessionDep, subject_id: int) -> StudySession | None:
 
 
 # -- dominant leg -------------------------------------------------------------------------------------------
-class KickIn(BaseModel):
+class KickIn(StrictIn):
     leg: Leg = Field(description="The leg that kicked the ball")
 
 
-class DominantLegIn(BaseModel):
+class DominantLegIn(StrictIn):
     self_report: Leg | None = Field(None, description="The leg the subject says they prefer")
     backup_test: BackupTestName | None = None
     backup_result: Leg | None = Field(None, description="The leg the backup test showed")
@@ -396,16 +436,17 @@ def get_dominant_leg(subject_id: int, db: SessionDep) -> DominantLegResult:
 
 
 # -- calibration captures -----------------------------------------------------------------------------------
-class CaptureIn(BaseModel):
+class CaptureIn(StrictIn):
     interface: Interface
     direction: str = Field(min_length=1, max_length=40,
                            description=f"'rest', a direction code (F, B, L, R, TU, TD, S, P, diagonals), "
                                        f"or '{BUTTON_ROUND}' for an interface-2 button round")
-    repetition: int = Field(ge=1, description="1-based repetition (the round number for button rounds)")
-    session_id: int | None = None
+    repetition: int = Field(ge=1, le=1000, description="1-based repetition (the round number for button "
+                                                        "rounds), up to the definition's count")
+    session_id: int | None = Field(None, ge=1, le=2**31 - 1)
 
 
-class CaptureFinishIn(BaseModel):
+class CaptureFinishIn(StrictIn):
     status: Literal["completed", "discarded"] = "completed"
 
 
@@ -426,8 +467,17 @@ class CaptureOut(_Out):
 
 @router.post("/subjects/{subject_id}/captures", status_code=201, response_model=CaptureOut,
              tags=["calibration"], summary="Start a calibration capture; the station tags samples with its id")
-def start_capture(subject_id: int, body: CaptureIn, db: SessionDep, who: WhoDep) -> CalibrationCapture:
+def start_capture(subject_id: int, body: CaptureIn, db: SessionDep, who: WhoDep,
+                  definition: DefinitionDep) -> CalibrationCapture:
     get_or_404(db, Subject, subject_id)
+    plan = capture_plan(definition, body.interface)
+    if body.direction not in plan:
+        allowed = ", ".join(plan) or "none"
+        raise InvalidError(f"direction {body.direction!r} is not a {body.interface} capture of study "
+                           f"{definition.name!r}; allowed: {allowed}")
+    if body.repetition > plan[body.direction]:
+        raise InvalidError(f"repetition {body.repetition} of {body.direction!r}: study {definition.name!r} asks "
+                           f"for {plan[body.direction]}")
     running = records.running_capture(db, subject_id=subject_id)
     if running is not None:
         raise ConflictError(f"capture {running.id} is still running; finish it first")
@@ -475,7 +525,7 @@ def list_captures(subject_id: int, db: SessionDep) -> list[CaptureOut]:
     return [_capture_out(db, r) for r in rows]
 
 
-class SkipIn(BaseModel):
+class SkipIn(StrictIn):
     reason: str | None = Field(None, max_length=500)
 
 
@@ -488,36 +538,42 @@ class EventOut(_Out):
     source: str
     t_ns: int
     at: dt.datetime
+    task_clock_s: float | None = None
     payload: dict[str, Any] | None
     idempotency_key: str | None
 
 
 @router.post("/subjects/{subject_id}/diagonals/skip", response_model=EventOut, tags=["calibration"],
              summary="Skip the optional diagonal captures (recorded as an event)")
-def skip_diagonals(subject_id: int, body: SkipIn, db: SessionDep) -> Event:
+def skip_diagonals(subject_id: int, body: SkipIn, db: SessionDep, who: WhoDep) -> Event:
     get_or_404(db, Subject, subject_id)
-    event, _created = records.create_event(
+    event, created = records.create_event(
         db, type=DIAGONALS_SKIPPED, source="experimenter", subject_id=subject_id,
         payload={"reason": body.reason} if body.reason else None,
         idempotency_key=f"{DIAGONALS_SKIPPED}:{subject_id}",
     )
+    if created:
+        audit(db, who=who, action="create", table_name="events", row_id=event.id, new_value=DIAGONALS_SKIPPED,
+              reason=body.reason)
     db.commit()
     return event
 
 
 # -- mapping models ---------------------------------------------------------------------------------------
-class AccuracyRow(_Out):
+class AccuracyRow(StrictIn):
+    model_config = ConfigDict(from_attributes=True, extra="forbid", allow_inf_nan=False)
+
     evaluation: Evaluation = Field("training", description=(
         "what the row was scored on: held_out or diagonal_test (the report's accuracy) or training (the "
         "model on its own fitting data, ~100 % by construction)"))
     direction: str = Field(min_length=1, max_length=40)
-    n_samples: int = Field(ge=0)
-    n_correct: int = Field(ge=0)
+    n_samples: Count
+    n_correct: Count
     accuracy: float | None = Field(None, ge=0, le=1, description="n_correct / n_samples; computed if omitted")
     mean_error_rad: float | None = None
 
 
-class MappingModelIn(BaseModel):
+class MappingModelIn(StrictIn):
     method: str = Field(min_length=1, max_length=40, description="Mapping method (Ch. 4), e.g. global_ica")
     model: dict[str, Any] = Field(description="The fitted model as the mapping code's JSON")
     accuracy: list[AccuracyRow] = Field(default_factory=list, description="One row per tested direction")
@@ -536,16 +592,6 @@ class MappingModelOut(_Out):
 
 class MappingModelFull(MappingModelOut):
     model: dict[str, Any]
-
-
-def _activate(db: SessionDep, row: MappingModel, who: str) -> None:
-    previous = db.scalars(select(MappingModel).where(
-        MappingModel.subject_id == row.subject_id, MappingModel.active.is_(True), MappingModel.id != row.id)).all()
-    for other in previous:
-        other.active = False
-        audit(db, who=who, action="update", table_name="mapping_models", row_id=other.id, field="active",
-              old_value=True, new_value=False, reason=f"model {row.id} activated")
-    row.active = True
 
 
 @router.post("/subjects/{subject_id}/mapping-models", status_code=201, response_model=MappingModelFull,
@@ -572,7 +618,7 @@ def create_mapping_model(subject_id: int, body: MappingModelIn, db: SessionDep, 
     db.flush()
     audit(db, who=who, action="create", table_name="mapping_models", row_id=row.id, new_value=body.method)
     if body.active:
-        _activate(db, row, who)
+        records.activate_model(db, row, who=who, reason="stored with active: true")
     db.commit()
     return row
 
@@ -595,46 +641,46 @@ def get_mapping_model(model_id: int, db: SessionDep) -> MappingModel:
              summary="Make this model the subject's mapping in use")
 def activate_mapping_model(model_id: int, db: SessionDep, who: WhoDep) -> MappingModel:
     row = get_or_404(db, MappingModel, model_id)
-    if not row.active:
-        _activate(db, row, who)
-        audit(db, who=who, action="update", table_name="mapping_models", row_id=row.id, field="active",
-              old_value=False, new_value=True)
+    if records.activate_model(db, row, who=who):
         db.commit()
     return row
 
 
 # -- trials -------------------------------------------------------------------------------------------------
-class TrialIn(BaseModel):
+class TrialIn(StrictIn):
     task: Task
     interface: Interface
     phase: TrialPhase
-    index: int | None = Field(None, ge=1, description="Attempt number; default: the next free one")
-    arrangement_index: int | None = Field(None, ge=0, description="Peg arrangement; default: the protocol's")
-    day: int | None = Field(None, ge=1, description="Protocol day; default: the open session's day")
-    session_id: int | None = None
+    index: int | None = Field(None, ge=1, le=10_000, description="Attempt number; default: the next free one")
+    arrangement_index: int | None = Field(None, ge=0, le=10_000,
+                                          description="Peg arrangement; default: the protocol's")
+    day: int | None = Field(None, ge=1, le=366, description="Protocol day; default: the open session's day")
+    session_id: int | None = Field(None, ge=1, le=2**31 - 1)
 
 
-class TrialFinishIn(BaseModel):
+class TrialFinishIn(StrictIn):
     outcome: Literal["completed", "failed"] = Field(
         description="completed = successful trial; failed = ran to the end but did not succeed")
-    completion_time_s: float | None = Field(None, ge=0, description="Task time, s (A3.4.1 / A3.4.2 rules)")
-    collisions_count: int | None = Field(None, ge=0, description="Ring-wire contacts (wire task)")
-    collisions_duration_s: float | None = Field(None, ge=0, description="Total ring-wire contact, s")
-    wrong_movements: int | None = Field(
-        None, ge=0, description="Wrong-area hits; default: the experimenter's wrong-movement events")
+    completion_time_s: float | None = Field(None, ge=0, le=86_400, description="Task time, s (A3.4.1 / A3.4.2 "
+                                            "rules); no longer than the trial ran on the station's clock")
+    collisions_count: Count | None = Field(None, description="Ring-wire contacts (wire task)")
+    collisions_duration_s: float | None = Field(None, ge=0, le=86_400, description="Total ring-wire contact, s")
+    wrong_movements: Count | None = Field(
+        None, description="The conductor's count of wrong movements (A3.4.1 (2)); default: their "
+                          "wrong-movement events. The simulation's own count is sim_wrong_hits")
 
 
-class TrialInterruptIn(BaseModel):
+class TrialInterruptIn(StrictIn):
     reason: str = Field(min_length=1, max_length=2000)
 
 
-class TrialPatch(BaseModel):
-    completion_time_s: float | None = Field(None, ge=0)
-    wrong_movements: int | None = Field(None, ge=0)
-    collisions_count: int | None = Field(None, ge=0)
-    collisions_duration_s: float | None = Field(None, ge=0)
-    eye_checks_count: int | None = Field(None, ge=0)
-    eye_checks_duration_s: float | None = Field(None, ge=0)
+class TrialPatch(StrictIn):
+    completion_time_s: float | None = Field(None, ge=0, le=86_400)
+    wrong_movements: Count | None = None
+    collisions_count: Count | None = None
+    collisions_duration_s: float | None = Field(None, ge=0, le=86_400)
+    eye_checks_count: Count | None = None
+    eye_checks_duration_s: float | None = Field(None, ge=0, le=86_400)
     status: Literal["completed", "failed"] | None = None
     reason: str = Field(min_length=1, description="Why the record is corrected (kept in the audit log)")
 
@@ -650,9 +696,14 @@ class TrialOut(_Out):
     day: int | None
     arrangement_index: int | None
     foot: str | None = Field(None, description="the foot on the interface (A3.1: the dominant leg)")
+    wire_path: str | None = None
+    start_plate: str | None = None
+    finish_plate: str | None = None
+    tool: str | None = None
     status: str
     completion_time_s: float | None
     wrong_movements: int
+    sim_wrong_hits: int | None = None
     collisions_count: int
     collisions_duration_s: float
     eye_checks_count: int
@@ -669,6 +720,12 @@ class TrialOut(_Out):
 def start_trial(subject_id: int, body: TrialIn, db: SessionDep, definition: DefinitionDep,
                 who: WhoDep) -> Trial:
     subject = get_or_404(db, Subject, subject_id)
+    _check_day(definition, body.day)
+    if body.arrangement_index is not None and body.task == "peg":
+        n = definition.tasks.peg.arrangements
+        if body.arrangement_index >= n:
+            raise InvalidError(f"arrangement_index {body.arrangement_index}: study {definition.name!r} has "
+                               f"{n} peg arrangements (0..{n - 1})")
     opened = _open_session(db, subject_id)
     index, arrangement = body.index, body.arrangement_index
     if body.phase != "practice" and (index is None or arrangement is None):
@@ -701,12 +758,13 @@ def get_trial(trial_id: int, db: SessionDep) -> Trial:
              summary="End a running trial as completed (successful) or failed, with its summary")
 def finish_trial(trial_id: int, body: TrialFinishIn, db: SessionDep, who: WhoDep, request: Request) -> Trial:
     trial = get_or_404(db, Trial, trial_id)
+    measures = None
     if trial.status == "running":
-        stop_run_of_trial(request, trial_id, f"trial finished as {body.outcome} by the {who}")
+        measures = stop_run_of_trial(request, trial_id, f"trial finished as {body.outcome} by the {who}", who=who)
     return records.finish_trial(
         db, trial, outcome=body.outcome, completion_time_s=body.completion_time_s,
         collisions_count=body.collisions_count, collisions_duration_s=body.collisions_duration_s,
-        wrong_movements=body.wrong_movements, who=who,
+        wrong_movements=body.wrong_movements, measures=measures, who=who,
     )
 
 
@@ -714,9 +772,10 @@ def finish_trial(trial_id: int, body: TrialFinishIn, db: SessionDep, who: WhoDep
              summary="Stop a running trial as interrupted, with the reason (it will be redone)")
 def interrupt_trial(trial_id: int, body: TrialInterruptIn, db: SessionDep, who: WhoDep, request: Request) -> Trial:
     trial = get_or_404(db, Trial, trial_id)
+    measures = None
     if trial.status == "running":
-        stop_run_of_trial(request, trial_id, f"trial interrupted by the {who}: {body.reason}")
-    return records.interrupt_trial(db, trial, reason=body.reason, who=who)
+        measures = stop_run_of_trial(request, trial_id, f"trial interrupted by the {who}: {body.reason}", who=who)
+    return records.interrupt_trial(db, trial, reason=body.reason, who=who, measures=measures)
 
 
 @router.patch("/trials/{trial_id}", response_model=TrialOut, tags=["trials"],
@@ -726,17 +785,23 @@ def patch_trial(trial_id: int, body: TrialPatch, db: SessionDep, who: WhoDep) ->
     if trial.status == "running":
         raise ConflictError(f"trial {trial_id} is running; correct it after it ends")
     changes = body.model_dump(exclude_unset=True, exclude={"reason"})
+    if changes.get("completion_time_s") is not None and trial.ended_ns is not None:
+        ran_s = (trial.ended_ns - trial.started_ns) / 1e9
+        if changes["completion_time_s"] > ran_s:
+            raise InvalidError(f"completion_time_s {changes['completion_time_s']:g} s is longer than trial "
+                               f"{trial_id} ran ({ran_s:.3f} s on the station's clock)")
     records.correct_fields(db, trial, changes, who=who, reason=body.reason, allowed=tuple(changes))
     return trial
 
 
 # -- breaks -------------------------------------------------------------------------------------------------
-class BreakIn(BaseModel):
+class BreakIn(StrictIn):
     task: Task
     interface: Interface
     phase: TrialPhase
-    after_successes: int = Field(ge=1, description="The success count the break follows")
-    duration_s: float | None = Field(None, ge=0, description="Prescribed length; default: the definition's")
+    after_successes: int = Field(ge=1, le=10_000, description="The success count the break follows")
+    duration_s: float | None = Field(None, ge=0, le=86_400,
+                                     description="Prescribed length; default: the definition's")
 
 
 class BreakOut(_Out):
@@ -753,10 +818,23 @@ class BreakOut(_Out):
 
 @router.post("/subjects/{subject_id}/breaks", status_code=201, response_model=BreakOut, tags=["trials"],
              summary="Start a prescribed break")
-def start_break(subject_id: int, body: BreakIn, db: SessionDep, definition: DefinitionDep) -> Break:
-    get_or_404(db, Subject, subject_id)
+def start_break(subject_id: int, db: SessionDep, definition: DefinitionDep, who: WhoDep,
+                body: BreakIn | None = None) -> Break:
+    """Without a body, the break the protocol's next action says is due (the usual case)."""
+    subject = get_or_404(db, Subject, subject_id)
     if records.running_trial(db, subject_id=subject_id) is not None:
         raise ConflictError("a trial is running; a break starts after it ends")
+    if body is None:
+        action = next_action(definition, subject_facts(db, subject))
+        if action.kind != "break":
+            raise ConflictError(f"no break is due for subject {subject_id}: the next action is {action.kind!r} "
+                                f"({action.instruction}); give task, interface, phase and after_successes to "
+                                "record another break")
+        if action.started_at is not None:
+            raise ConflictError(f"the due break is already running since {action.started_at.isoformat()}")
+        after = int((action.reason or "").removeprefix("after_").removesuffix("_successes") or action.successes)
+        body = BreakIn(task=action.task, interface=action.interface, phase=action.phase,
+                       after_successes=after, duration_s=action.duration_s)
     duration = body.duration_s
     if duration is None:
         try:
@@ -766,22 +844,27 @@ def start_break(subject_id: int, body: BreakIn, db: SessionDep, definition: Defi
     row = Break(subject_id=subject_id, task=body.task, interface=body.interface, phase=body.phase,
                 after_successes=body.after_successes, duration_s=duration)
     db.add(row)
+    db.flush()
+    audit(db, who=who, action="create", table_name="breaks", row_id=row.id,
+          new_value=f"{body.task}/{body.interface}/{body.phase} after {body.after_successes}, {duration:g} s")
     db.commit()
     return row
 
 
 @router.post("/breaks/{break_id}/end", response_model=BreakOut, tags=["trials"], summary="End a break")
-def end_break(break_id: int, db: SessionDep) -> Break:
+def end_break(break_id: int, db: SessionDep, who: WhoDep) -> Break:
     row = get_or_404(db, Break, break_id)
     if row.ended_at is not None:
         raise ConflictError(f"break {break_id} already ended")
     row.ended_at = utcnow()
+    audit(db, who=who, action="update", table_name="breaks", row_id=row.id, field="ended_at",
+          new_value=row.ended_at.isoformat())
     db.commit()
     return row
 
 
 # -- events from people ---------------------------------------------------------------------------------------
-class EventIn(BaseModel):
+class EventIn(StrictIn):
     type: PersonEventType = Field(description="eye_check_start / eye_check_stop (observer), wrong_movement "
                                               "(experimenter), note (anyone)")
     source: EventSource = "experimenter"
@@ -798,16 +881,30 @@ class EventIn(BaseModel):
 @router.post("/events", status_code=201, response_model=EventOut, tags=["events"],
              summary="Record an eye check start/stop, a wrong movement or a note, on the server clock",
              responses={200: {"description": "A retry: the event recorded earlier under the same key"}})
-def post_event(body: EventIn, db: SessionDep, response: Response,
+def post_event(body: EventIn, db: SessionDep, response: Response, request: Request, who: WhoDep,
                idempotency_key: Annotated[str | None, Header(max_length=100)] = None) -> Event:
     key = body.idempotency_key or idempotency_key
     event, created = records.record_person_event(
         db, type=body.type, source=body.source, subject_id=body.subject_id, trial_id=body.trial_id,
-        text=body.text, payload=body.payload, idempotency_key=key,
+        text=body.text, payload=body.payload, idempotency_key=key, task_clock_s=_task_clock_now(request),
+        who=who if who != "experimenter" else body.source,
     )
     if not created:
         response.status_code = status.HTTP_200_OK
     return event
+
+
+def _task_clock_now(request: Request) -> float | None:
+    """The running task's clock now, from the loop's latest snapshot (100 Hz) advanced to this moment."""
+    station = getattr(request.app.state, "station", None)
+    teleop = getattr(station, "teleop", None)
+    run = (teleop.snapshot() or {}).get("run") if teleop is not None else None
+    if not run or run.get("clock_s") is None:
+        return None
+    clock = float(run["clock_s"])
+    if clock > 0 and run.get("phase") == "running":  # the clock is going: add the time since the snapshot
+        clock += max(0.0, (time.monotonic_ns() - int(teleop.snapshot().get("t_ns", 0))) / 1e9)
+    return clock
 
 
 @router.get("/events", response_model=list[EventOut], tags=["events"], summary="Events, oldest first")
@@ -830,7 +927,7 @@ def list_events(
 
 
 # -- questionnaire ----------------------------------------------------------------------------------------------
-class QuestionnaireIn(BaseModel):
+class QuestionnaireIn(StrictIn):
     interface: Interface
     answers: dict[str, Any] = Field(
         description='{"Q1": 1-5, "Q2": 1-5, "Q3": 1-5, "Q4": "none"|"some"|"a_lot", "Q4_text": "...", '

@@ -6,26 +6,29 @@ import asyncio
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
-from pydantic import BaseModel, Field
+from pydantic import Field
 
+from app.api.deps import RecordErrorRoute, StrictIn, WhoDep
 from app.auth.deps import Authorized
-from app.teleop import RunSpec, Teleop, TeleopError
+from app.loop import ControlLoop
+from app.teleop import RunSpec, TeleopError
 
-router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], dependencies=[Authorized])
+router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], route_class=RecordErrorRoute,
+                   dependencies=[Authorized])
 STATE_HZ = 30
 
 
-def get_teleop(request: Request) -> Teleop:
+def get_teleop(request: Request) -> ControlLoop:
     teleop = request.app.state.station.teleop
     if teleop is None:
         raise HTTPException(503, "the control loop is not running")
     return teleop
 
 
-TeleopDep = Annotated[Teleop, Depends(get_teleop)]
+TeleopDep = Annotated[ControlLoop, Depends(get_teleop)]
 
 
-class RunIn(BaseModel):
+class RunIn(StrictIn):
     """A practice run or a trial (SPEC §7). The study API starts recorded trials; this is the bare loop."""
 
     task: Literal["peg", "wire"]
@@ -55,9 +58,10 @@ def start_run(body: RunIn, teleop: TeleopDep) -> dict:
 
 
 @router.post("/stop", summary="Stop the current run (its result is kept as stopped)")
-def stop_run(teleop: TeleopDep) -> dict:
+def stop_run(teleop: TeleopDep, who: WhoDep) -> dict:
+    """Who stopped it (the signed-in account) goes with the result: the trial's audit says so."""
     try:
-        res = teleop.stop_run()
+        res = teleop.stop_run(f"stopped by the {who}", by=who)
     except TeleopError as exc:
         raise _refuse(exc) from None
     if res is None:
@@ -89,7 +93,7 @@ def reset_arm(teleop: TeleopDep) -> dict:
         raise _refuse(exc) from None
 
 
-class InterfaceIn(BaseModel):
+class InterfaceIn(StrictIn):
     interface: Literal["pedal", "buttons"]
 
 
@@ -102,7 +106,7 @@ def set_interface(body: InterfaceIn, teleop: TeleopDep) -> dict:
     return {"interface": body.interface}
 
 
-class LevelIn(BaseModel):
+class LevelIn(StrictIn):
     level: int = Field(..., ge=0, description="index into the button box's speed levels")
 
 
@@ -118,7 +122,7 @@ def set_button_level(body: LevelIn, teleop: TeleopDep) -> dict:
 @router.get("/results", summary="Results of the latest runs (newest last)")
 def results(teleop: TeleopDep) -> list[dict]:
     return [{"task": r.spec.task, "interface": r.spec.interface, "kind": r.spec.kind, "status": r.status,
-             "trial_id": r.spec.trial_id, "path_length_mm": r.path_length_mm, "result": r.result}
+             "trial_id": r.trial_id, "path_length_mm": r.path_length_mm, "result": r.result}
             for r in list(teleop.results)]
 
 

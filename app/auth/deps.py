@@ -14,12 +14,14 @@ import logging
 from typing import Annotated
 from urllib.parse import quote
 
+import anyio
 from fastapi import Depends, HTTPException, WebSocketException, status
 from starlette.requests import HTTPConnection
 
+from app.api.intake import OFFLOAD_BYTES
 from app.auth import accounts
 from app.auth.accounts import SESSION_COOKIE, Actor, Sessions
-from app.auth.rights import ACTION_WORDS, BODY_ACTIONS, action_of, may
+from app.auth.rights import ACTION_WORDS, BODY_ACTIONS, Action, action_of, may
 
 log = logging.getLogger(__name__)
 
@@ -80,17 +82,26 @@ async def authorize(conn: HTTPConnection) -> Actor | None:
         raise _deny(conn, 401, "sign in first: a session cookie from /login, or 'Authorization: Bearer "
                     "<token>' from `python -m app users token NAME`", {"WWW-Authenticate": "Bearer"})
     refine = BODY_ACTIONS.get((method, path))
-    if refine is not None and isinstance(conn, HTTPConnection) and hasattr(conn, "body"):
-        field, actions = refine
-        try:
-            value = json.loads(await conn.body() or b"{}").get(field)  # type: ignore[attr-defined]
-        except (ValueError, AttributeError):
-            value = None  # not a JSON object: the route's own validation answers 422
-        action = actions.get(value, action) if isinstance(value, str) else action
+    if refine is not None and hasattr(conn, "body") and not all(
+            may(actor.role, a) for a in refine[1].values()):  # only a role the body could refuse reads it
+        action = await _body_action(conn, action, *refine)
     if not may(actor.role, action):
         raise _deny(conn, 403, f"signed in as {actor.name} ({actor.role}): the {actor.role} role may not "
                     f"{ACTION_WORDS[action]}")
     return actor
+
+
+async def _body_action(conn: HTTPConnection, action: Action, field: str, actions: dict[str, Action]) -> Action:
+    """The action a body names in ``field`` (POST /api/events: its type). A large body is parsed in a
+    worker thread, as the routes do (app.api.intake), so no body holds the event loop and the e-stop."""
+    body = await conn.body()  # type: ignore[attr-defined]
+    try:
+        data = (json.loads(body or b"{}") if len(body) <= OFFLOAD_BYTES
+                else await anyio.to_thread.run_sync(json.loads, body))
+    except ValueError:
+        return action  # not JSON: the route's own validation answers 422
+    value = data.get(field) if isinstance(data, dict) else None
+    return actions.get(value, action) if isinstance(value, str) else action
 
 
 def actor_name(conn: HTTPConnection) -> str:

@@ -52,6 +52,7 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/auth/first"): "public",
     ("POST", "/auth/first"): "public",
     ("GET", "/static"): "public",
+    ("GET", "/static/swagger-ui"): "public",  # the API documentation's vendored assets
     ("POST", "/logout"): "observe",
     ("GET", "/"): "observe",
     ("GET", "/experimenter"): "run",

@@ -9,11 +9,19 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 from sqlalchemy import func, select
 
 from app.db.models import SampleRow
 from hardware.virtual.script import DIRECTION_WRENCH
 from tests.app.conftest import wait_for
+from tests.signin import as_role
+
+
+@pytest.fixture
+def station_settings(both_loops_settings):
+    """Every test here runs with the loop in a thread and in a process (app/loop.py's contract)."""
+    return both_loops_settings
 
 SINGLES = ("L", "R", "F", "B", "TU", "TD", "S", "P")
 
@@ -72,12 +80,17 @@ def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping
         assert np.all(np.diff(seq) == 1), d
         assert len(t) >= 0.8 * window_s * 1000, (d, len(t), window_s)
 
-    r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"})
+    r = as_role(client, "experimenter", "fitter").post(f"/api/subjects/{sid}/mapping/fit",
+                                                       json={"method": "statics"})
     assert r.status_code == 201, r.text
     fit = r.json()
     # one movement per direction: nothing to hold out, so the only table is the training score, labelled so
     assert {a["evaluation"] for a in fit["accuracy"]} == {"training"}
     assert fit["total_accuracy"] is None and fit["rate_hz"] == 50.0
+    # the activation is audited as the one who asked (issue #8, finding 9)
+    audit = as_role(client, "admin").get("/api/audit", params={"table": "mapping_models", "row_id": fit["model_id"]}).json()
+    assert [(e["who"], e["field"], e["new_value"]) for e in audit] == [
+        ("fitter", None, "statics"), ("fitter", "active", "True")]
     rows = {a["direction"]: a for a in fit["accuracy"]}
     assert set(SINGLES) <= set(rows)
     # pure single-axis wrenches through the mechanics model: statics recovers each push on its own axis,

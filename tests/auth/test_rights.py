@@ -64,14 +64,21 @@ def test_route_allows_exactly_the_roles_of_its_action(station, tokens, method: s
 
 def test_the_observer_records_eye_checks_and_notes_but_not_a_wrong_movement(station, tokens) -> None:
     observer = {"Authorization": f"Bearer {tokens['observer']}"}
+    experimenter = {"Authorization": f"Bearer {tokens['experimenter']}"}
+    study = station.post("/api/studies", json={"name": "observer rights"}, headers=experimenter).json()
+    subject = station.post(f"/api/studies/{study['id']}/subjects", json={"code": "R01", "sex": "male"},
+                           headers=experimenter).json()
+    trial = station.post(f"/api/subjects/{subject['id']}/trials", json={"task": "peg", "interface": "pedal",
+                         "phase": "task"}, headers=experimenter)
+    assert trial.status_code == 201, trial.text  # eye checks go to the running trial
     refused = station.post("/api/events", json={"type": "wrong_movement", "source": "observer"}, headers=observer)
     assert refused.status_code == 403 and "observer role may not run" in refused.json()["detail"]
     assert station.post("/api/events", json={"type": "eye_check_start", "source": "observer"},
                         headers=observer).status_code == 201
     assert station.post("/api/events", json={"type": "note", "text": "subject sneezed", "source": "observer"},
                         headers=observer).status_code == 201
-    experimenter = {"Authorization": f"Bearer {tokens['experimenter']}"}
     assert station.post("/api/events", json={"type": "wrong_movement"}, headers=experimenter).status_code == 201
+    station.post(f"/api/trials/{trial.json()['id']}/interrupt", json={"reason": "test over"}, headers=experimenter)
 
 
 @pytest.mark.parametrize("page", ["/experimenter", "/observer", "/admin", "/subject", "/"])

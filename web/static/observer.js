@@ -59,6 +59,7 @@
         } catch (e) {
           if (e.network || e.status >= 500 || e.status === 401) break;  // try again later, same key
           showError(`eye check not recorded: ${e.message}`);  // refused for good: say so, do not retry forever
+          if (queue().length === 1) { looking = item.type === "eye_check_stop"; localStorage.setItem(STATE, JSON.stringify(looking)); }
         }
         save(queue().filter(x => x.key !== item.key));
         show();
