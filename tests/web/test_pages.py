@@ -140,3 +140,54 @@ def test_creating_a_subject_shows_the_forms_messages(browser, station) -> None:
     page.wait_for_url("**/experimenter/subjects/*")
     page.goto(page.url.split("/experimenter")[0] + "/experimenter")
     context.close()
+
+
+def test_a_correction_with_its_reason_from_the_console_is_audited(browser, station) -> None:
+    subject = _subject(station)
+    trial = _api(station, "POST", f"/api/subjects/{subject['id']}/trials",
+                 json={"task": "wire", "interface": "buttons", "phase": "task"}).json()
+    _api(station, "POST", f"/api/trials/{trial['id']}/finish", json={"outcome": "completed", "collisions_count": 4})
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    sign_in(page, station, "ana", "/experimenter")
+    page.goto(f"{station.base}/experimenter/subjects/{subject['id']}")
+    page.locator(f"[data-correct='{trial['id']}']").click()
+    page.select_option("#correct-form select[name=field]", "collisions_count")
+    page.fill("#correct-form input[name=value]", "3")
+    page.fill("#correct-form input[name=reason]", "one collision counted twice")
+    shot(page, "console-correction")
+    page.get_by_role("button", name="Save correction").click()
+    deadline = time.monotonic() + 10
+    while _api(station, "GET", f"/api/trials/{trial['id']}").json()["collisions_count"] != 3:
+        assert time.monotonic() < deadline, "the correction was not saved"
+        time.sleep(0.1)
+    audit = _api(station, "GET", "/api/audit", role="admin", params={"table": "trials", "row_id": trial["id"]}).json()
+    assert [(e["who"], e["old_value"], e["new_value"], e["reason"]) for e in audit if e["field"] == "collisions_count"] \
+        == [("ana", "4", "3", "one collision counted twice")]
+    context.close()
+
+
+def test_the_admin_creates_an_account_and_filters_the_audit_log(browser, station) -> None:
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    sign_in(page, station, "ada", "/admin")
+    page.get_by_test_id("account-name").fill("tab2")
+    page.get_by_test_id("account-role").select_option("observer")
+    page.get_by_test_id("account-password").fill("tablet-pass-2")
+    page.get_by_test_id("create-account").click()
+    page.wait_for_selector("[data-account=tab2]")
+    page.get_by_test_id("audit-filter-who").fill("ada")
+    page.get_by_test_id("audit-filter-who").press("Enter")
+    page.wait_for_function("""[...document.querySelectorAll('[data-testid=audit-table] tbody tr')]
+        .every(r => r.children[1] && r.children[1].textContent === 'ada')""")
+    rows = page.locator("[data-testid=audit-table] tbody tr")
+    assert rows.count() >= 1 and "tab2 (observer)" in page.inner_text("[data-testid=audit-table]")
+    shot(page, "admin-audit-filtered")
+    other = browser.new_context().new_page()
+    other.goto(station.base + "/login")
+    other.get_by_test_id("username").fill("tab2")
+    other.get_by_test_id("password").fill("tablet-pass-2")
+    other.get_by_test_id("sign-in").click()
+    other.wait_for_url(station.base + "/observer")
+    other.context.close()
+    context.close()
