@@ -4,8 +4,9 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 DATA   ?= $(or $(STATION_DATA_DIR),data)
+PORT   ?= /dev/ttyACM0
 
-.PHONY: setup system run test lint bench clean
+.PHONY: setup system firmware-tools firmware flash-pedal flash-buttons run test lint bench clean
 
 setup: $(STAMP) system
 
@@ -19,6 +20,16 @@ $(STAMP): pyproject.toml
 system:
 	@bash scripts/setup-system.sh
 
+# The Mega firmware: avr-gcc and simavr come from scripts/setup-firmware.sh (docs/FIRMWARE.md).
+firmware-tools:
+	@bash scripts/setup-firmware.sh
+
+firmware: firmware-tools
+	@$(MAKE) -s -C hardware/firmware all
+
+flash-pedal flash-buttons: firmware-tools
+	$(MAKE) -C hardware/firmware $@ PORT=$(PORT)
+
 run: setup
 	@mkdir -p $(DATA)
 	$(PY) -m app
@@ -26,7 +37,7 @@ run: setup
 lint: setup
 	$(VENV)/bin/ruff check .
 
-test: setup lint
+test: setup firmware-tools lint
 	$(PY) -m pytest
 
 bench: setup

@@ -21,11 +21,13 @@ class Settings(BaseSettings):
     pedal_port: str = Field(
         "virtual",
         description="Serial device or pyserial URL of the pedal (e.g. /dev/ttyACM0); 'virtual' spawns the "
-        "virtual pedal; 'none' runs without a pedal.",
+        "virtual pedal; 'sim' runs the pedal firmware on an emulated Mega (docs/FIRMWARE.md); 'none' runs "
+        "without a pedal.",
     )
     buttons_port: str = Field(
         "virtual",
-        description="Serial device or URL of the six-button foot box; 'virtual' spawns one; 'none' disables it.",
+        description="Serial device or URL of the six-button foot box; 'virtual' spawns one; 'sim' runs its "
+        "firmware on an emulated Mega; 'none' disables it.",
     )
     host: str = Field("127.0.0.1", description="Address the web server binds to.")
     port: int = Field(8000, ge=1, le=65535, description="Port of the web server.")
@@ -57,13 +59,15 @@ class Settings(BaseSettings):
     @classmethod
     def _port_not_blank(cls, v: str) -> str:
         if not v.strip():
-            raise ValueError("must be a device path, a pyserial URL, 'virtual' or 'none'")
+            raise ValueError("must be a device path, a pyserial URL, 'virtual', 'sim' or 'none'")
         return v.strip()
 
     @model_validator(mode="after")
     def _refuse_unsafe_production(self) -> Settings:
-        if self.environment == "production" and "virtual" in (self.pedal_port, self.buttons_port):
-            raise ValueError("production refuses a virtual device: set STATION_PEDAL_PORT to the Mega's port")
+        emulated = {"virtual", "sim"} & {self.pedal_port, self.buttons_port}
+        if self.environment == "production" and emulated:
+            raise ValueError(f"production refuses a {'/'.join(sorted(emulated))} device: set "
+                             "STATION_PEDAL_PORT and STATION_BUTTONS_PORT to the Megas' ports")
         return self
 
     @property

@@ -123,10 +123,10 @@ class Station:
     def _device_url(self, kind: str, port: str, rate: int) -> str | None:
         if port == "none":
             return None
-        if port != "virtual":
+        if port not in ("virtual", "sim"):
             return port
         vp = VirtualProcess(kind, rate_hz=rate, run_dir=self.run_dir,  # type: ignore[arg-type]
-                            calibration_file=self.settings.calibration_file)
+                            calibration_file=self.settings.calibration_file, firmware=port == "sim")
         vp.start()
         self.virtual[kind] = vp
         return vp.url

@@ -364,6 +364,8 @@ class DemoOptions:
     wire_path: str | None = None
     level: int | None = None  # button speed level; None: the station default
     operator: OperatorConfig = field(default_factory=OperatorConfig)
+    # "sim": the real Mega firmware on the emulated board (hardware.firmware) instead of the imitation
+    device: Literal["virtual", "sim"] = "virtual"
 
 
 def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -404,7 +406,7 @@ def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
     teleop: Teleop | None = None
     hand: Hand | None = None
     try:
-        device = VirtualProcess(opts.interface, rate_hz=rate, seed=opts.seed).start()
+        device = VirtualProcess(opts.interface, rate_hz=rate, seed=opts.seed, firmware=opts.device == "sim").start()
         kind = protocol.KIND_PEDAL if opts.interface == "pedal" else protocol.KIND_BUTTONS
         link = SerialLink(device.url, kind=kind, desired_rate_hz=rate, name=opts.interface).start()
         _wait(lambda: link.connected and link.latest is not None, 15.0, f"the virtual {opts.interface}")
@@ -588,6 +590,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--path", dest="wire_path", default=None, help="wire: path name (default: the first)")
     d.add_argument("--level", type=int, default=None,
                    help="buttons: speed level index into ButtonLawConfig.levels_mm_s (default: the station's)")
+    d.add_argument("--device", choices=("virtual", "sim"), default="virtual",
+                   help="virtual: the Python device; sim: the Mega firmware on simavr (docs/FIRMWARE.md)")
     d.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
     return p
 
@@ -619,7 +623,7 @@ def parse_options(argv: list[str] | None = None) -> DemoOptions:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     return DemoOptions(task=a.task, interface=a.interface, seed=a.seed, rate_hz=a.rate, timeout_s=a.timeout,
-                       arrangement=a.arrangement, wire_path=a.wire_path, level=a.level)
+                       arrangement=a.arrangement, wire_path=a.wire_path, level=a.level, device=a.device)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,8 +41,12 @@ class VirtualProcess:
         noise_counts: float | None = None,
         calibration_file: Path | None = None,
         start_timeout_s: float = 15.0,
+        firmware: bool = False,
     ) -> None:
         self.kind = kind
+        # firmware=True runs the real Mega firmware on simavr (hardware.firmware sim) instead of the
+        # Python imitation; the control socket and the PORT line are the same.
+        self.firmware = firmware
         self.rate_hz = rate_hz
         self._own_dir = run_dir is None
         # UNIX socket paths are limited to ~107 bytes: keep the run folder short.
@@ -62,8 +66,11 @@ class VirtualProcess:
         self._reply_path: Path | None = None
 
     def start(self) -> VirtualProcess:
-        cmd = [sys.executable, "-m", "hardware.virtual", self.kind, "--rate", str(self.rate_hz),
-               "--link", str(self.link), "--control", str(self.control_path), "--seed", str(self.seed)]
+        if self.firmware:  # the firmware boots at its own default rate; the link asks for rate_hz
+            cmd = [sys.executable, "-m", "hardware.firmware", "sim", self.kind]
+        else:
+            cmd = [sys.executable, "-m", "hardware.virtual", self.kind, "--rate", str(self.rate_hz)]
+        cmd += ["--link", str(self.link), "--control", str(self.control_path), "--seed", str(self.seed)]
         if self.script:
             cmd += ["--script", self.script]
         if self.noise_counts is not None and self.kind == "pedal":

@@ -1,0 +1,268 @@
+"""The emulated Mega: the real firmware on simavr behind a pty, fed by the virtual pedal's mechanics.
+
+`Harness` owns one `build/firmware/harness` process (C, linked against libsimavr), which runs a firmware
+ELF as an ATmega2560 at 16 MHz and bridges its UART0 to a pty. Inputs go to it as lines on a pipe: ADC
+millivolts for A0-A7, pin levels for PA0-PA7; each answer carries the simulated cycle at which the
+input took effect, so tests relate inputs to the firmware's t_us without the wall clock.
+
+`SimDevice` is the virtual device with the frame making taken out: the same control socket, wrenches,
+directions, masks and scripts as `hardware.virtual`, but the frames come from the firmware. A wrench
+becomes cell forces (pedal equilibrium), counts (the calibration file) and then the millivolts that
+the Mega's 10-bit ADC reads back as those counts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import subprocess
+import threading
+import time
+from typing import Literal
+
+import numpy as np
+
+from hardware.firmware.build import ensure_built
+from hardware.virtual.device import DeviceKind, VirtualDevice
+
+log = logging.getLogger(__name__)
+
+F_CPU_HZ = 16_000_000  # the Mega's crystal; the harness runs the core at this frequency
+ADC_REF_MV = 5000  # AVcc, the reference the pedal firmware selects
+ADC_FULL = 1023  # simavr scales millivolts by 1023 / Vref (the datasheet says 1024: within one count)
+BUTTON_PINS = 0x3F  # PA0-PA5 = D22-D27, one button each, bit i of the BUTTONS mask
+INPUT_PERIOD_S = 0.002  # how often the foot's wrench is turned into new ADC inputs (500 Hz)
+
+
+class HarnessError(RuntimeError):
+    """The harness did not start, died, or refused a command."""
+
+
+def counts_to_millivolts(counts: np.ndarray) -> np.ndarray:
+    """The smallest whole millivolts the emulated ADC reads back as exactly `counts`."""
+    return np.ceil(np.asarray(counts, float) * ADC_REF_MV / ADC_FULL).astype(int)
+
+
+def cycles_to_us(cycle: int) -> float:
+    """Simulated cycles since reset as microseconds of device time (the firmware's micros())."""
+    return cycle * 1e6 / F_CPU_HZ
+
+
+class Harness:
+    """One emulated board running `kind`'s firmware; `port` is its pty. Thread-safe commands."""
+
+    def __init__(self, kind: DeviceKind, *, speed: float = 1.0, start_timeout_s: float = 30.0) -> None:
+        self.kind = kind
+        self.speed = speed
+        self.start_timeout_s = start_timeout_s
+        self.proc: subprocess.Popen[str] | None = None
+        self.port: str | None = None
+        self._lock = threading.Lock()
+
+    def start(self) -> Harness:
+        build = ensure_built()
+        cmd = [str(build / "harness"), "--speed", repr(self.speed), str(build / f"{self.kind}.elf")]
+        # stderr is inherited: simavr's warnings land in the owner's log, never in the answer pipe
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        line = self._readline(self.start_timeout_s)
+        if not line.startswith("PORT "):
+            self.stop()
+            raise HarnessError(f"simavr harness for the {self.kind} did not start (got {line!r})")
+        self.port = line.split(" ", 1)[1]
+        return self
+
+    def _readline(self, timeout_s: float) -> str:
+        assert self.proc is not None and self.proc.stdout is not None
+        out: list[str] = []
+
+        def read() -> None:
+            out.append(self.proc.stdout.readline())  # type: ignore[union-attr]
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        reader.join(timeout_s)
+        if not out:
+            raise HarnessError(f"simavr harness for the {self.kind} did not answer within {timeout_s} s")
+        return out[0].strip()
+
+    def command(self, *lines: str, timeout_s: float = 10.0) -> list[str]:
+        """Send command lines, return one answer per line; HarnessError if it died or refused one."""
+        with self._lock:
+            if self.proc is None or self.proc.poll() is not None:
+                raise HarnessError(f"simavr harness for the {self.kind} is not running")
+            assert self.proc.stdin is not None
+            try:
+                self.proc.stdin.write("".join(f"{ln}\n" for ln in lines))
+                self.proc.stdin.flush()
+            except BrokenPipeError:
+                raise HarnessError(f"simavr harness for the {self.kind} went away") from None
+            answers = [self._readline(timeout_s) for _ in lines]
+        for ln, ans in zip(lines, answers, strict=True):
+            if not (ans.startswith("ok") or ans.startswith("status")):
+                raise HarnessError(f"harness refused {ln!r}: {ans}")
+        return answers
+
+    def set_millivolts(self, mv: dict[int, int]) -> int:
+        """Apply ADC input voltages {channel: mV}; returns the cycle at which they took effect."""
+        if not mv:
+            return self.status()["cycle"]
+        answers = self.command(*(f"adc {int(ch)} {max(int(v), 0)}" for ch, v in mv.items()))
+        return int(answers[-1].split()[1])
+
+    def set_buttons(self, mask: int) -> int:
+        """Press the buttons of `mask` (a pressed button pulls its pin low); returns the cycle."""
+        levels = (~mask & BUTTON_PINS) | (0xFF & ~BUTTON_PINS)
+        return int(self.command(f"porta {levels}")[0].split()[1])
+
+    def status(self) -> dict[str, float]:
+        """cycle, wall_s, frames_out, frames_dropped (whole frames the host had no room for), host_bytes_in."""
+        ans = self.command("status")[0]
+        return {k: float(v) if "." in v else int(v) for k, v in (kv.split("=") for kv in ans.split()[1:])}
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self) -> None:
+        if self.proc is None:
+            return
+        if self.proc.poll() is None:
+            with contextlib.suppress(OSError, ValueError):
+                self.proc.stdin.close()  # type: ignore[union-attr]  # EOF ends the harness
+            try:
+                self.proc.wait(timeout=3)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=3)
+        for f in (self.proc.stdin, self.proc.stdout):
+            with contextlib.suppress(OSError, ValueError):
+                f.close()  # type: ignore[union-attr]
+        self.proc = None
+
+    def __enter__(self) -> Harness:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class SimDevice(VirtualDevice):
+    """The virtual device's control surface in front of the emulated firmware."""
+
+    def __init__(self, kind: DeviceKind, *, speed: float = 1.0, **kwargs: object) -> None:
+        super().__init__(kind, rate_hz=1000 if kind == "pedal" else 200, **kwargs)  # type: ignore[arg-type]
+        self.speed = speed
+        self.harness: Harness | None = None
+        self._applied_mv: dict[int, int] = {}
+        self._applied_mask: int | None = None
+        self.failed = False  # the harness died under us (not a clean stop)
+
+    def plug(self) -> str:
+        """Power the board up (a fresh emulated Mega: it boots and sends INFO) behind a new pty."""
+        self.harness = Harness(self.state.kind, speed=self.speed).start()  # type: ignore[arg-type]
+        self.port = self.harness.port
+        self.state.plugged = True
+        self._applied_mv, self._applied_mask = {}, None
+        if self.link is not None:
+            tmp = self.link.with_name(self.link.name + ".tmp")
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            tmp.symlink_to(self.port)  # type: ignore[arg-type]
+            os.replace(tmp, self.link)
+        self._t_boot = time.monotonic()
+        self._push_inputs(self._t_boot)
+        return self.port  # type: ignore[return-value]
+
+    def unplug(self) -> None:
+        """Pull the cable: the board and its pty go away."""
+        if self.harness is not None:
+            self.harness.stop()
+            self.harness = None
+        if self.link is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self.link.unlink()
+        self.state.plugged = False
+
+    def handle_command(self, data: bytes) -> dict:
+        reply = super().handle_command(data)
+        if reply.get("ok") and self.harness is not None and self.harness.alive:
+            reply["sim"] = self.harness.status()
+        return reply
+
+    def _push_inputs(self, t_now: float) -> None:
+        st, h = self.state, self.harness
+        if h is None:
+            return
+        if st.kind == "pedal":
+            wrench = st.track.at(t_now - st.track_t0) if st.track is not None else st.wrench
+            assert self._foot is not None
+            mv = counts_to_millivolts(np.asarray(self._foot.counts(wrench, self.rng, self.noise_counts)))
+            changed = {i: int(v) for i, v in enumerate(mv) if self._applied_mv.get(i) != int(v)}
+            if changed:
+                h.set_millivolts(changed)
+                self._applied_mv.update(changed)
+        else:
+            mask = int(st.track.step_at(t_now - st.track_t0)[0]) if st.track is not None else st.mask
+            if mask != self._applied_mask:
+                h.set_buttons(mask)
+                self._applied_mask = mask
+
+    def run(self) -> None:
+        if self.state.injections:
+            raise ValueError("the emulated firmware cannot inject corruption")
+        self.open_control()
+        self.plug()
+        print(f"PORT {self.port}", flush=True)
+        signal.signal(signal.SIGTERM, self._stop)
+        signal.signal(signal.SIGINT, self._stop)
+        signal.signal(signal.SIGUSR1, lambda *_: setattr(self, "_plug_request", "unplug"))
+        signal.signal(signal.SIGUSR2, lambda *_: setattr(self, "_plug_request", "replug"))
+        try:
+            while self._running:
+                if self._plug_request is not None:
+                    req, self._plug_request = self._plug_request, None
+                    if req == "unplug":
+                        self.unplug()
+                    elif not self.state.plugged:
+                        self.plug()
+                self._poll_control()
+                if self.state.plugged:
+                    if self.harness is None or not self.harness.alive:
+                        log.error("the simavr harness of the %s stopped", self.state.kind)
+                        self.failed = True
+                        break
+                    try:
+                        self._push_inputs(time.monotonic())
+                    except Exception:  # a bad script row or a model failure: keep the last inputs
+                        log.exception("inputs could not be updated; the board keeps the last ones")
+                time.sleep(INPUT_PERIOD_S)
+        finally:
+            self.unplug()
+            if self.ctl is not None:
+                self.ctl.close()
+                with contextlib.suppress(FileNotFoundError, TypeError):
+                    self.control_path.unlink()  # type: ignore[union-attr]
+
+
+def main_sim(kind: Literal["pedal", "buttons"], args: object) -> int:  # called by __main__
+    import sys
+
+    from hardware.virtual.script import ScriptError, load_button_script, load_pedal_script
+
+    a = args
+    track = None
+    try:
+        if a.script:  # type: ignore[attr-defined]
+            track = (load_pedal_script if kind == "pedal" else load_button_script)(a.script)  # type: ignore[attr-defined]
+    except ScriptError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    dev = SimDevice(kind, speed=a.speed, link=a.link, control=a.control, track=track,  # type: ignore[attr-defined]
+                    noise_counts=getattr(a, "noise", 0.0), seed=a.seed,  # type: ignore[attr-defined]
+                    calibration_file=getattr(a, "calibration", None))
+    if track is not None:
+        dev.state.track_t0 = time.monotonic()
+    dev.run()
+    return 1 if dev.failed else 0
