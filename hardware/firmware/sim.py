@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import signal
 import subprocess
 import threading
@@ -25,7 +24,7 @@ from typing import Literal
 import numpy as np
 
 from hardware.firmware.build import ensure_built
-from hardware.virtual.device import DeviceKind, VirtualDevice
+from hardware.virtual.device import DeviceKind, VirtualDevice, script_track
 
 log = logging.getLogger(__name__)
 
@@ -165,12 +164,7 @@ class SimDevice(VirtualDevice):
         self.port = self.harness.port
         self.state.plugged = True
         self._applied_mv, self._applied_mask = {}, None
-        if self.link is not None:
-            tmp = self.link.with_name(self.link.name + ".tmp")
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-            tmp.symlink_to(self.port)  # type: ignore[arg-type]
-            os.replace(tmp, self.link)
+        self._point_link()
         self._t_boot = time.monotonic()
         self._push_inputs(self._t_boot)
         return self.port  # type: ignore[return-value]
@@ -249,13 +243,11 @@ class SimDevice(VirtualDevice):
 def main_sim(kind: Literal["pedal", "buttons"], args: object) -> int:  # called by __main__
     import sys
 
-    from hardware.virtual.script import ScriptError, load_button_script, load_pedal_script
+    from hardware.virtual.script import ScriptError
 
     a = args
-    track = None
     try:
-        if a.script:  # type: ignore[attr-defined]
-            track = (load_pedal_script if kind == "pedal" else load_button_script)(a.script)  # type: ignore[attr-defined]
+        track = script_track(kind, a.script)  # type: ignore[attr-defined]
     except ScriptError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

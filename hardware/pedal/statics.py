@@ -233,9 +233,31 @@ def equilibrium(
     and a residual-only Newton cycles. Pitch is linear up to the stop (`pitch_cells`).
 
     Pass the previous result as `guess` at control rate: it starts from that pose and active set (the
-    pedal's history, as in the real device) and usually needs one or two iterations. The loop works on
-    Python floats: with six guides, numpy's per-call overhead would cost more than the arithmetic.
+    pedal's history, as in the real device) and usually needs one or two iterations. A warm start that
+    does not converge (a far-away guess, or one left on the unstable side of a loaded strut) is solved
+    again from home (with `_COLD_ITER_FACTOR` times the iterations), so a guess can cost time but never
+    the answer. The loop works on Python floats:
+    with six guides, numpy's per-call overhead would cost more than the arithmetic.
     """
+    if guess is not None:
+        try:
+            return _equilibrium_from(wrench, geom, guess=guess, tol_n=tol_n, max_iter=max_iter)
+        except EquilibriumError:
+            logger.debug("warm start did not converge for %s; solving from home", wrench)
+    # From home a wrench far past the travel walks the 4 mm trust region through several active sets
+    # (up to ~100 iterations for 100 N with 10 N*m), so the cold solve gets a larger budget.
+    return _equilibrium_from(wrench, geom, guess=None, tol_n=tol_n, max_iter=_COLD_ITER_FACTOR * max_iter)
+
+
+def _equilibrium_from(
+    wrench: FootWrench,
+    geom: PedalGeometry,
+    *,
+    guess: Equilibrium | np.ndarray | None,
+    tol_n: float,
+    max_iter: int,
+) -> Equilibrium:
+    """One active-set SQP solve of `equilibrium` from `guess` (None: from home)."""
     fx, fy, mz = float(wrench.fx_n), float(wrench.fy_n), float(wrench.m_nm) * MM_PER_M
     if not all(math.isfinite(v) for v in (fx, fy, mz, float(wrench.pitch_nm))):
         raise ValueError(f"foot wrench must be finite, got {wrench}")
@@ -373,6 +395,7 @@ def equilibrium(
 
 # --- scalar kernel of `equilibrium` (Python floats; six guides are too few for numpy to pay off) ---
 
+_COLD_ITER_FACTOR = 4  # a solve from home may take this many times max_iter
 _MAX_STEP_MM = 4.0  # longest Newton step (mm, or yaw at the lever): a fifth of the 20 mm travel
 _YAW_LEVER_MM = 150.0  # yaw is compared with lengths at this lever (the pedal's half length)
 _METRIC = (1.0, 1.0, _YAW_LEVER_MM**2)  # mm, mm, rad at a 150 mm lever: the scale of the Hessian regulariser

@@ -101,16 +101,21 @@ class VirtualDevice:
         os.close(slave)  # the host opens it by name; with no reader, writes are discarded by the kernel
         self.master = master
         self.state.plugged = True
-        if self.link is not None:
-            tmp = self.link.with_name(self.link.name + ".tmp")
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-            tmp.symlink_to(self.port)
-            os.replace(tmp, self.link)
+        self._point_link()
         self.state.seq = 0  # a replugged Mega reboots: seq restarts and INFO goes out first
         self._t_boot = time.monotonic()
         self._write(protocol.encode_frame(self._info()))
         return self.port
+
+    def _point_link(self) -> None:
+        """Point the stable link (like /dev/serial/by-id) at the current pty, atomically."""
+        if self.link is None or self.port is None:
+            return
+        tmp = self.link.with_name(self.link.name + ".tmp")
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        tmp.symlink_to(self.port)
+        os.replace(tmp, self.link)
 
     def unplug(self) -> None:
         if self.master is not None:
@@ -379,14 +384,21 @@ class _VirtualFoot:
         return tuple(int(c) for c in np.clip(np.rint(noisy), 0, 1023))
 
 
+def script_track(kind: DeviceKind, spec: str | None) -> Track | None:
+    """The --script argument of a device command line as a track (ScriptError names what is wrong)."""
+    from hardware.virtual.script import load_button_script, load_pedal_script
+
+    if not spec:
+        return None
+    return (load_pedal_script if kind == "pedal" else load_button_script)(spec)
+
+
 def main_device(kind: DeviceKind, args: object) -> int:  # called by __main__
-    from hardware.virtual.script import ScriptError, load_button_script, load_pedal_script
+    from hardware.virtual.script import ScriptError
 
     a = args
-    track = None
     try:
-        if a.script:  # type: ignore[attr-defined]
-            track = (load_pedal_script if kind == "pedal" else load_button_script)(a.script)  # type: ignore[attr-defined]
+        track = script_track(kind, a.script)  # type: ignore[attr-defined]
     except ScriptError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
