@@ -4,10 +4,13 @@ warm (from the previous random wrench's solution, the farthest guess a caller ca
 
 The solves run in two worker processes (the machine's two cores); each returns how many it solved and
 the worst residual of the statics at its solutions, so a wrong answer fails as surely as no answer.
+The whole 10^5 (2 x 10^5 solves) took 6 min 42 s here on a loaded 2-core host, all converged; the suite
+runs 10^4 of them (about 30-40 s) and `STATION_EQ_WRENCHES=100000` runs them all.
 """
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -16,7 +19,7 @@ from hardware.pedal.geometry import DEFAULT_GEOMETRY as G
 from hardware.pedal.kinematics import guide_lengths
 from hardware.pedal.statics import FootWrench, equilibrium, resultant
 
-N_WRENCHES = 100_000
+N_WRENCHES = int(os.environ.get("STATION_EQ_WRENCHES", "10000"))
 MAX_FORCE_N = 100.0
 MAX_TORQUE_NM = 10.0
 
@@ -41,7 +44,7 @@ def _solve_chunk(seed: int, n: int) -> tuple[int, float, float]:
     return done, worst, below
 
 
-def test_equilibrium_converges_for_1e5_random_wrenches_cold_and_warm() -> None:
+def test_equilibrium_converges_for_random_wrenches_up_to_100_n_and_10_nm_cold_and_warm() -> None:
     half = N_WRENCHES // 2
     with ProcessPoolExecutor(max_workers=2) as pool:
         results = list(pool.map(_solve_chunk, (13, 14), (half, N_WRENCHES - half)))
