@@ -21,6 +21,8 @@ DEFAULT_RATE_HZ = 200  # SPEC §5
 DEBOUNCE_US = firmware_define("buttons.c", "BUTTONS_DEBOUNCE_MS") * 1000
 TICK_US = 1e6 / firmware_define("buttons.c", "BUTTONS_TICK_HZ")  # the pins are sampled once a tick
 STALE_US = 100_000  # SPEC §9: no fresh frame for 100 ms is stale input
+# avr-libc's startup (copying .data, clearing .bss) runs before main() starts Timer3: about 2 000 cycles
+MICROS_START_US = 200
 
 
 def link_to(board) -> SerialLink:
@@ -75,11 +77,12 @@ def test_the_mask_follows_the_pins_within_the_debounce_time_and_is_sent_at_once(
             applied_us = cycles_to_us(buttons_board.set_buttons(mask))
             first = frames_until(q, lambda f, m=mask: f.mask == m)[-1]
             delay_us = first.t_us - applied_us
-            # a change is accepted after DEBOUNCE consecutive ticks that agree, and sent in the tick it
-            # is accepted, not at the next steady frame (5 ms away at 200 Hz). Lower bound: the harness
-            # reports the cycle of its poll, which can trail the firmware's first look at the pin by up
-            # to one more tick (measured here: 3.88 ms for 5 ms of debounce), never less.
-            assert DEBOUNCE_US - 2 * TICK_US <= delay_us <= DEBOUNCE_US + TICK_US + 100, (mask, delay_us)
+            # a change is accepted on the DEBOUNCE-th sample in a row that sees it (samples a tick apart,
+            # so DEBOUNCE - 1 ticks after the first, plus the wait for that first sample) and sent in that
+            # tick, not at the next steady frame (5 ms away at 200 Hz). t_us starts when the firmware
+            # starts its clock, after the C startup code: up to MICROS_START_US behind cycle / 16.
+            lo = DEBOUNCE_US - TICK_US - MICROS_START_US
+            assert lo <= delay_us <= DEBOUNCE_US + 100, (mask, delay_us)
         assert link.status().lost == 0
     finally:
         link.stop()

@@ -1,8 +1,8 @@
 /* Six-button foot box firmware (A3.1): forward, backward, left, right, up, down on D22-D27 (PA0-PA5),
  * each a switch to ground with the pin's pull-up, so a pressed button reads 0.
  *
- * Timer1 ticks at 1 kHz; each tick samples the pins and debounces them: a button's state changes only
- * after BUTTONS_DEBOUNCE_MS ticks in a row disagree with it. A BUTTONS frame goes out at the set rate
+ * Timer1 ticks at 1 kHz; each tick samples the pins and debounces them: a button's state changes on the
+ * BUTTONS_DEBOUNCE_MS-th sample in a row (1 ms apart) that disagrees with it. A BUTTONS frame goes out at the set rate
  * (default 200 Hz) and at once when the debounced mask changes. The steady frames matter: the station
  * takes 100 ms of silence as stale input and stops the arm (SPEC sections 5 and 9). */
 #include "board.h"
