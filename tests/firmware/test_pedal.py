@@ -8,6 +8,7 @@ device's (t_us, cycles), never the wall clock.
 from __future__ import annotations
 
 import queue
+import threading
 import time
 
 import numpy as np
@@ -169,3 +170,37 @@ def test_a_host_that_stops_reading_sees_counted_gaps_and_no_corrupt_frame(pedal_
     assert st.crc_errors == 0 and st.decode_errors == 0 and st.unknown_types == 0
     assert st.resets == 0
     assert firmware_define("pedal.c", "PEDAL_MAX_RATE_HZ") <= ADC_SCAN_LIMIT_HZ
+
+
+def test_a_full_transmit_ring_drops_whole_frames_and_seq_still_counts(pedal_board) -> None:
+    """Flood the board with REQUEST_INFO: each 5-byte request asks for a 26-byte INFO, five times what
+    the line carries out, so the firmware's 256-byte ring fills and SAMPLE frames are dropped whole."""
+    dec = protocol.FrameDecoder()
+    request = protocol.encode_frame(protocol.RequestInfo())
+    stop = threading.Event()
+    with serial.Serial(pedal_board.port, 500_000, timeout=0.01) as ser:
+        ser.reset_input_buffer()
+
+        def read() -> None:  # the host keeps reading all the time, so the bridge never drops
+            while not stop.is_set():
+                dec.feed(ser.read(ser.in_waiting or 1))
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        try:
+            wait_device(pedal_board, 0.1)
+            bridge_before = pedal_board.status()["frames_dropped"]
+            lost_before = dec.stats.lost
+            end = device_s(pedal_board) + 0.3
+            while device_s(pedal_board) < end:
+                ser.write(request * 20)
+            wait_device(pedal_board, 0.2)  # the ring drains, the stream settles
+            bridge_dropped = pedal_board.status()["frames_dropped"] - bridge_before
+        finally:
+            stop.set()
+            reader.join(2)
+    st = dec.stats
+    assert bridge_dropped == 0, "the host kept reading: every loss is the firmware's own"
+    assert st.frames_by_type.get(protocol.INFO, 0) > 100
+    assert st.lost - lost_before > 0, "SAMPLE frames that found the ring full left gaps in seq"
+    assert st.crc_errors == 0 and st.decode_errors == 0 and st.resets == 0

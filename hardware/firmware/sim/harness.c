@@ -38,6 +38,7 @@
 
 #define HOST_BUFFER 4096
 #define POLL_CYCLES 16000 /* 1 ms of device time between looks at the pipes and the pty */
+#define POLL_RX_BYTES 40  /* host bytes handed to the UART per poll: under the 45 a millisecond it takes */
 
 static avr_t *avr;
 static int master_fd = -1, slave_fd = -1;
@@ -191,8 +192,13 @@ static int poll_io(int timeout_ms)
             host_bytes_in += (uint64_t)n;
         }
     }
-    /* Host bytes enter the UART only while its receive FIFO has room (XON), as a real line would. */
-    while (in_pos < in_len && uart_xon) {
+    /* Host bytes enter the UART at the line's pace: no more per poll than the UART takes in in that time
+     * (simavr receives a byte every 22 us), so its receive FIFO never overflows. XON is not waited for:
+     * simavr raises it only when the firmware reads UCSR0A with the FIFO already empty, which an ISR that
+     * reads the status before the data never does. XOFF (FIFO full) still stops the feed until the next
+     * poll. */
+    uart_xon = 1;
+    for (int budget = POLL_RX_BYTES; budget > 0 && in_pos < in_len && uart_xon; budget--) {
         avr_raise_irq(uart_input, in_buf[in_pos++]);
     }
     if (in_pos == in_len)
