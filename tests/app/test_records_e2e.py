@@ -25,8 +25,14 @@ TINY = Path(__file__).resolve().parents[2] / "experiments" / "tiny.json"
 
 @pytest.fixture
 def station_settings(tmp_path) -> Settings:
-    """The tiny study (practice 5 s), so a practice runs to its end within the test."""
-    return Settings(data_dir=tmp_path / "data", viser_port=0, study_file=TINY, _env_file=None)
+    """The tiny study (practice 5 s), so a practice runs to its end within the test, with the board plate
+    counted as a wrong area too (Fig. A12's reading, an option of the definition): the pin is driven into
+    the plate between two holes for a wrong hit the simulation sees."""
+    definition = json.loads(TINY.read_text())
+    definition["tasks"]["peg"]["wrong_areas"] = ["peg_side", "board"]
+    study = tmp_path / "tiny_plate_wrong.json"
+    study.write_text(json.dumps(definition))
+    return Settings(data_dir=tmp_path / "data", viser_port=0, study_file=study, _env_file=None)
 
 
 def _subject(client) -> int:
