@@ -9,8 +9,9 @@ RUN_STAMP  := $(VENV)/.installed-run-$(CKSUM)
 TEST_STAMP := $(VENV)/.installed-test-$(CKSUM)
 PIP    := $(PY) -m pip install -q --disable-pip-version-check
 DATA   ?= $(or $(STATION_DATA_DIR),data)
+PORT   ?= /dev/ttyACM0
 
-.PHONY: setup setup-run system-test run test lint bench clean
+.PHONY: setup setup-run system-test firmware-tools firmware flash-pedal flash-buttons run test lint bench clean
 
 setup: $(TEST_STAMP) system-test
 
@@ -34,6 +35,16 @@ $(TEST_STAMP): pyproject.toml | $(VENV)/bin/python
 system-test:
 	@bash scripts/setup-test-system.sh
 
+# The Mega firmware: avr-gcc and simavr come from scripts/setup-firmware.sh (docs/FIRMWARE.md).
+firmware-tools:
+	@bash scripts/setup-firmware.sh
+
+firmware: firmware-tools
+	@$(MAKE) -s -C hardware/firmware all
+
+flash-pedal flash-buttons: firmware-tools
+	$(MAKE) -C hardware/firmware $@ PORT=$(PORT)
+
 run: setup-run
 	@mkdir -p $(DATA)
 	$(PY) -m app
@@ -41,7 +52,7 @@ run: setup-run
 lint: setup
 	$(VENV)/bin/ruff check .
 
-test: setup lint
+test: setup firmware-tools lint
 	@bash scripts/setup-browser.sh
 	$(PY) -m pytest
 
