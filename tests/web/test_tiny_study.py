@@ -161,8 +161,14 @@ def test_one_subject_of_the_tiny_study_from_sign_in_to_done(browser, station) ->
         kind = action["kind"]
         kinds.append(kind)
         if kind != "wait_trial_running":  # (a practice's own countdown keeps its card until it ends)
-            page.wait_for_function("a => document.getElementById('pa-instruction').textContent === a",
-                                   arg=action["instruction"], timeout=30000)
+            try:
+                page.wait_for_function("a => document.getElementById('pa-instruction').textContent === a",
+                                       arg=action["instruction"], timeout=30000)
+            except Exception as exc:
+                shot(page, "console-stuck")
+                raise AssertionError(f"the card shows {page.inner_text('#pa-instruction')!r}, not {kind}: "
+                                     f"{action['instruction']!r}; errors: {page.inner_text('#errors')!r}; "
+                                     f"steps so far {kinds}") from exc
         if kind not in shots:
             shots.add(kind)
             shot(page, f"console-{kind}")
