@@ -22,7 +22,16 @@ from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, StrictIn, 
 from app.api.teleop import TeleopDep
 from app.control.ratelaw import ZeroRegion
 from app.db import records
-from app.db.models import CalibrationCapture, MappingAccuracy, MappingModel, SampleRow, Subject, Trial, audit
+from app.db.blocks import read_samples
+from app.db.models import (
+    SAMPLE_NEWTON_COLUMNS,
+    CalibrationCapture,
+    MappingAccuracy,
+    MappingModel,
+    Subject,
+    Trial,
+    audit,
+)
 from app.db.records import get_or_404
 from app.mapping.evaluation import EVALUATION_KINDS, REPORT_RATE_HZ, evaluate_subject
 from app.mapping.fit import FitConfig
@@ -114,19 +123,17 @@ def capture_recording(db: Session, subject: Subject) -> Recording:
     caps = db.scalars(select(CalibrationCapture).where(
         CalibrationCapture.subject_id == subject.id, CalibrationCapture.interface == "pedal",
         CalibrationCapture.status == "completed").order_by(CalibrationCapture.id)).all()
-    cols = [getattr(SampleRow, f"n{i}") for i in range(1, 9)]
     parts = []
     for cap in caps:
-        rows = db.execute(select(SampleRow.t_ns, *cols).where(SampleRow.capture_id == cap.id)
-                          .order_by(SampleRow.t_ns)).all()
-        if not rows:
+        samples = read_samples(db, capture_id=cap.id)
+        if not len(samples):
             continue
-        a = np.asarray(rows, dtype=float)
-        n = len(a)
+        n = len(samples)
+        forces = np.column_stack([samples[c] for c in SAMPLE_NEWTON_COLUMNS])
         parts.append(Recording(subject=np.full(n, subject.code, dtype=object),
                                direction=np.full(n, cap.direction.upper(), dtype=object),
-                               rep=np.full(n, cap.repetition, dtype=int), t=(a[:, 0] - a[0, 0]) / 1e9,
-                               forces=a[:, 1:9]))
+                               rep=np.full(n, cap.repetition, dtype=int),
+                               t=(samples["t_ns"] - samples["t_ns"][0]) / 1e9, forces=forces))
     if not parts:
         raise HTTPException(409, f"subject {subject.code} has no completed pedal captures with samples yet")
     return Recording.concat(parts)

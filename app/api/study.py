@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from app.api.deps import (
     DefinitionDep,
@@ -31,6 +31,7 @@ from app.api.deps import (
     stop_run_of_trial,
 )
 from app.db import export, records
+from app.db.blocks import count_samples
 from app.db.facts import BUTTON_ROUND, DIAGONALS_SKIPPED, kicks_of, subject_facts
 from app.db.models import (
     Break,
@@ -44,7 +45,6 @@ from app.db.models import (
     MappingAccuracy,
     MappingModel,
     QuestionnaireAnswer,
-    SampleRow,
     Schedule,
     Sex,
     Study,
@@ -511,7 +511,7 @@ def finish_capture(capture_id: int, body: CaptureFinishIn, db: SessionDep, who: 
 
 def _capture_out(db: SessionDep, row: CalibrationCapture) -> CaptureOut:
     out = CaptureOut.model_validate(row)
-    out.n_samples = db.scalar(select(func.count()).where(SampleRow.capture_id == row.id)) or 0
+    out.n_samples = count_samples(db, capture_id=row.id)
     return out
 
 

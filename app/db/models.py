@@ -33,6 +33,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     MetaData,
     String,
     Text,
@@ -381,63 +382,31 @@ SAMPLE_POSE_COLUMNS = ("tool_x", "tool_y", "tool_z", "tool_yaw")
 SAMPLE_JOINT_COLUMNS = tuple(f"j{i}" for i in range(1, 7))
 
 
-class SampleRow(Base):
-    """One control tick at full rate: what drove the arm, what it was mapped to, what was sent, the arm.
+class SampleBlock(Base):
+    """About 100 ms of control ticks (or capture frames) of one trial or capture, columns compressed.
 
-    Input: pedal counts and tared newtons (pedal) or the button mask and speed level (buttons).
-    ``signal_*``: the mapped signal (Fx, Fy, Fz, M) before the rate law (pedal only). ``cmd_*``: the
-    velocity command after the rate law and the safety gate, as sent to the arm (zero while stopped).
-    Plain columns, not JSON, so the recorder inserts and the export reads them without parsing.
-    A sample belongs to a trial or to a calibration capture (or neither, e.g. free practice).
+    Per sample: what drove the arm (pedal counts and tared newtons, or the button mask and speed level),
+    the mapped signal, the gated velocity command, the tool pose and joints, t_ns and seq: every column
+    of app/db/blocks.py SAMPLE_FIELDS. ``data`` is their compressed arrays (app/db/blocks.py
+    encode_block); ``t0_ns``/``t1_ns`` the first and last t_ns, ``n`` the count, so a range or a count is
+    found without decoding. A block belongs to a trial or to a capture (or neither, e.g. free practice).
+    Read samples with app/db/blocks.py read_samples, never from this table directly.
     """
 
-    __tablename__ = "samples"
+    __tablename__ = "sample_blocks"
     __table_args__ = (
-        Index("ix_samples_trial_id_t_ns", "trial_id", "t_ns"),
-        Index("ix_samples_capture_id_t_ns", "capture_id", "t_ns"),
+        Index("ix_sample_blocks_trial_id_t0_ns", "trial_id", "t0_ns"),
+        Index("ix_sample_blocks_capture_id_t0_ns", "capture_id", "t0_ns"),
+        CheckConstraint("n > 0 AND t1_ns >= t0_ns", name="span"),
     )
 
     id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
     trial_id: Mapped[int | None] = mapped_column(ForeignKey("trials.id"))
     capture_id: Mapped[int | None] = mapped_column(ForeignKey("calibration_captures.id"))
-    t_ns: Mapped[int] = mapped_column(BigInteger)
-    seq: Mapped[int] = mapped_column(BigInteger)
-    buttons_mask: Mapped[int | None] = mapped_column(Integer)
-    speed_level: Mapped[int | None] = mapped_column(Integer)
-    c1: Mapped[int | None] = mapped_column(Integer)
-    c2: Mapped[int | None] = mapped_column(Integer)
-    c3: Mapped[int | None] = mapped_column(Integer)
-    c4: Mapped[int | None] = mapped_column(Integer)
-    c5: Mapped[int | None] = mapped_column(Integer)
-    c6: Mapped[int | None] = mapped_column(Integer)
-    c7: Mapped[int | None] = mapped_column(Integer)
-    c8: Mapped[int | None] = mapped_column(Integer)
-    n1: Mapped[float | None] = mapped_column(Float)
-    n2: Mapped[float | None] = mapped_column(Float)
-    n3: Mapped[float | None] = mapped_column(Float)
-    n4: Mapped[float | None] = mapped_column(Float)
-    n5: Mapped[float | None] = mapped_column(Float)
-    n6: Mapped[float | None] = mapped_column(Float)
-    n7: Mapped[float | None] = mapped_column(Float)
-    n8: Mapped[float | None] = mapped_column(Float)
-    signal_fx: Mapped[float | None] = mapped_column(Float)
-    signal_fy: Mapped[float | None] = mapped_column(Float)
-    signal_fz: Mapped[float | None] = mapped_column(Float)
-    signal_m: Mapped[float | None] = mapped_column(Float)
-    cmd_vx: Mapped[float | None] = mapped_column(Float)
-    cmd_vy: Mapped[float | None] = mapped_column(Float)
-    cmd_vz: Mapped[float | None] = mapped_column(Float)
-    cmd_wz: Mapped[float | None] = mapped_column(Float)
-    tool_x: Mapped[float | None] = mapped_column(Float)
-    tool_y: Mapped[float | None] = mapped_column(Float)
-    tool_z: Mapped[float | None] = mapped_column(Float)
-    tool_yaw: Mapped[float | None] = mapped_column(Float)
-    j1: Mapped[float | None] = mapped_column(Float)
-    j2: Mapped[float | None] = mapped_column(Float)
-    j3: Mapped[float | None] = mapped_column(Float)
-    j4: Mapped[float | None] = mapped_column(Float)
-    j5: Mapped[float | None] = mapped_column(Float)
-    j6: Mapped[float | None] = mapped_column(Float)
+    t0_ns: Mapped[int] = mapped_column(BigInteger)
+    t1_ns: Mapped[int] = mapped_column(BigInteger)
+    n: Mapped[int] = mapped_column(Integer)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
 
 
 class QuestionnaireAnswer(Base):

@@ -2,11 +2,12 @@
 
 Why: the control tick runs at 1 kHz and must never wait for a disk. It hands rows to
 :meth:`Recorder.record_sample`, which only appends to an in-memory buffer (never blocks; when the buffer
-is full the sample is dropped and counted). The writer thread inserts buffered samples in batches
-(``executemany``), committing at most ``commit_interval_s`` after they arrive (default 50 ms, inside the
-100 ms the issue allows). Events and other writes (:meth:`record_event`, :meth:`submit`) go through a
-separate, unbounded queue and are committed at once: the writer wakes, writes the samples buffered so
-far, then the event, and commits (PsychoPy lost data when it saved only at exit; we commit as we go).
+is full the sample is dropped and counted). The writer thread gathers buffered samples into blocks of
+about ``block_s`` (100 ms, at most ``block_samples``) per trial or capture and commits each block as one
+compressed ``sample_blocks`` row (app/db/blocks.py), so a crash loses at most the block being filled.
+Events and other writes (:meth:`record_event`, :meth:`submit`) go through a separate, unbounded queue
+and are committed at once: the writer wakes, closes the blocks open so far, writes them, then the event,
+and commits (PsychoPy lost data when it saved only at exit; we commit as we go).
 :meth:`stop` always drains what is left, in ``finally``.
 """
 
@@ -22,9 +23,10 @@ from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from sqlalchemy import Engine
+from sqlalchemy import Engine, insert
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.db.blocks import SAMPLE_FIELDS, FloatWidth, block_row, columns_from_rows
 from app.db.models import (
     SAMPLE_BUTTON_COLUMNS,
     SAMPLE_COMMAND_COLUMNS,
@@ -33,7 +35,7 @@ from app.db.models import (
     SAMPLE_NEWTON_COLUMNS,
     SAMPLE_POSE_COLUMNS,
     SAMPLE_SIGNAL_COLUMNS,
-    SampleRow,
+    SampleBlock,
     utcnow,
 )
 from app.db.records import create_event
@@ -42,7 +44,7 @@ from app.db.session import make_sessionmaker
 logger = logging.getLogger(__name__)
 T = TypeVar("T")
 
-SAMPLE_TABLE = SampleRow.__table__
+BLOCK_TABLE = SampleBlock.__table__
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,10 +76,16 @@ class RecorderConfig:
 
     # Samples buffered before new ones are dropped: 120 s at 1 kHz, so a slow disk for a while loses nothing.
     max_buffered_samples: int = 120_000
-    # Samples are committed at most this long after they arrive (the issue allows 100 ms).
+    # How often the writer wakes to close blocks and commit events without a wake-up call.
     commit_interval_s: float = 0.05
-    # Rows per INSERT batch: big enough to amortise the statement, small enough to keep commits short.
+    # A block is closed and committed once its first sample is this old (a crash loses at most one block).
+    block_s: float = 0.1
+    # ... or once it holds this many samples (100 ms at the 1 kHz tick).
+    block_samples: int = 100
+    # Samples per transaction when a backlog is written: short commits, a few dozen blocks each.
     batch_size: int = 5_000
+    # Float columns stored as float32 (7 significant digits; 4) or float64 (8): app/db/blocks.py.
+    float_width: FloatWidth = 4
     # How long stop() waits for the writer to drain before giving up (it logs what was left).
     stop_timeout_s: float = 30.0
 
@@ -102,8 +110,8 @@ class _Command:
         self.future: Future[Any] = Future()
 
 
-# Every samples column but the id, in table order: the tuple layout of one batched row.
-SAMPLE_COLUMNS: tuple[str, ...] = tuple(c.name for c in SAMPLE_TABLE.columns if c.name != "id")
+# The tuple layout of one buffered sample: its trial and capture, then every field of a block.
+SAMPLE_COLUMNS: tuple[str, ...] = ("trial_id", "capture_id", *SAMPLE_FIELDS)
 _GROUPS = (
     (SAMPLE_BUTTON_COLUMNS, "buttons", int),
     (SAMPLE_COUNT_COLUMNS, "counts", int),
@@ -136,15 +144,24 @@ def sample_to_tuple(sample: SampleRecord | Mapping[str, Any]) -> tuple[Any, ...]
 
 
 def sample_to_row(sample: SampleRecord | Mapping[str, Any]) -> dict[str, Any]:
-    """A sample as a ``samples`` row dict (for callers that want names, e.g. the benchmark's plain loop)."""
+    """A sample as a dict by column name (for callers that want names, e.g. the benchmark's row layout)."""
     return dict(zip(SAMPLE_COLUMNS, sample_to_tuple(sample), strict=True))
 
 
-def _insert_sql(paramstyle: str) -> str:
-    # The driver's own executemany with plain tuples: about twice as fast as SQLAlchemy's dict binding.
-    marker = "?" if paramstyle == "qmark" else "%s"
-    return (f"INSERT INTO samples ({', '.join(SAMPLE_COLUMNS)}) "
-            f"VALUES ({', '.join([marker] * len(SAMPLE_COLUMNS))})")
+def blocks_from_tuples(
+    rows: Sequence[tuple[Any, ...]], *, block_samples: int, float_width: FloatWidth = 4,
+) -> list[dict[str, Any]]:
+    """``sample_blocks`` rows for buffered samples (SAMPLE_COLUMNS tuples): grouped by trial and capture
+    in arrival order, at most ``block_samples`` each."""
+    groups: dict[tuple[Any, Any], list[tuple[Any, ...]]] = {}
+    for row in rows:
+        groups.setdefault((row[0], row[1]), []).append(row[2:])
+    blocks = []
+    for (trial_id, capture_id), values in groups.items():
+        for start in range(0, len(values), block_samples):
+            columns = columns_from_rows(values[start:start + block_samples])
+            blocks.append(block_row(columns, trial_id=trial_id, capture_id=capture_id, float_width=float_width))
+    return blocks
 
 
 class Recorder:
@@ -169,6 +186,9 @@ class Recorder:
         self._batches = 0
         self._commands_done = 0
         self._errors = 0
+        # The block being filled (writer thread only): samples taken from the buffer, not yet written.
+        self._open: list[tuple[Any, ...]] = []
+        self._open_since = 0.0
 
     # -- lifecycle ------------------------------------------------------------------------------------
     def start(self) -> Recorder:
@@ -274,7 +294,7 @@ class Recorder:
     def stats(self) -> RecorderStats:
         return RecorderStats(
             received=self._received, written=self._written, dropped=self._dropped, rejected=self._rejected,
-            batches=self._batches, commands=self._commands_done, buffered=len(self._samples),
+            batches=self._batches, commands=self._commands_done, buffered=len(self._samples) + len(self._open),
             errors=self._errors,
         )
 
@@ -291,10 +311,10 @@ class Recorder:
         finally:
             # Drain: samples and commands that arrived until now, even after an error above.
             for _ in range(1000):
-                if not self._samples and not self._commands:
+                if not self._samples and not self._commands and not self._open:
                     break
                 try:
-                    self._write_pending()
+                    self._write_pending(close=True)
                 except Exception:  # noqa: BLE001
                     self._errors += 1
                     logger.exception("recorder drain failed")
@@ -315,63 +335,79 @@ class Recorder:
                 logger.exception("sample rejected")
         return rows
 
-    def _write_pending(self) -> None:
-        while self._samples or self._commands:
+    def _write_pending(self, *, close: bool = False) -> None:
+        """Move buffered samples into the open block; write it once due (or when ``close``), with commands."""
+        config = self.config
+        while True:
             commands: list[_Command] = []
             while self._commands:
                 commands.append(self._commands.popleft())
-            # With commands waiting, write every sample buffered before them first (their order);
-            # otherwise one batch at a time so each transaction stays short.
-            limit = len(self._samples) if commands else self.config.batch_size
-            rows = self._take_samples(limit)
-            if rows or commands:
-                self._write(rows, commands)
+            # With commands waiting, every sample buffered before them is written first (their order).
+            taken = self._take_samples(len(self._samples) if commands else config.batch_size)
+            if taken and not self._open:
+                self._open_since = time.monotonic()
+            self._open.extend(taken)
+            due = bool(self._open) and (
+                close or bool(commands) or len(self._open) >= config.block_samples
+                or time.monotonic() - self._open_since >= config.block_s
+            )
+            if not due and not commands:
+                return
+            rows: list[tuple[Any, ...]] = []
+            if due:
+                rows, self._open = self._open, []
+            self._write(rows, commands)
+            if not self._samples and not self._commands:
+                return
 
     def _write(self, rows: list[tuple[Any, ...]], commands: list[_Command]) -> None:
+        blocks: list[dict[str, Any]] = []
         try:
+            blocks = self._encode(rows)
             with self._sessionmaker() as session:
-                if rows:
-                    self._insert(session, rows)
+                if blocks:
+                    session.execute(insert(BLOCK_TABLE), blocks)
                 results = [command.fn(session) for command in commands]
                 session.commit()
         except Exception:  # noqa: BLE001 - isolate the failing part so the rest is still committed
             logger.exception("recorder batch failed; retrying its parts one by one")
             self._errors += 1
-            self._write_rows_one_by_one(rows)
+            self._write_blocks_one_by_one(blocks)
             for command in commands:
                 self._run_command_alone(command)
             return
         self._written += len(rows)
-        self._batches += 1 if rows else 0
+        self._batches += len(blocks)
         for command, result in zip(commands, results, strict=True):
             self._commands_done += 1
             command.future.set_result(result)
 
-    def _write_rows_one_by_one(self, rows: list[tuple[Any, ...]]) -> None:
-        if not rows:
-            return
+    def _encode(self, rows: list[tuple[Any, ...]]) -> list[dict[str, Any]]:
         try:
-            with self._sessionmaker() as session:
-                self._insert(session, rows)
-                session.commit()
-                self._written += len(rows)
-                return
-        except Exception:  # noqa: BLE001
-            pass
+            return blocks_from_tuples(rows, block_samples=self.config.block_samples,
+                                      float_width=self.config.float_width)
+        except (TypeError, ValueError):  # one bad value: encode sample by sample, rejecting only it
+            logger.exception("a block could not be encoded; encoding its samples one by one")
+        blocks = []
         for row in rows:
             try:
-                with self._sessionmaker() as session:
-                    self._insert(session, [row])
-                    session.commit()
-                self._written += 1
-            except Exception:  # noqa: BLE001
+                blocks.extend(blocks_from_tuples([row], block_samples=1, float_width=self.config.float_width))
+            except (TypeError, ValueError):
                 self._rejected += 1
-                logger.warning("sample rejected by the database: trial=%s seq=%s", row[0], row[3])
+        return blocks
 
-    @staticmethod
-    def _insert(session: Session, rows: list[tuple[Any, ...]]) -> None:
-        connection = session.connection()
-        connection.exec_driver_sql(_insert_sql(connection.dialect.paramstyle), rows)
+    def _write_blocks_one_by_one(self, blocks: list[dict[str, Any]]) -> None:
+        for block in blocks:
+            try:
+                with self._sessionmaker() as session:
+                    session.execute(insert(BLOCK_TABLE), [block])
+                    session.commit()
+                self._written += block["n"]
+                self._batches += 1
+            except Exception:  # noqa: BLE001 - e.g. a trial id the database does not know
+                self._rejected += block["n"]
+                logger.warning("%d samples rejected by the database: trial=%s capture=%s", block["n"],
+                               block["trial_id"], block["capture_id"])
 
     def _run_command_alone(self, command: _Command) -> None:
         try:

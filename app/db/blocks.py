@@ -1,0 +1,226 @@
+"""Per-tick samples stored as blocks: one row per ~100 ms of one trial or capture, columns compressed.
+
+Why: a row per sample cost 276 bytes in SQLite (issue 14), about 1 GB per A3 subject. A block row holds
+every column of its samples as a typed array, delta- (integers) or XOR- (floats) coded against the
+previous sample, byte-shuffled so equal high bytes line up, then zlib-compressed: a few tens of bytes a
+sample, in the same database (SQLite and PostgreSQL alike), so crash recovery and multi-site keep working.
+
+The payload is pure bytes in, arrays out (:func:`encode_block`, :func:`decode_block`), tested without a
+database. Its first byte is a format version, so a block written today is read by every later version.
+
+Values: integers (t_ns, seq, buttons, counts) are exact. Floats are stored at the width the block was
+written with: float32 by the recorder (7 significant digits: 0.1 µm of a 500 mm pose, far below a
+10-bit load cell's step), float64 by the migration from row-per-sample databases (nothing recorded
+before is changed). Reading returns float64 either way; an empty value (NULL) reads as NaN.
+
+Reading: :func:`read_samples` is the one function that returns a trial's or a capture's samples, a
+numpy structured array (:data:`SAMPLE_DTYPE`) in time order; :func:`iter_blocks` streams them block by
+block for exports that must keep memory flat.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Iterator, Sequence
+from typing import Any, Literal
+
+import numpy as np
+from sqlalchemy import Connection, select
+from sqlalchemy.orm import Session
+
+from app.db.models import (
+    SAMPLE_BUTTON_COLUMNS,
+    SAMPLE_COMMAND_COLUMNS,
+    SAMPLE_COUNT_COLUMNS,
+    SAMPLE_JOINT_COLUMNS,
+    SAMPLE_NEWTON_COLUMNS,
+    SAMPLE_POSE_COLUMNS,
+    SAMPLE_SIGNAL_COLUMNS,
+    SampleBlock,
+)
+
+FORMAT_VERSION = 1
+# Columns whose values are integers (never fractional), in block order after t_ns and seq.
+INT_COLUMNS: tuple[str, ...] = (*SAMPLE_BUTTON_COLUMNS, *SAMPLE_COUNT_COLUMNS)
+FLOAT_COLUMNS: tuple[str, ...] = (
+    *SAMPLE_NEWTON_COLUMNS, *SAMPLE_SIGNAL_COLUMNS, *SAMPLE_COMMAND_COLUMNS, *SAMPLE_POSE_COLUMNS,
+    *SAMPLE_JOINT_COLUMNS,
+)
+VALUE_COLUMNS: tuple[str, ...] = (*INT_COLUMNS, *FLOAT_COLUMNS)
+# The columns of one sample, as read: time and frame number, then every recorded value.
+SAMPLE_FIELDS: tuple[str, ...] = ("t_ns", "seq", *VALUE_COLUMNS)
+SAMPLE_DTYPE = np.dtype([("t_ns", "<i8"), ("seq", "<i8"), *((c, "<f8") for c in VALUE_COLUMNS)])
+FloatWidth = Literal[4, 8]
+# Block header: version, float width, sample count, columns with any value, columns with some NULLs.
+_HEADER = struct.Struct("<BBIQQ")
+_ZLIB_LEVEL = 6  # level 9 saves under 2% more on samples and costs twice the time
+
+
+def _shuffle(data: np.ndarray) -> bytes:
+    """Byte planes of a 1-D array: all first bytes, then all second bytes... (equal high bytes line up)."""
+    return np.ascontiguousarray(data).view(np.uint8).reshape(len(data), data.itemsize).T.tobytes()
+
+
+def _unshuffle(raw: bytes, n: int, dtype: np.dtype) -> np.ndarray:
+    return np.frombuffer(raw, np.uint8).reshape(dtype.itemsize, n).T.copy().view(dtype).reshape(n)
+
+
+def _delta(values: np.ndarray) -> np.ndarray:
+    out = values.copy()
+    out[1:] = values[1:] - values[:-1]
+    return out
+
+
+def _xor_previous(bits: np.ndarray) -> np.ndarray:
+    out = bits.copy()
+    out[1:] ^= bits[:-1]
+    return out
+
+
+def _unxor(bits: np.ndarray) -> np.ndarray:
+    return np.bitwise_xor.accumulate(bits)
+
+
+def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4) -> bytes:
+    """Compress one block: ``columns`` maps every name of SAMPLE_FIELDS to an array of n values.
+
+    t_ns and seq are int64 without NULLs; value columns are float arrays with NaN for NULL (integer
+    columns' values must be whole numbers; a NaN among float values is stored as NULL).
+    """
+    t_ns = np.asarray(columns["t_ns"], np.int64)
+    n = len(t_ns)
+    seq = np.asarray(columns["seq"], np.int64)
+    if len(seq) != n:
+        raise ValueError(f"seq has {len(seq)} values, t_ns {n}")
+    parts = [_shuffle(_delta(t_ns)), _shuffle(_delta(seq))]
+    masks: list[bytes] = []
+    present = partial = 0
+    float_type = np.float32 if float_width == 4 else np.float64
+    bits_type = np.uint32 if float_width == 4 else np.uint64
+    for i, name in enumerate(VALUE_COLUMNS):
+        values = np.asarray(columns[name], np.float64)
+        if len(values) != n:
+            raise ValueError(f"{name} has {len(values)} values, t_ns {n}")
+        null = np.isnan(values)
+        if null.all():
+            continue  # absent: costs nothing
+        present |= 1 << i
+        if null.any():
+            partial |= 1 << i
+            masks.append(np.packbits(null).tobytes())
+            values = np.where(null, 0.0, values)
+        if name in INT_COLUMNS:
+            ints = values.astype(np.int64)
+            if not np.array_equal(ints, values):
+                raise ValueError(f"{name} holds a non-integer value")
+            parts.append(_shuffle(_delta(ints)))
+        else:
+            parts.append(_shuffle(_xor_previous(values.astype(float_type).view(bits_type))))
+    header = _HEADER.pack(FORMAT_VERSION, float_width, n, present, partial)
+    return zlib.compress(header + b"".join(masks) + b"".join(parts), _ZLIB_LEVEL)
+
+
+def decode_block(payload: bytes) -> np.ndarray:
+    """The samples of one block, as SAMPLE_DTYPE rows in the order they were written."""
+    raw = zlib.decompress(payload)
+    version, float_width, n, present, partial = _HEADER.unpack_from(raw)
+    if version != FORMAT_VERSION:
+        raise ValueError(f"sample block format {version} is not known (this station reads {FORMAT_VERSION})")
+    out = np.empty(n, SAMPLE_DTYPE)
+    offset = _HEADER.size
+    mask_len = (n + 7) // 8
+    nulls: dict[int, np.ndarray] = {}
+    for i in range(len(VALUE_COLUMNS)):
+        if partial >> i & 1:
+            nulls[i] = np.unpackbits(np.frombuffer(raw, np.uint8, mask_len, offset), count=n).astype(bool)
+            offset += mask_len
+    i64 = np.dtype(np.int64)
+    for name in ("t_ns", "seq"):
+        out[name] = np.cumsum(_unshuffle(raw[offset:offset + 8 * n], n, i64))
+        offset += 8 * n
+    bits_dtype = np.dtype(np.uint32 if float_width == 4 else np.uint64)
+    float_type = np.float32 if float_width == 4 else np.float64
+    for i, name in enumerate(VALUE_COLUMNS):
+        if not present >> i & 1:
+            out[name] = np.nan
+            continue
+        if name in INT_COLUMNS:
+            values = np.cumsum(_unshuffle(raw[offset:offset + 8 * n], n, i64)).astype(np.float64)
+            offset += 8 * n
+        else:
+            size = bits_dtype.itemsize * n
+            values = _unxor(_unshuffle(raw[offset:offset + size], n, bits_dtype)).view(float_type)
+            values = values.astype(np.float64)
+            offset += size
+        if i in nulls:
+            values[nulls[i]] = np.nan
+        out[name] = values
+    return out
+
+
+def columns_from_rows(rows: Sequence[Sequence[Any]], fields: Sequence[str] = SAMPLE_FIELDS) -> dict[str, np.ndarray]:
+    """Rows of values named by ``fields`` (None for NULL) as the column arrays :func:`encode_block` takes."""
+    index = {name: i for i, name in enumerate(fields)}
+    matrix = np.array([[np.nan if v is None else v for v in row] for row in rows], np.float64).reshape(
+        len(rows), len(fields))
+    columns: dict[str, np.ndarray] = {}
+    for name in SAMPLE_FIELDS:
+        if name in ("t_ns", "seq"):
+            # exact: an int64 ns stamp does not survive a float64 detour
+            columns[name] = np.fromiter((row[index[name]] for row in rows), np.int64, len(rows))
+        else:
+            columns[name] = matrix[:, index[name]]
+    return columns
+
+
+def block_row(
+    columns: dict[str, np.ndarray], *, trial_id: int | None, capture_id: int | None, float_width: FloatWidth = 4,
+) -> dict[str, Any]:
+    """The values of one ``sample_blocks`` row for these samples (of one trial or capture, or neither)."""
+    t_ns = columns["t_ns"]
+    return {
+        "trial_id": trial_id, "capture_id": capture_id, "t0_ns": int(t_ns.min()), "t1_ns": int(t_ns.max()),
+        "n": len(t_ns), "data": encode_block(columns, float_width=float_width),
+    }
+
+
+def _where(*, trial_id: int | None, capture_id: int | None) -> Any:
+    if (trial_id is None) == (capture_id is None):
+        raise ValueError("give exactly one of trial_id and capture_id")
+    return SampleBlock.trial_id == trial_id if trial_id is not None else SampleBlock.capture_id == capture_id
+
+
+def iter_blocks(
+    db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None,
+    blocks_per_fetch: int = 50,
+) -> Iterator[np.ndarray]:
+    """A trial's or capture's samples block by block, in the order of the blocks' first tick."""
+    query = (select(SampleBlock.data).where(_where(trial_id=trial_id, capture_id=capture_id))
+             .order_by(SampleBlock.t0_ns, SampleBlock.id))
+    result = db.execute(query.execution_options(yield_per=blocks_per_fetch))
+    for (payload,) in result:
+        yield decode_block(payload)
+
+
+def read_samples(
+    db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None,
+) -> np.ndarray:
+    """Every sample of one trial or capture, SAMPLE_DTYPE, in time order (ties: frame order).
+
+    The mapping fit, the replay, the analysis and the exports read samples through this function.
+    """
+    blocks = list(iter_blocks(db, trial_id=trial_id, capture_id=capture_id))
+    if not blocks:
+        return np.empty(0, SAMPLE_DTYPE)
+    samples = np.concatenate(blocks)
+    return samples[np.lexsort((samples["seq"], samples["t_ns"]))]  # stable: blocks may overlap in time
+
+
+def count_samples(db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None) -> int:
+    """How many samples a trial or capture holds, without decoding them."""
+    from sqlalchemy import func
+
+    query = select(func.coalesce(func.sum(SampleBlock.n), 0)).where(
+        _where(trial_id=trial_id, capture_id=capture_id))
+    return int(db.execute(query).scalar_one())
