@@ -1012,16 +1012,41 @@ class ExportList(BaseModel):
     files: list[str]
     zip: str
     codebook: str
+    trial_samples: str = Field(description="one trial's samples as Parquet ({trial_id} in the path)")
+    capture_samples: str = Field(description="one capture's samples as Parquet ({capture_id} in the path)")
 
 
-@router.get("/export", response_model=ExportList, tags=["export"], summary="The CSV files available")
+@router.get("/export", response_model=ExportList, tags=["export"], summary="The files available")
 def list_exports() -> ExportList:
     return ExportList(files=[f"/api/export/{n}.csv" for n in export.EXPORT_NAMES],
-                      zip="/api/export/all.zip", codebook="/api/export/codebook.csv")
+                      zip="/api/export/all.zip", codebook="/api/export/codebook.csv",
+                      trial_samples="/api/export/trials/{trial_id}/samples.parquet",
+                      capture_samples="/api/export/captures/{capture_id}/samples.parquet")
+
+
+@router.get("/export/trials/{trial_id}/samples.parquet", tags=["export"], response_class=StreamingResponse,
+            summary="One trial's samples as Parquet (time order; units in the schema metadata; streamed)")
+def export_trial_samples(trial_id: int, db: SessionDep, engine: EngineDep) -> StreamingResponse:
+    get_or_404(db, Trial, trial_id)
+    return _parquet_response(export.iter_parquet(engine, trial_id=trial_id), f"trial_{trial_id}")
+
+
+@router.get("/export/captures/{capture_id}/samples.parquet", tags=["export"],
+            response_class=StreamingResponse,
+            summary="One calibration capture's samples as Parquet (time order; units in the schema metadata)")
+def export_capture_samples(capture_id: int, db: SessionDep, engine: EngineDep) -> StreamingResponse:
+    get_or_404(db, CalibrationCapture, capture_id)
+    return _parquet_response(export.iter_parquet(engine, capture_id=capture_id), f"capture_{capture_id}")
+
+
+def _parquet_response(chunks: Any, name: str) -> StreamingResponse:
+    return StreamingResponse(chunks, media_type="application/vnd.apache.parquet",
+                             headers={"Content-Disposition": f'attachment; filename="{name}.parquet"'})
 
 
 @router.get("/export/all.zip", tags=["export"], response_class=StreamingResponse,
-            summary="Every table's CSV and codebook.csv in one zip (streamed)")
+            summary="Every table's CSV, codebook.csv and each trial's and capture's samples as Parquet in one "
+                    "zip (streamed)")
 def export_zip(engine: EngineDep) -> StreamingResponse:
     stamp = utcnow().strftime("%Y%m%dT%H%M%SZ")
     return StreamingResponse(export.iter_zip(engine), media_type="application/zip",

@@ -1,8 +1,14 @@
-"""CSV export of every study table, and one zip of all of them with a codebook.
+"""Export: every study table as CSV, each trial's and capture's samples as Parquet, one zip with a codebook.
 
-Why streamed: the samples table grows by a thousand rows a second of every trial, so a file is written
-as rows are read (``yield_per``: a server-side cursor on PostgreSQL), never held in memory; the zip is
+Why streamed: samples grow by a thousand a second of every trial, so a file is written as blocks and
+rows are read (``yield_per``: a server-side cursor on PostgreSQL), never held in memory; the zip is
 written incrementally into a sink that the generator empties after every chunk.
+
+Why Parquet for samples: an A3 subject records millions of samples; as CSV they are a file of gigabytes
+no analyst wants to open. One Parquet file per trial and per capture (``samples/trial_<id>.parquet``,
+``samples/capture_<id>.parquet``; ``samples/unassigned.parquet`` for samples of neither) opens in
+pandas (``pd.read_parquet``) or R (``arrow::read_parquet``) in seconds, typed, with each column's unit
+and meaning in the schema metadata (the codebook's). The all-samples CSV stays available by route.
 
 Cells: UTF-8; ids are the database ids, the same in every file; numbers are written as numbers
 (floats with ``repr``, which round-trips exactly); times in ISO 8601 UTC; JSON columns as JSON text.
@@ -22,8 +28,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 from sqlalchemy import Engine, Table, select
 
+from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, decode_block
 from app.db.models import (
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,
@@ -40,7 +50,7 @@ from app.db.models import (
     MappingAccuracy,
     MappingModel,
     QuestionnaireAnswer,
-    SampleRow,
+    SampleBlock,
     Schedule,
     Study,
     StudySession,
@@ -59,6 +69,8 @@ class ExportConfig:
 
     rows_per_fetch: int = 2_000  # rows fetched per round trip (yield_per)
     rows_per_chunk: int = 500  # rows formatted into one yielded chunk of text
+    blocks_per_fetch: int = 50  # sample blocks (about 100 samples each) fetched per round trip
+    samples_per_row_group: int = 65_536  # Parquet row group: big enough to read fast, about 20 MB at most
 
 
 # file name -> (table, {column: (unit, meaning)}). The codebook is made from these entries, and a test
@@ -81,7 +93,6 @@ def _ns(meaning: str) -> tuple[str, str]:
 
 
 _SAMPLE_ENTRIES: dict[str, tuple[str, str]] = {
-    "id": _ID,
     "trial_id": ("", "trials.id the sample belongs to (empty for calibration samples)"),
     "capture_id": ("", "calibration_captures.id the sample belongs to (empty for trial samples)"),
     "t_ns": _ns("the control tick (trial samples) or the frame's arrival (capture samples)"),
@@ -234,7 +245,6 @@ EXPORTS: dict[str, tuple[Table, dict[str, tuple[str, str]]]] = {
         q6=("1-3", "Q6 mentally tiring: 1 not, 2 tiring, 3 very"),
         created_at=_at("when answered"),
     )),
-    "samples": (SampleRow.__table__, _SAMPLE_ENTRIES),
     "audit_log": (AuditLog.__table__, _cols(
         id=_ID, at=_at("when"), who=("", "who made the change"), action=("", "create or update"),
         table_name=("", "table changed"), row_id=("", "id of the row changed"), field=("", "column changed"),
@@ -268,7 +278,14 @@ EVENT_PAYLOADS: dict[str, str] = {
     "safety_resume": "reason, detail",
     "control_error": "error: what failed in the control tick (the run is interrupted)",
 }
-EXPORT_NAMES = tuple(EXPORTS)
+TABLE_NAMES = tuple(EXPORTS)
+# The all-samples CSV: one row per sample, trial and capture first (no row id: samples are stored in blocks).
+SAMPLE_COLUMNS: tuple[str, ...] = ("trial_id", "capture_id", *SAMPLE_FIELDS)
+assert tuple(_SAMPLE_ENTRIES) == SAMPLE_COLUMNS
+SAMPLES = "samples"
+# Every CSV there is: the tables (in the zip), then the all-samples CSV (by route; the zip has Parquet).
+EXPORT_NAMES = (*TABLE_NAMES, SAMPLES)
+PARQUET_CODEBOOK_FILE = "samples/*.parquet"
 
 
 def safe_text(value: str) -> str:
@@ -293,12 +310,56 @@ def format_cell(value: Any) -> str:
 
 
 def _columns(name: str) -> list[str]:
+    if name == SAMPLES:
+        return list(SAMPLE_COLUMNS)
     table, _entries = EXPORTS[name]
     return [c.name for c in table.columns]
 
 
+def _entries(name: str) -> dict[str, tuple[str, str]]:
+    return _SAMPLE_ENTRIES if name == SAMPLES else EXPORTS[name][1]
+
+
+def _sample_cells(trial_id: int | None, capture_id: int | None, samples: np.ndarray) -> Iterator[list[str]]:
+    head = [format_cell(trial_id), format_cell(capture_id)]
+    columns = [samples[name].tolist() for name in SAMPLE_FIELDS]
+    ints = [name in INT_COLUMNS for name in SAMPLE_FIELDS]
+    for values in zip(*columns, strict=True):
+        cells = list(head)
+        for value, is_int in zip(values, ints, strict=True):
+            if value != value:  # NaN: the value was not recorded
+                cells.append("")
+            else:
+                cells.append(str(int(value)) if is_int else format_cell(value))
+        yield cells
+
+
+def iter_samples_csv(engine: Engine, *, config: ExportConfig | None = None) -> Iterator[str]:
+    """Every sample as CSV (SAMPLE_COLUMNS), block by block in the order they were written; flat memory."""
+    config = config or ExportConfig()
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\r\n")
+    writer.writerow(SAMPLE_COLUMNS)
+    with engine.connect() as connection:
+        result = connection.execution_options(yield_per=config.blocks_per_fetch).execute(
+            select(SampleBlock.trial_id, SampleBlock.capture_id, SampleBlock.data).order_by(SampleBlock.id))
+        n = 0
+        for trial_id, capture_id, data in result:
+            for cells in _sample_cells(trial_id, capture_id, decode_block(data)):
+                writer.writerow(cells)
+                n += 1
+                if n % config.rows_per_chunk == 0:
+                    yield buffer.getvalue()
+                    buffer.seek(0)
+                    buffer.truncate()
+    yield buffer.getvalue()
+
+
 def iter_csv(engine: Engine, name: str, *, config: ExportConfig | None = None) -> Iterator[str]:
-    """The CSV text of one table, in chunks, rows in id order."""
+    """The CSV text of one table (rows in id order) or of all samples, in chunks."""
+    if name == SAMPLES:
+        yield from iter_samples_csv(engine, config=config)
+        return
     if name not in EXPORTS:
         raise KeyError(f"unknown export {name!r}; known: {', '.join(EXPORT_NAMES)}")
     config = config or ExportConfig()
@@ -327,25 +388,37 @@ def iter_codebook() -> Iterator[str]:
     writer = csv.writer(buffer, lineterminator="\r\n")
     writer.writerow(["file", "column", "unit", "meaning"])
     for name in EXPORT_NAMES:
-        _table, entries = EXPORTS[name]
+        entries = _entries(name)
         for column in _columns(name):
             unit, meaning = entries[column]
             writer.writerow([f"{name}.csv", column, unit, safe_text(meaning)])
             if name == "events" and column == "payload":
                 for type_, keys in EVENT_PAYLOADS.items():
                     writer.writerow(["events.csv", f"payload[{type_}]", "JSON", safe_text(keys)])
+    for column in SAMPLE_COLUMNS:  # the Parquet files hold the samples' columns, the same units
+        unit, meaning = _SAMPLE_ENTRIES[column]
+        writer.writerow([PARQUET_CODEBOOK_FILE, column, unit, safe_text(meaning)])
     yield buffer.getvalue()
 
 
 class _Sink:
-    """A write-only file object for zipfile (unseekable: zipfile then writes data descriptors)."""
+    """A write-only file object for zipfile and Parquet (unseekable: zipfile then writes data descriptors).
+
+    It counts what was written, for ``tell()``: the Parquet writer records its pages' offsets by it.
+    """
 
     def __init__(self) -> None:
         self._chunks: list[bytes] = []
+        self._position = 0
+        self.closed = False
 
     def write(self, data: bytes) -> int:
         self._chunks.append(bytes(data))
+        self._position += len(data)
         return len(data)
+
+    def tell(self) -> int:
+        return self._position
 
     def flush(self) -> None:
         pass
@@ -356,15 +429,171 @@ class _Sink:
         return data
 
 
+class _Counted:
+    """A zip member as the Parquet writer's file: what it writes goes on to the member, counted for tell()."""
+
+    def __init__(self, member: Any) -> None:
+        self._member = member
+        self._position = 0
+        self.closed = False
+
+    def write(self, data: bytes) -> int:
+        self._member.write(data)
+        self._position += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._position
+
+    def flush(self) -> None:
+        pass
+
+
+def _parquet_type(name: str) -> pa.DataType:
+    if name in ("trial_id", "capture_id", "t_ns", "seq"):
+        return pa.int64()
+    return pa.int32() if name in INT_COLUMNS else pa.float64()
+
+
+def parquet_schema(*, trial_id: int | None, capture_id: int | None) -> pa.Schema:
+    """The samples' Parquet schema: typed columns, each with its codebook unit and meaning as metadata.
+
+    Floats are float64: the value stored (float32 for the recorder's blocks, widened exactly). Empty
+    values are nulls (NA in pandas and R).
+    """
+    fields = []
+    for name in SAMPLE_COLUMNS:
+        unit, meaning = _SAMPLE_ENTRIES[name]
+        fields.append(pa.field(name, _parquet_type(name), nullable=name not in ("t_ns", "seq"),
+                               metadata={"unit": unit, "meaning": meaning}))
+    codebook = {name: {"unit": unit, "meaning": meaning} for name, (unit, meaning) in _SAMPLE_ENTRIES.items()}
+    metadata = {"codebook": json.dumps(codebook, ensure_ascii=False),
+                "trial_id": format_cell(trial_id), "capture_id": format_cell(capture_id),
+                "order": "time (t_ns, then seq)"}
+    return pa.schema(fields, metadata=metadata)
+
+
+def samples_table(samples: np.ndarray, *, trial_id: int | None, capture_id: int | None,
+                  schema: pa.Schema | None = None) -> pa.Table:
+    """Samples (app/db/blocks.py SAMPLE_DTYPE) as an Arrow table of ``parquet_schema``."""
+    schema = schema or parquet_schema(trial_id=trial_id, capture_id=capture_id)
+    n = len(samples)
+    arrays = []
+    for field in schema:
+        name = field.name
+        if name in ("trial_id", "capture_id"):
+            value = trial_id if name == "trial_id" else capture_id
+            arrays.append(pa.nulls(n, pa.int64()) if value is None else pa.array(np.full(n, value, np.int64)))
+        elif name in ("t_ns", "seq"):
+            arrays.append(pa.array(samples[name]))
+        else:
+            values = samples[name]
+            null = np.isnan(values)
+            if name in INT_COLUMNS:
+                values = np.where(null, 0, values).astype(np.int32)
+            arrays.append(pa.array(values, type=field.type, mask=null))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _group_filter(trial_id: int | None, capture_id: int | None) -> list[Any]:
+    return [SampleBlock.trial_id.is_(None) if trial_id is None else SampleBlock.trial_id == trial_id,
+            SampleBlock.capture_id.is_(None) if capture_id is None else SampleBlock.capture_id == capture_id]
+
+
+def write_samples_parquet(
+    out: Any, engine: Engine, *, trial_id: int | None, capture_id: int | None,
+    config: ExportConfig | None = None,
+) -> Iterator[int]:
+    """Write one trial's or capture's samples as Parquet to ``out``, a row group at a time.
+
+    A generator: it yields after every row group (the caller empties its sink), so memory stays one row
+    group however long the trial. Rows are in time order: the blocks by their first tick, the samples
+    within each row group sorted by (t_ns, seq).
+    """
+    config = config or ExportConfig()
+    schema = parquet_schema(trial_id=trial_id, capture_id=capture_id)
+    writer = pq.ParquetWriter(out, schema, compression="zstd")
+    pending: list[np.ndarray] = []
+    size = 0
+
+    def write() -> int:
+        samples = np.concatenate(pending)
+        samples = samples[np.lexsort((samples["seq"], samples["t_ns"]))]
+        writer.write_table(samples_table(samples, trial_id=trial_id, capture_id=capture_id, schema=schema))
+        pending.clear()
+        return len(samples)
+
+    try:
+        with engine.connect() as connection:
+            result = connection.execution_options(yield_per=config.blocks_per_fetch).execute(
+                select(SampleBlock.data).where(*_group_filter(trial_id, capture_id))
+                .order_by(SampleBlock.t0_ns, SampleBlock.id))
+            for (data,) in result:
+                block = decode_block(data)
+                pending.append(block)
+                size += len(block)
+                if size >= config.samples_per_row_group:
+                    yield write()
+                    size = 0
+        if pending:
+            yield write()
+    finally:
+        writer.close()
+    yield 0
+
+
+def sample_groups(engine: Engine) -> list[tuple[int | None, int | None]]:
+    """The (trial_id, capture_id) pairs that have samples: trials first, then captures, then neither."""
+    with engine.connect() as connection:
+        pairs = connection.execute(select(SampleBlock.trial_id, SampleBlock.capture_id).distinct()).all()
+    return sorted(((t, c) for t, c in pairs),
+                  key=lambda p: (p[0] is None, p[0] or 0, p[1] is None, p[1] or 0))
+
+
+def parquet_name(trial_id: int | None, capture_id: int | None) -> str:
+    if trial_id is not None:
+        return f"samples/trial_{trial_id}.parquet"
+    if capture_id is not None:
+        return f"samples/capture_{capture_id}.parquet"
+    return "samples/unassigned.parquet"
+
+
+def iter_parquet(
+    engine: Engine, *, trial_id: int | None = None, capture_id: int | None = None,
+    config: ExportConfig | None = None,
+) -> Iterator[bytes]:
+    """One trial's or capture's samples as a Parquet file, produced as it is written."""
+    sink = _Sink()
+    for _ in write_samples_parquet(sink, engine, trial_id=trial_id, capture_id=capture_id, config=config):
+        data = sink.take()
+        if data:
+            yield data
+    yield sink.take()
+
+
 def iter_zip(engine: Engine, *, config: ExportConfig | None = None) -> Iterator[bytes]:
-    """A zip of every table's CSV plus codebook.csv, produced as it is written."""
+    """A zip of codebook.csv, every table's CSV and each trial's and capture's samples as Parquet,
+    produced as it is written."""
     sink = _Sink()
     with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as archive:  # type: ignore[arg-type]
-        for name in ("codebook", *EXPORT_NAMES):
+        for name in ("codebook", *TABLE_NAMES):
             chunks = iter_codebook() if name == "codebook" else iter_csv(engine, name, config=config)
             with archive.open(f"{name}.csv", "w", force_zip64=True) as member:
                 for chunk in chunks:
                     member.write(chunk.encode("utf-8"))
+                    data = sink.take()
+                    if data:
+                        yield data
+            data = sink.take()
+            if data:
+                yield data
+        for trial_id, capture_id in sample_groups(engine):
+            # Parquet is compressed already (zstd): stored, not deflated again
+            info = zipfile.ZipInfo(parquet_name(trial_id, capture_id))
+            info.compress_type = zipfile.ZIP_STORED
+            with archive.open(info, "w", force_zip64=True) as member:
+                for _ in write_samples_parquet(_Counted(member), engine, trial_id=trial_id,
+                                               capture_id=capture_id, config=config):
                     data = sink.take()
                     if data:
                         yield data

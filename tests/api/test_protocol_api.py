@@ -5,10 +5,9 @@ from __future__ import annotations
 import re
 
 from fastapi.testclient import TestClient
-from sqlalchemy import func, select
 
+from app.db.blocks import count_samples
 from app.db.migrate import mark_interrupted_trials
-from app.db.models import SampleRow
 from app.db.recorder import Recorder, SampleRecord
 from app.db.session import make_engine, make_sessionmaker
 
@@ -145,7 +144,7 @@ def test_whole_protocol_over_the_api_with_a_restart_mid_trial(db_url, session_fa
             got = client.get(f"/api/trials/{trial['id']}").json()
             assert (got["status"], got["interrupted_reason"]) == ("interrupted", "server restarted")
             with factory2() as session:
-                n = session.scalar(select(func.count()).where(SampleRow.trial_id == trial["id"]))
+                n = count_samples(session, trial_id=trial["id"])
             assert n == 500  # nothing committed before the restart was lost
             recorder.stop()
             restarted = True

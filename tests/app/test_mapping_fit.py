@@ -12,7 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from app.db.models import CalibrationCapture, MappingAccuracy, MappingModel, SampleRow
+from app.db.blocks import count_samples
+from app.db.models import CalibrationCapture, MappingAccuracy, MappingModel
+from app.db.recorder import SampleRecord
 from app.mapping.directions import DIAGONAL_DIRECTIONS, SINGLE_DIRECTIONS
 from app.mapping.recordings import Recording
 from app.mapping.synthetic import SyntheticSubject
@@ -21,6 +23,7 @@ from app.mapping.synthetic import SyntheticSubject
 def _store_captures(client, sid: int, rec: Recording) -> None:
     factory = client.app.state.sessionmaker
     t0 = time.monotonic_ns()
+    samples = []
     with factory() as s:
         for (_, direction, rep), rows in rec.trials():
             t_ns = t0 + np.round(rec.t[rows] * 1e9).astype(np.int64)
@@ -29,10 +32,14 @@ def _store_captures(client, sid: int, rec: Recording) -> None:
                                      started_ns=int(t_ns[0]), ended_ns=int(t_ns[-1]))
             s.add(cap)
             s.flush()
-            s.bulk_insert_mappings(SampleRow, [  # type: ignore[arg-type]
-                {"capture_id": cap.id, "t_ns": int(t), "seq": k, **{f"n{i + 1}": float(f[i]) for i in range(8)}}
-                for k, (t, f) in enumerate(zip(t_ns, rec.forces[rows], strict=True))])
+            samples.append((cap.id, t_ns, rec.forces[rows]))
         s.commit()
+    recorder = client.app.state.recorder  # written as the station writes them: blocks, by the recorder
+    for cap_id, t_ns, forces in samples:
+        accepted = recorder.record_samples(SampleRecord(t_ns=int(t), seq=k, newtons=f, capture_id=cap_id)
+                                           for k, (t, f) in enumerate(zip(t_ns, forces, strict=True)))
+        assert accepted == len(t_ns)
+        assert recorder.flush(30)
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +73,7 @@ def test_the_fitted_subjects_stored_accuracy_is_held_out_and_comes_with_its_rate
         assert {("diagonal_test", d) for d in DIAGONAL_DIRECTIONS[:2]} <= kinds
         assert {("training", d) for d in SINGLE_DIRECTIONS} <= kinds
         # the 1 kHz capture stays as recorded: the fit decimated a copy
-        n = s.query(SampleRow).count()
+        n = sum(count_samples(s, capture_id=c.id) for c in s.query(CalibrationCapture).filter_by(subject_id=sid))
         assert n == len(recording)
     listed = client.get(f"/api/subjects/{sid}/mapping-models").json()[-1]
     assert listed["rate_hz"] == 50.0

@@ -10,9 +10,8 @@ import time
 
 import numpy as np
 import pytest
-from sqlalchemy import func, select
 
-from app.db.models import SampleRow
+from app.db.blocks import count_samples, read_samples
 from hardware.virtual.script import DIRECTION_WRENCH
 from tests.app.conftest import wait_for
 
@@ -37,10 +36,7 @@ def _samples(client, **where) -> int:
     factory = client.app.state.sessionmaker
     client.app.state.recorder.flush(10)
     with factory() as s:
-        q = select(func.count()).select_from(SampleRow)
-        for k, v in where.items():
-            q = q.where(getattr(SampleRow, k) == v)
-        return s.scalar(q)
+        return count_samples(s, **where)
 
 
 def _capture(client, sid: int, direction: str, hold_s: float) -> int:
@@ -69,8 +65,8 @@ def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping
     for d, cap_id in ids.items():
         cap = caps[cap_id]
         with client.app.state.sessionmaker() as s:
-            t, seq = np.asarray(s.execute(select(SampleRow.t_ns, SampleRow.seq).where(
-                SampleRow.capture_id == cap_id).order_by(SampleRow.t_ns)).all()).T
+            samples = read_samples(s, capture_id=cap_id)
+            t, seq = samples["t_ns"], samples["seq"]
         window_s = (cap["ended_ns"] - cap["started_ns"]) / 1e9
         assert window_s >= hold
         # tagged by arrival on the server clock: only frames inside the capture's window, and every one
@@ -135,8 +131,8 @@ def test_a_recorded_trial_runs_on_the_loop_records_every_tick_and_an_experimente
     assert n >= 0.5 * t_run * 1000, f"every control tick of the trial is recorded ({n})"
     factory = client.app.state.sessionmaker
     with factory() as s:
-        joints = np.asarray(s.execute(select(SampleRow.j1, SampleRow.j2, SampleRow.j3, SampleRow.j4,
-                                             SampleRow.j5, SampleRow.j6).where(SampleRow.trial_id == tid)).all())
+        samples = read_samples(s, trial_id=tid)
+        joints = np.column_stack([samples[f"j{i}"] for i in range(1, 7)])
     lo = np.radians([-165, -110, -110, -160, -120, -400])  # SPEC §2
     hi = np.radians([165, 110, 70, 160, 120, 400])
     assert np.all(joints >= lo) and np.all(joints <= hi), "joint limits hold in every recorded tick"

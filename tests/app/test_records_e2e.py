@@ -12,11 +12,13 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from sqlalchemy import select
 
 from app.control.buttons import DOWN, RIGHT
-from app.db.models import Event, SampleRow
+from app.db.blocks import read_samples
+from app.db.models import Event
 from app.settings import Settings
 from tests.app.conftest import wait_for
 
@@ -38,6 +40,13 @@ def _rows(client, model, *where):
     client.app.state.recorder.flush(10)
     with client.app.state.sessionmaker() as s:
         return s.scalars(select(model).where(*where).order_by(model.id)).all()
+
+
+def _samples(client, **which) -> np.ndarray:
+    """The samples of one trial or capture, as app/db/blocks.py read_samples returns them (NaN: empty)."""
+    client.app.state.recorder.flush(10)
+    with client.app.state.sessionmaker() as s:
+        return read_samples(s, **which)
 
 
 def _live(client) -> dict:
@@ -114,15 +123,16 @@ def test_a_hand_finished_peg_trial_keeps_both_wrong_counts_its_layout_and_every_
         assert abs((hit.at - started_at).total_seconds() - offset_s) < 0.05
 
     # finding 4: per tick, what drove the arm and what was sent
-    samples = _rows(client, SampleRow, SampleRow.trial_id == tid)
+    samples = _samples(client, trial_id=tid)
     assert len(samples) > 500
-    assert all(s.buttons_mask is not None and s.speed_level == 2 for s in samples)
-    assert all(s.signal_fx is None and s.c1 is None for s in samples), "no pedal columns in a button trial"
-    down = [s for s in samples if s.buttons_mask == DOWN]
-    assert down, "the held DOWN button is in the samples"
-    moving = [s for s in down if s.cmd_vz != 0.0]
-    assert moving and all(s.cmd_vz == -50.0 for s in moving), "the gated command: 50 mm/s down (level 2)"
-    assert any(s.cmd_vx == 50.0 for s in samples if s.buttons_mask == RIGHT)
+    assert not np.isnan(samples["buttons_mask"]).any() and np.all(samples["speed_level"] == 2)
+    assert np.isnan(samples["signal_fx"]).all() and np.isnan(samples["c1"]).all(), "no pedal columns in a button trial"
+    down = samples[samples["buttons_mask"] == DOWN]
+    assert len(down), "the held DOWN button is in the samples"
+    moving = down[down["cmd_vz"] != 0.0]
+    assert len(moving) and np.all(moving["cmd_vz"] == -50.0), "the gated command: 50 mm/s down (level 2)"
+    assert np.any(samples["cmd_vx"][samples["buttons_mask"] == RIGHT] == 50.0)
+    assert np.all(np.diff(samples["t_ns"]) > 0), "in time order, one sample per tick"
 
 
 def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(client):
@@ -144,12 +154,13 @@ def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(
     assert rec["collisions_count"] is not None
     events = _rows(client, Event, Event.trial_id == tid, Event.type == "run_result")
     assert len(events) == 1 and events[0].payload["result"]["stopped_by"] == "observer-1"
-    samples = _rows(client, SampleRow, SampleRow.trial_id == tid)
+    samples = _samples(client, trial_id=tid)
     assert len(samples) > 500
-    assert all(s.c1 is not None and s.n1 is not None and s.signal_fx is not None for s in samples)
-    assert all(s.buttons_mask is None for s in samples)
-    pushed = [s for s in samples if s.signal_fx > 4.0]  # the 8 N push to the right, through statics
-    assert pushed and any(s.cmd_vx > 0 for s in pushed), "the push was sent to the arm as +x velocity"
+    for column in ("c1", "n1", "signal_fx"):
+        assert not np.isnan(samples[column]).any(), column
+    assert np.isnan(samples["buttons_mask"]).all()
+    pushed = samples[samples["signal_fx"] > 4.0]  # the 8 N push to the right, through statics
+    assert len(pushed) and np.any(pushed["cmd_vx"] > 0), "the push was sent to the arm as +x velocity"
 
 
 def test_a_practice_ends_at_its_practice_time_with_a_countdown(client):
@@ -178,10 +189,11 @@ def test_a_button_round_capture_records_the_boxs_frames(client):
     client.put("/api/virtual/buttons", json={"mask": 0})
     client.post(f"/api/captures/{cap['id']}/finish", json={"status": "completed"})
     time.sleep(0.6)  # the follower writes a capture once its end is known
-    samples = _rows(client, SampleRow, SampleRow.capture_id == cap["id"])
+    samples = _samples(client, capture_id=cap["id"])
     assert len(samples) > 50
-    assert {s.buttons_mask for s in samples} <= {0, RIGHT} and RIGHT in {s.buttons_mask for s in samples}
-    assert all(s.c1 is None for s in samples)
+    masks = set(samples["buttons_mask"].tolist())
+    assert masks <= {0, RIGHT} and RIGHT in masks
+    assert np.isnan(samples["c1"]).all()
 
 
 def test_a_nan_sent_to_the_virtual_foot_is_a_422_not_a_reset_connection(client):

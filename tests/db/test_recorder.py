@@ -1,13 +1,15 @@
-"""The recorder: batched samples, events committed at once, drops counted instead of blocking, drain."""
+"""The recorder: samples in blocks, events committed at once, drops counted instead of blocking, drain."""
 
 from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from app.db.models import Event, SampleRow
+from app.db.blocks import read_samples
+from app.db.models import Event, SampleBlock
 from app.db.recorder import Recorder, RecorderConfig, SampleRecord
 
 
@@ -23,9 +25,17 @@ def _sample(trial_id: int | None, seq: int) -> SampleRecord:
     )
 
 
-def _count(session_factory, model=SampleRow) -> int:
+def _count(session_factory, model=None) -> int:
+    """Rows of ``model``, or (without one) the samples held by every block."""
     with session_factory() as session:
+        if model is None:
+            return session.scalar(select(func.coalesce(func.sum(SampleBlock.n), 0)))
         return session.scalar(select(func.count()).select_from(model))
+
+
+def _f32(values) -> list[float]:
+    """What the recorder stores of a float: its float32 (app/db/blocks.py), read back as a float64."""
+    return np.asarray(values, np.float64).astype(np.float32).astype(np.float64).tolist()
 
 
 def test_samples_are_written_exactly(session_factory, subject_id, make_trial) -> None:
@@ -37,15 +47,44 @@ def test_samples_are_written_exactly(session_factory, subject_id, make_trial) ->
     stats = recorder.stats()
     assert (stats.written, stats.dropped, stats.rejected) == (len(sent), 0, 0)
     with session_factory() as session:
-        rows = session.scalars(select(SampleRow).order_by(SampleRow.seq)).all()
+        rows = read_samples(session, trial_id=trial_id)
     assert len(rows) == len(sent)
     for row, s in zip(rows, sent, strict=True):
-        assert (row.trial_id, row.t_ns, row.seq) == (trial_id, s.t_ns, s.seq)
-        assert [row.c1, row.c2, row.c3, row.c4, row.c5, row.c6, row.c7, row.c8] == list(s.counts)
-        assert [row.n1, row.n2, row.n3, row.n4, row.n5, row.n6, row.n7, row.n8] == list(s.newtons)
-        assert (row.cmd_vx, row.cmd_vy, row.cmd_vz, row.cmd_wz) == s.command
-        assert (row.tool_x, row.tool_y, row.tool_z, row.tool_yaw) == s.pose
-        assert (row.j1, row.j2, row.j3, row.j4, row.j5, row.j6) == s.joints
+        assert (int(row["t_ns"]), int(row["seq"])) == (s.t_ns, s.seq)
+        assert [row[f"c{i}"] for i in range(1, 9)] == list(s.counts)  # integers: exact
+        assert [row[f"n{i}"] for i in range(1, 9)] == _f32(s.newtons)
+        assert [row[c] for c in ("cmd_vx", "cmd_vy", "cmd_vz", "cmd_wz")] == _f32(s.command)
+        assert [row[c] for c in ("tool_x", "tool_y", "tool_z", "tool_yaw")] == _f32(s.pose)
+        assert [row[f"j{i}"] for i in range(1, 7)] == _f32(s.joints)
+        assert np.isnan(row["buttons_mask"]) and np.isnan(row["signal_fx"])  # not recorded: empty
+    with session_factory() as session:
+        blocks = session.scalars(select(SampleBlock).order_by(SampleBlock.id)).all()
+    # about 100 ms (100 ticks) a block, never more: a crash loses at most the block being filled
+    assert all(b.n <= 100 for b in blocks) and len(blocks) >= len(sent) // 100
+    assert all(b.trial_id == trial_id and b.capture_id is None for b in blocks)
+
+
+def test_float64_blocks_keep_every_bit(session_factory, subject_id, make_trial) -> None:
+    trial_id = make_trial(subject_id)
+    sent = [_sample(trial_id, seq) for seq in range(300)]
+    with Recorder(session_factory, config=RecorderConfig(float_width=8)) as recorder:
+        recorder.record_samples(sent)
+    with session_factory() as session:
+        rows = read_samples(session, trial_id=trial_id)
+    assert [list(r[[f"n{i}" for i in range(1, 9)]].tolist()) for r in rows] == [list(s.newtons) for s in sent]
+
+
+def test_samples_arrive_in_blocks_of_about_100_ms_without_a_flush(session_factory, subject_id,
+                                                                   make_trial) -> None:
+    trial_id = make_trial(subject_id)
+    config = RecorderConfig()
+    assert config.block_s <= 0.1 and config.block_samples <= 100  # the issue: a crash loses at most 100 ms
+    with Recorder(session_factory, config=config) as recorder:
+        recorder.record_samples(_sample(trial_id, seq) for seq in range(30))  # 30 ms of ticks: a partial block
+        deadline = time.monotonic() + 5.0
+        while _count(session_factory) < 30 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert _count(session_factory) == 30  # the open block was closed by its age, not by a flush
 
 
 def test_samples_are_committed_without_flush_or_stop(session_factory, subject_id, make_trial) -> None:
@@ -71,7 +110,7 @@ def test_an_event_is_committed_when_its_future_resolves(session_factory, subject
             event = session.get(Event, event_id)
             assert (event.type, event.source, event.payload) == ("stale_input", "station", {"age_ms": 120})
             # The samples recorded before the event were written with it (same order as they arrived).
-            assert session.scalar(select(func.count()).select_from(SampleRow)) == 10
+            assert len(read_samples(session, trial_id=trial_id)) == 10
 
 
 def test_a_retried_event_with_the_same_key_is_recorded_once(session_factory, subject_id) -> None:
@@ -110,7 +149,7 @@ def test_a_bad_row_is_rejected_without_losing_its_batch(session_factory, subject
         recorder.record_sample(SampleRecord(t_ns=6, seq=4, counts=(1, 2, 3)))  # 3 counts, not 8: rejected
         assert recorder.flush(10.0)
     with session_factory() as session:
-        assert session.scalars(select(SampleRow.seq).order_by(SampleRow.seq)).all() == [0, 2, 3]
+        assert read_samples(session, trial_id=trial_id)["seq"].tolist() == [3, 0, 2]  # time order: t_ns 5 first
     assert recorder.stats().rejected == 2
 
 
