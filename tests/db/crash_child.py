@@ -1,13 +1,19 @@
 """Child process for test_crash.py: records a trial, events and samples, says READY, keeps recording.
 
-Run as ``python crash_child.py <database url>``; the test kills it with SIGKILL mid-recording.
+Run as ``python crash_child.py <database url> [<progress file>]``; the test kills it with SIGKILL
+mid-recording. With a progress file, the child keeps recording at the 1 kHz tick and writes the seq
+of the last sample it handed to the recorder into that file through a shared memory map (no system
+call per sample, and what it wrote is still there after the kill), so the test knows what was lost.
 """
 
 from __future__ import annotations
 
 import json
+import mmap
+import struct
 import sys
 import time
+from pathlib import Path
 
 from app.db import records
 from app.db.models import Schedule, Study, Subject
@@ -44,10 +50,26 @@ def main() -> None:
     assert recorder.flush(10)
     committed = seq
     print(json.dumps({"trial_id": trial_id, "event_id": event_id, "samples": committed}), flush=True)
+    if len(sys.argv) > 2:
+        _record_at_the_tick(recorder, trial_id, seq, Path(sys.argv[2]))
     while True:  # keep the writer busy until the parent kills us
         recorder.record_sample(SampleRecord(t_ns=time.monotonic_ns(), seq=seq, trial_id=trial_id))
         seq += 1
         time.sleep(0.0005)
+
+
+def _record_at_the_tick(recorder: Recorder, trial_id: int, seq: int, progress: Path) -> None:
+    with progress.open("r+b") as file:
+        shared = mmap.mmap(file.fileno(), 8)
+    tick_ns = 1_000_000
+    next_ns = time.monotonic_ns()
+    while True:
+        recorder.record_sample(SampleRecord(t_ns=time.monotonic_ns(), seq=seq, trial_id=trial_id,
+                                            newtons=(-0.5,) * 8))
+        shared[:8] = struct.pack("<q", seq)  # after the hand-over: this sample is the recorder's now
+        seq += 1
+        next_ns += tick_ns
+        time.sleep(max(0.0, (next_ns - time.monotonic_ns()) / 1e9))
 
 
 if __name__ == "__main__":

@@ -5,15 +5,19 @@ from __future__ import annotations
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from sqlalchemy import func, select
+import numpy as np
+from sqlalchemy import select
 
+from app.db.blocks import count_samples, read_samples
 from app.db.migrate import mark_interrupted_trials
-from app.db.models import AuditLog, Event, SampleRow, Trial
+from app.db.models import AuditLog, Event, SampleBlock, Trial
+from app.db.recorder import RecorderConfig
 
 CHILD = Path(__file__).with_name("crash_child.py")
 
@@ -40,10 +44,9 @@ def test_sigkill_loses_nothing_committed_and_restart_marks_the_trial(db_url, ses
         types = session.scalars(select(Event.type).where(Event.trial_id == trial.id).order_by(Event.id)).all()
         assert types == ["eye_check_start", "wrong_movement", "collision_start"]
         assert session.get(Event, ready["event_id"]) is not None
-        n_samples = session.scalar(select(func.count()).select_from(SampleRow).where(SampleRow.trial_id == trial.id))
-        assert n_samples >= ready["samples"]
-        first = session.scalars(select(SampleRow).order_by(SampleRow.seq).limit(1)).one()
-        assert first.n1 == -0.5 and first.c1 is None
+        assert count_samples(session, trial_id=trial.id) >= ready["samples"]
+        first = read_samples(session, trial_id=trial.id)[0]
+        assert first["seq"] == 0 and first["n1"] == -0.5 and np.isnan(first["c1"])
 
     assert mark_interrupted_trials(session_factory, "station restarted after a crash") == 1
     assert mark_interrupted_trials(session_factory, "second start") == 0  # idempotent
@@ -55,3 +58,36 @@ def test_sigkill_loses_nothing_committed_and_restart_marks_the_trial(db_url, ses
                                                        AuditLog.new_value == "interrupted")).one()
         assert (entry.row_id, entry.old_value, entry.reason) == (trial.id, "running",
                                                                  "station restarted after a crash")
+
+
+def test_sigkill_at_the_tick_loses_at_most_the_block_being_filled(db_url, session_factory, tmp_path) -> None:
+    progress = tmp_path / "progress"
+    progress.write_bytes(struct.pack("<q", -1))
+    child = subprocess.Popen([sys.executable, str(CHILD), db_url, str(progress)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        line = child.stdout.readline()
+        assert line, f"child died: {child.stderr.read()}"
+        ready = json.loads(line)
+        time.sleep(1.0)  # about a thousand ticks at 1 kHz: ten blocks or so, the kill lands mid-block
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == -signal.SIGKILL
+    (handed,) = struct.unpack("<q", progress.read_bytes()[:8])  # the last seq the recorder accepted
+    assert handed > ready["samples"] + 100, "the child recorded at the tick before it was killed"
+
+    with session_factory() as session:
+        samples = read_samples(session, trial_id=ready["trial_id"])
+        blocks = session.scalars(select(SampleBlock.n).where(SampleBlock.trial_id == ready["trial_id"])).all()
+    seq = samples["seq"]
+    # what was committed is everything up to some sample: no gap, nothing lost but the tail
+    assert np.array_equal(seq, np.arange(len(seq)))
+    lost = handed - int(seq[-1])
+    config = RecorderConfig()
+    # the tail is the block being filled: at most block_samples, plus the ticks of one writer wake
+    # (commit_interval_s at 1 kHz) that join it before it is written
+    assert 0 <= lost <= config.block_samples + config.commit_interval_s * 1000, (lost, blocks[-5:])
+    assert max(blocks) <= config.block_samples

@@ -1,4 +1,5 @@
-"""The CSV export reproduces every recorded value, keeps ids across files, and is formula-safe."""
+"""The export reproduces every recorded value (tables as CSV, samples as CSV and Parquet), keeps ids
+across files, and is formula-safe."""
 
 from __future__ import annotations
 
@@ -8,13 +9,31 @@ import io
 import json
 import zipfile
 
+import numpy as np
+import pyarrow.parquet as pq
 from sqlalchemy import select
 
 from app.db import export
-from app.db.models import Event, MappingAccuracy, MappingModel, QuestionnaireAnswer, SampleRow, Trial, utcnow
+from app.db.blocks import read_samples
+from app.db.models import (
+    CalibrationCapture,
+    Event,
+    MappingAccuracy,
+    MappingModel,
+    QuestionnaireAnswer,
+    Trial,
+    utcnow,
+)
 from app.db.recorder import Recorder, SampleRecord
 
 NASTY_TEXTS = ["=HYPERLINK(\"http://x\")", "+1+2", "-1.5", "@SUM(A1)", "\tTab", "\rCR", "Zoë ✓, \"quoted\"\nline"]
+
+
+def _sent(trial_id: int, seq: int) -> SampleRecord:
+    return SampleRecord(
+        t_ns=123_456_789_000 + seq, seq=seq, trial_id=trial_id, counts=tuple(range(seq, seq + 8)),
+        newtons=tuple(-1.5 + k / 3 + seq / 7 for k in range(8)), signal=(0.1, -0.2, 1e-9, -7e5),
+        pose=(300.0 + seq / 9, -2.0, 400.5, -3.0), joints=(0.0, -0.1, 0.2, -0.3, 0.4, -0.5))
 
 
 def _populate(session_factory, subject_id: int, make_trial) -> int:
@@ -38,10 +57,7 @@ def _populate(session_factory, subject_id: int, make_trial) -> int:
         session.commit()
     with Recorder(session_factory) as recorder:
         for seq in range(1_200):
-            recorder.record_sample(SampleRecord(
-                t_ns=123_456_789_000 + seq, seq=seq, trial_id=trial_id, counts=tuple(range(seq, seq + 8)),
-                newtons=tuple(-1.5 + k / 3 + seq / 7 for k in range(8)), signal=(0.1, -0.2, 1e-9, -7e5),
-                pose=(300.0 + seq / 9, -2.0, 400.5, -3.0), joints=(0.0, -0.1, 0.2, -0.3, 0.4, -0.5)))
+            recorder.record_sample(_sent(trial_id, seq))
     return trial_id
 
 
@@ -68,7 +84,7 @@ def _cell_to_value(cell: str, original: object) -> object:
 
 def test_every_table_round_trips_exactly(engine, session_factory, subject_id, make_trial) -> None:
     _populate(session_factory, subject_id, make_trial)
-    for name in export.EXPORT_NAMES:
+    for name in export.TABLE_NAMES:
         table, _entries = export.EXPORTS[name]
         parsed = _parse("".join(export.iter_csv(engine, name)))
         with engine.connect() as connection:
@@ -119,22 +135,30 @@ def test_the_csv_is_streamed_in_pieces(engine, session_factory, subject_id, make
 
 
 def test_zip_holds_every_file_and_a_complete_codebook(engine, session_factory, subject_id, make_trial) -> None:
-    _populate(session_factory, subject_id, make_trial)
+    trial_id = _populate(session_factory, subject_id, make_trial)
     pieces = list(export.iter_zip(engine, config=export.ExportConfig(rows_per_fetch=100, rows_per_chunk=100)))
     assert len(pieces) > len(export.EXPORT_NAMES) + 1  # written and handed out piece by piece
     data = b"".join(pieces)
     with zipfile.ZipFile(io.BytesIO(data)) as archive:
         assert archive.testzip() is None
         names = archive.namelist()
-        assert names == ["codebook.csv", *[f"{n}.csv" for n in export.EXPORT_NAMES]]
-        for name in export.EXPORT_NAMES:
+        # the tables as CSV; the samples as Parquet, one file per trial (the all-samples CSV is by route)
+        assert names == ["codebook.csv", *[f"{n}.csv" for n in export.TABLE_NAMES],
+                         f"samples/trial_{trial_id}.parquet"]
+        for name in export.TABLE_NAMES:
             assert archive.read(f"{name}.csv").decode("utf-8") == "".join(export.iter_csv(engine, name))
         codebook = _parse(archive.read("codebook.csv").decode("utf-8"))
+        parquet = pq.read_table(io.BytesIO(archive.read(f"samples/trial_{trial_id}.parquet")))
     described = {(row["file"], row["column"]) for row in codebook}
-    for name in export.EXPORT_NAMES:
+    for name in export.TABLE_NAMES:
         table, _ = export.EXPORTS[name]
         for column in table.columns:
             assert (f"{name}.csv", column.name) in described
+    samples_csv = _parse("".join(export.iter_csv(engine, "samples")))
+    for column in samples_csv[0]:
+        assert ("samples.csv", column) in described
+    for column in parquet.column_names:
+        assert (export.PARQUET_CODEBOOK_FILE, column) in described
     units = {(row["file"], row["column"]): row["unit"] for row in codebook}
     assert units[("samples.csv", "n1")] == "N" and units[("samples.csv", "tool_x")] == "mm"
     assert units[("samples.csv", "j1")] == "rad" and units[("trials.csv", "completion_time_s")] == "s"
@@ -144,8 +168,56 @@ def test_zip_holds_every_file_and_a_complete_codebook(engine, session_factory, s
 
 
 def test_samples_keep_full_precision(engine, session_factory, subject_id, make_trial) -> None:
-    _populate(session_factory, subject_id, make_trial)
+    trial_id = _populate(session_factory, subject_id, make_trial)
     with session_factory() as session:
-        stored = session.scalars(select(SampleRow.n2).order_by(SampleRow.id)).all()
+        stored = read_samples(session, trial_id=trial_id)["n2"].tolist()
     exported = [float(r["n2"]) for r in _parse("".join(export.iter_csv(engine, "samples")))]
-    assert exported == stored
+    assert exported == stored  # the CSV writes the value stored, every digit of it
+
+
+def _f32(value: float) -> float:
+    return float(np.float32(value))  # the recorder stores floats as float32 (app/db/blocks.py)
+
+
+def test_the_parquet_export_holds_every_value_the_loop_recorded(engine, session_factory, subject_id,
+                                                                make_trial) -> None:
+    trial_id = make_trial(subject_id)
+    with session_factory() as session:
+        capture = CalibrationCapture(subject_id=subject_id, interface="buttons", direction="round", repetition=1,
+                                     status="completed", started_ns=1, ended_ns=2)
+        session.add(capture)
+        session.commit()
+        capture_id = capture.id
+    # a pedal trial's ticks, sent out of time order once (a late frame), and a button capture's frames
+    sent = [_sent(trial_id, seq) for seq in range(2_345)]
+    sent[10], sent[11] = sent[11], sent[10]
+    buttons = [SampleRecord(t_ns=5_000 + k, seq=k, buttons=(k % 64, None), capture_id=capture_id)
+               for k in range(700)]
+    with Recorder(session_factory) as recorder:
+        recorder.record_samples(sent)
+        recorder.record_samples(buttons)
+    config = export.ExportConfig(samples_per_row_group=1_000)  # several row groups
+    table = pq.read_table(io.BytesIO(b"".join(export.iter_parquet(engine, trial_id=trial_id, config=config))))
+    assert pq.ParquetFile(io.BytesIO(b"".join(export.iter_parquet(engine, trial_id=trial_id,
+                                                                  config=config)))).num_row_groups == 3
+    got = table.to_pylist()
+    want = sorted(sent, key=lambda s: s.t_ns)
+    assert len(got) == len(want)
+    for row, s in zip(got, want, strict=True):
+        assert (row["trial_id"], row["capture_id"], row["t_ns"], row["seq"]) == (trial_id, None, s.t_ns, s.seq)
+        assert [row[f"c{i}"] for i in range(1, 9)] == list(s.counts)
+        assert [row[f"n{i}"] for i in range(1, 9)] == [_f32(v) for v in s.newtons]
+        assert [row[c] for c in ("signal_fx", "signal_fy", "signal_fz", "signal_m")] == [_f32(v) for v in s.signal]
+        assert [row[c] for c in ("tool_x", "tool_y", "tool_z", "tool_yaw")] == [_f32(v) for v in s.pose]
+        assert [row[f"j{i}"] for i in range(1, 7)] == [_f32(v) for v in s.joints]
+        assert row["buttons_mask"] is None and row["cmd_vx"] is None  # not recorded: null, not 0
+    # the codebook's units and meanings travel with the file
+    schema = table.schema
+    assert schema.field("n1").metadata[b"unit"] == b"N"
+    assert schema.field("tool_x").metadata[b"unit"] == b"mm" and schema.field("j1").metadata[b"unit"] == b"rad"
+    assert json.loads(schema.metadata[b"codebook"])["cmd_wz"]["unit"] == "rad/s"
+    assert str(schema.field("c1").type) == "int32" and str(schema.field("t_ns").type) == "int64"
+
+    frames = pq.read_table(io.BytesIO(b"".join(export.iter_parquet(engine, capture_id=capture_id)))).to_pylist()
+    assert [(r["t_ns"], r["seq"], r["buttons_mask"], r["speed_level"], r["c1"]) for r in frames] == [
+        (s.t_ns, s.seq, s.buttons[0], None, None) for s in buttons]

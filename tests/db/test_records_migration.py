@@ -10,13 +10,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from alembic import command
 from sqlalchemy import inspect, select, text
 
 from app.db.audit_chain import verify_chain
+from app.db.blocks import read_samples
 from app.db.migrate import alembic_config, upgrade_to_head
-from app.db.models import AuditLog, SampleRow, Subject, Trial, audit
+from app.db.models import AuditLog, Subject, Trial, audit
 from app.db.session import make_engine, make_sessionmaker
 
 REPO = Path(__file__).resolve().parents[2]
@@ -64,10 +66,11 @@ def test_0002_upgrades_and_downgrades_a_database_holding_0001_data(empty_url: st
             # kept as they were, with the tool filled from the task and nothing invented
             assert (peg.wrong_movements, peg.tool, peg.sim_wrong_hits, peg.wire_path) == (2, "pin", None, None)
             assert (wire.collisions_count, wire.collisions_duration_s, wire.tool) == (3, 1.5, "ring")
-            sample = s.scalars(select(SampleRow)).one()
+            (sample,) = read_samples(s, trial_id=1)  # 0005 moved it into a block
             # what the old cmd_* columns held was the mapped signal: it is there under its name
-            assert (sample.signal_fx, sample.signal_fy, sample.signal_fz, sample.signal_m) == (1.5, -2.5, 3.5, 0.25)
-            assert sample.cmd_vx is None and sample.buttons_mask is None
+            signal = tuple(sample[["signal_fx", "signal_fy", "signal_fz", "signal_m"]].tolist())
+            assert signal == (1.5, -2.5, 3.5, 0.25) and sample["c1"] == 512
+            assert np.isnan(sample["cmd_vx"]) and np.isnan(sample["buttons_mask"])
             # the old audit rows are chained, and new ones chain onto them
             assert verify_chain(s).ok and verify_chain(s).rows == 2
             audit(s, who="experimenter", action="update", table_name="subjects", row_id=1, field="age",
