@@ -162,8 +162,7 @@ def decode_block(payload: bytes) -> np.ndarray:
 def columns_from_rows(rows: Sequence[Sequence[Any]], fields: Sequence[str] = SAMPLE_FIELDS) -> dict[str, np.ndarray]:
     """Rows of values named by ``fields`` (None for NULL) as the column arrays :func:`encode_block` takes."""
     index = {name: i for i, name in enumerate(fields)}
-    matrix = np.array([[np.nan if v is None else v for v in row] for row in rows], np.float64).reshape(
-        len(rows), len(fields))
+    matrix = np.array(rows, np.float64).reshape(len(rows), len(fields))  # numpy reads None as NaN
     columns: dict[str, np.ndarray] = {}
     for name in SAMPLE_FIELDS:
         if name in ("t_ns", "seq"):

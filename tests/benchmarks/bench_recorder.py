@@ -1,8 +1,9 @@
-"""How fast the batched recorder writes samples to SQLite, next to one INSERT and commit per row.
+"""How fast the recorder writes samples (compressed blocks) to SQLite, next to one INSERT and commit per row.
 
 SPEC §8: recording must sustain at least 20 000 samples/s to SQLite and never block the control tick.
 The plain alternative, measured in the same run on the same rows and the same database settings (WAL,
-synchronous=NORMAL), is what a first version writes: ``INSERT`` one row and commit, per sample.
+synchronous=NORMAL), is what a first version writes: ``INSERT`` one row per sample into a table with a
+column per value (the layout before migration 0005), and commit.
 Also reported: the longest time one ``record_sample()`` call held the caller (the control thread's cost),
 and the samples dropped (should be 0 at these rates).
 """
@@ -15,11 +16,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sqlalchemy import insert
+from sqlalchemy import BigInteger, Column, Float, Integer, MetaData, Table, insert
 
+from app.db.blocks import INT_COLUMNS
 from app.db.migrate import upgrade_to_head
-from app.db.models import SampleRow
-from app.db.recorder import Recorder, SampleRecord, sample_to_row
+from app.db.recorder import SAMPLE_COLUMNS, Recorder, SampleRecord, sample_to_row
 from app.db.session import make_engine, make_sessionmaker
 
 logger = logging.getLogger(__name__)
@@ -60,9 +61,20 @@ def _recorder_rate(url: str, rows: list[SampleRecord]) -> tuple[float, float, in
     return len(rows) / elapsed, worst_call, dropped
 
 
+def _row_table() -> Table:
+    """A row per sample: the samples table as migration 0003 left it."""
+    def kind(name: str) -> type:
+        return BigInteger if name in ("t_ns", "seq") else Integer if name in (*INT_COLUMNS, "trial_id",
+                                                                               "capture_id") else Float
+    return Table("samples", MetaData(), Column("id", Integer, primary_key=True),
+                 *(Column(name, kind(name)) for name in SAMPLE_COLUMNS))
+
+
 def _plain_rate(url: str, rows: list[SampleRecord]) -> float:
     engine = make_engine(url)
-    statement = insert(SampleRow.__table__)
+    table = _row_table()
+    table.create(engine)
+    statement = insert(table)
     t0 = time.perf_counter()
     with engine.connect() as connection:
         for row in rows:
