@@ -5,6 +5,9 @@ every column of its samples as a typed array, delta- (integers) or XOR- (floats)
 previous sample, byte-shuffled so equal high bytes line up, then zlib-compressed: a few tens of bytes a
 sample, in the same database (SQLite and PostgreSQL alike), so crash recovery and multi-site keep working.
 
+A float column with few distinct values in a block (tared newtons: a 10-bit count times a gain; a
+command held still) is stored as its distinct values plus an index per sample, delta-coded.
+
 The payload is pure bytes in, arrays out (:func:`encode_block`, :func:`decode_block`), tested without a
 database. Its first byte is a format version, so a block written today is read by every later version.
 
@@ -52,8 +55,11 @@ VALUE_COLUMNS: tuple[str, ...] = (*INT_COLUMNS, *FLOAT_COLUMNS)
 SAMPLE_FIELDS: tuple[str, ...] = ("t_ns", "seq", *VALUE_COLUMNS)
 SAMPLE_DTYPE = np.dtype([("t_ns", "<i8"), ("seq", "<i8"), *((c, "<f8") for c in VALUE_COLUMNS)])
 FloatWidth = Literal[4, 8]
-# Block header: version, float width, sample count, columns with any value, columns with some NULLs.
-_HEADER = struct.Struct("<BBIQQ")
+# Block header: version, float width, sample count, columns with any value, columns with some NULLs,
+# float columns stored as distinct values and indexes.
+_HEADER = struct.Struct("<BBIQQQ")
+# At most this many distinct values: an index delta then fits a signed byte.
+_DICTIONARY_MAX = 32
 _ZLIB_LEVEL = 6  # level 9 saves under 2% more on samples and costs twice the time
 
 
@@ -95,7 +101,7 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
         raise ValueError(f"seq has {len(seq)} values, t_ns {n}")
     parts = [_shuffle(_delta(t_ns)), _shuffle(_delta(seq))]
     masks: list[bytes] = []
-    present = partial = 0
+    present = partial = dictionary = 0
     float_type = np.float32 if float_width == 4 else np.float64
     bits_type = np.uint32 if float_width == 4 else np.uint64
     for i, name in enumerate(VALUE_COLUMNS):
@@ -116,15 +122,23 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
                 raise ValueError(f"{name} holds a non-integer value")
             parts.append(_shuffle(_delta(ints)))
         else:
-            parts.append(_shuffle(_xor_previous(values.astype(float_type).view(bits_type))))
-    header = _HEADER.pack(FORMAT_VERSION, float_width, n, present, partial)
+            bits = values.astype(float_type).view(bits_type)
+            # distinct bit patterns, not values: -0.0 stays -0.0
+            distinct, index = np.unique(bits, return_inverse=True)
+            if len(distinct) <= _DICTIONARY_MAX:
+                dictionary |= 1 << i
+                parts.append(bytes([len(distinct)]) + distinct.tobytes()
+                             + _delta(index.reshape(n).astype(np.int8)).tobytes())
+            else:
+                parts.append(_shuffle(_xor_previous(bits)))
+    header = _HEADER.pack(FORMAT_VERSION, float_width, n, present, partial, dictionary)
     return zlib.compress(header + b"".join(masks) + b"".join(parts), _ZLIB_LEVEL)
 
 
 def decode_block(payload: bytes) -> np.ndarray:
     """The samples of one block, as SAMPLE_DTYPE rows in the order they were written."""
     raw = zlib.decompress(payload)
-    version, float_width, n, present, partial = _HEADER.unpack_from(raw)
+    version, float_width, n, present, partial, dictionary = _HEADER.unpack_from(raw)
     if version != FORMAT_VERSION:
         raise ValueError(f"sample block format {version} is not known (this station reads {FORMAT_VERSION})")
     out = np.empty(n, SAMPLE_DTYPE)
@@ -148,6 +162,13 @@ def decode_block(payload: bytes) -> np.ndarray:
         if name in INT_COLUMNS:
             values = np.cumsum(_unshuffle(raw[offset:offset + 8 * n], n, i64)).astype(np.float64)
             offset += 8 * n
+        elif dictionary >> i & 1:
+            k = raw[offset]
+            distinct = np.frombuffer(raw, bits_dtype, k, offset + 1)
+            offset += 1 + k * bits_dtype.itemsize
+            index = np.cumsum(np.frombuffer(raw, np.int8, n, offset), dtype=np.int64)
+            offset += n
+            values = distinct[index].view(float_type).astype(np.float64)
         else:
             size = bits_dtype.itemsize * n
             values = _unxor(_unshuffle(raw[offset:offset + size], n, bits_dtype)).view(float_type)
