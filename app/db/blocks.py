@@ -102,6 +102,7 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
     parts = [_shuffle(_delta(t_ns)), _shuffle(_delta(seq))]
     masks: list[bytes] = []
     present = partial = dictionary = 0
+    floats: list[tuple[int, np.ndarray]] = []
     float_type = np.float32 if float_width == 4 else np.float64
     bits_type = np.uint32 if float_width == 4 else np.uint64
     for i, name in enumerate(VALUE_COLUMNS):
@@ -122,13 +123,18 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
                 raise ValueError(f"{name} holds a non-integer value")
             parts.append(_shuffle(_delta(ints)))
         else:
-            bits = values.astype(float_type).view(bits_type)
-            # distinct bit patterns, not values: -0.0 stays -0.0
-            distinct, index = np.unique(bits, return_inverse=True)
-            if len(distinct) <= _DICTIONARY_MAX:
+            # bit patterns, not values: -0.0 stays -0.0 (and a dictionary keeps it apart from 0.0)
+            floats.append((i, values.astype(float_type).view(bits_type)))
+    if floats:
+        # distinct values per column, all columns in one sort (VALUE_COLUMNS ends with the floats)
+        ordered = np.sort(np.column_stack([bits for _, bits in floats]), axis=0)
+        starts = np.vstack([np.ones((1, len(floats)), bool), ordered[1:] != ordered[:-1]])
+        for k, ((i, bits), n_distinct) in enumerate(zip(floats, starts.sum(axis=0), strict=True)):
+            if n_distinct <= _DICTIONARY_MAX:
                 dictionary |= 1 << i
-                parts.append(bytes([len(distinct)]) + distinct.tobytes()
-                             + _delta(index.reshape(n).astype(np.int8)).tobytes())
+                distinct = ordered[starts[:, k], k]
+                index = np.searchsorted(distinct, bits)
+                parts.append(bytes([len(distinct)]) + distinct.tobytes() + _delta(index.astype(np.int8)).tobytes())
             else:
                 parts.append(_shuffle(_xor_previous(bits)))
     header = _HEADER.pack(FORMAT_VERSION, float_width, n, present, partial, dictionary)
