@@ -217,16 +217,37 @@ def _where(*, trial_id: int | None, capture_id: int | None) -> Any:
     return SampleBlock.trial_id == trial_id if trial_id is not None else SampleBlock.capture_id == capture_id
 
 
+def _group(trial_id: int | None, capture_id: int | None) -> list[Any]:
+    """The blocks of exactly this (trial, capture) pair; None matches NULL."""
+    return [SampleBlock.trial_id.is_(None) if trial_id is None else SampleBlock.trial_id == trial_id,
+            SampleBlock.capture_id.is_(None) if capture_id is None else SampleBlock.capture_id == capture_id]
+
+
 def iter_blocks(
     db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None,
-    blocks_per_fetch: int = 50,
+    unassigned: bool = False, blocks_per_fetch: int = 50,
 ) -> Iterator[np.ndarray]:
-    """A trial's or capture's samples block by block, in the order of the blocks' first tick."""
-    query = (select(SampleBlock.data).where(_where(trial_id=trial_id, capture_id=capture_id))
-             .order_by(SampleBlock.t0_ns, SampleBlock.id))
-    result = db.execute(query.execution_options(yield_per=blocks_per_fetch))
-    for (payload,) in result:
+    """A trial's or capture's samples (``unassigned``: those of neither) block by block, blocks in the
+    order of their first tick, samples in the order written. Memory: ``blocks_per_fetch`` blocks."""
+    where = _group(None, None) if unassigned else [_where(trial_id=trial_id, capture_id=capture_id)]
+    query = select(SampleBlock.data).where(*where).order_by(SampleBlock.t0_ns, SampleBlock.id)
+    for (payload,) in db.execute(query.execution_options(yield_per=blocks_per_fetch)):
         yield decode_block(payload)
+
+
+def iter_all_blocks(
+    db: Session | Connection, *, blocks_per_fetch: int = 50,
+) -> Iterator[tuple[int | None, int | None, np.ndarray]]:
+    """Every block as (trial_id, capture_id, samples), in the order the blocks were written."""
+    query = select(SampleBlock.trial_id, SampleBlock.capture_id, SampleBlock.data).order_by(SampleBlock.id)
+    for trial_id, capture_id, payload in db.execute(query.execution_options(yield_per=blocks_per_fetch)):
+        yield trial_id, capture_id, decode_block(payload)
+
+
+def sample_groups(db: Session | Connection) -> list[tuple[int | None, int | None]]:
+    """The (trial_id, capture_id) pairs that hold samples: trials first, then captures, then neither."""
+    pairs = db.execute(select(SampleBlock.trial_id, SampleBlock.capture_id).distinct()).all()
+    return sorted(((t, c) for t, c in pairs), key=lambda p: (p[0] is None, p[0] or 0, p[1] is None, p[1] or 0))
 
 
 def read_samples(

@@ -33,7 +33,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from sqlalchemy import Engine, Table, select
 
-from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, decode_block
+from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, iter_all_blocks, iter_blocks, sample_groups
 from app.db.models import (
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,
@@ -50,7 +50,6 @@ from app.db.models import (
     MappingAccuracy,
     MappingModel,
     QuestionnaireAnswer,
-    SampleBlock,
     Schedule,
     Study,
     StudySession,
@@ -341,11 +340,9 @@ def iter_samples_csv(engine: Engine, *, config: ExportConfig | None = None) -> I
     writer = csv.writer(buffer, lineterminator="\r\n")
     writer.writerow(SAMPLE_COLUMNS)
     with engine.connect() as connection:
-        result = connection.execution_options(yield_per=config.blocks_per_fetch).execute(
-            select(SampleBlock.trial_id, SampleBlock.capture_id, SampleBlock.data).order_by(SampleBlock.id))
         n = 0
-        for trial_id, capture_id, data in result:
-            for cells in _sample_cells(trial_id, capture_id, decode_block(data)):
+        for trial_id, capture_id, samples in iter_all_blocks(connection, blocks_per_fetch=config.blocks_per_fetch):
+            for cells in _sample_cells(trial_id, capture_id, samples):
                 writer.writerow(cells)
                 n += 1
                 if n % config.rows_per_chunk == 0:
@@ -495,11 +492,6 @@ def samples_table(samples: np.ndarray, *, trial_id: int | None, capture_id: int 
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-def _group_filter(trial_id: int | None, capture_id: int | None) -> list[Any]:
-    return [SampleBlock.trial_id.is_(None) if trial_id is None else SampleBlock.trial_id == trial_id,
-            SampleBlock.capture_id.is_(None) if capture_id is None else SampleBlock.capture_id == capture_id]
-
-
 def write_samples_parquet(
     out: Any, engine: Engine, *, trial_id: int | None, capture_id: int | None,
     config: ExportConfig | None = None,
@@ -525,11 +517,9 @@ def write_samples_parquet(
 
     try:
         with engine.connect() as connection:
-            result = connection.execution_options(yield_per=config.blocks_per_fetch).execute(
-                select(SampleBlock.data).where(*_group_filter(trial_id, capture_id))
-                .order_by(SampleBlock.t0_ns, SampleBlock.id))
-            for (data,) in result:
-                block = decode_block(data)
+            for block in iter_blocks(connection, trial_id=trial_id, capture_id=capture_id,
+                                     unassigned=trial_id is None and capture_id is None,
+                                     blocks_per_fetch=config.blocks_per_fetch):
                 pending.append(block)
                 size += len(block)
                 if size >= config.samples_per_row_group:
@@ -540,14 +530,6 @@ def write_samples_parquet(
     finally:
         writer.close()
     yield 0
-
-
-def sample_groups(engine: Engine) -> list[tuple[int | None, int | None]]:
-    """The (trial_id, capture_id) pairs that have samples: trials first, then captures, then neither."""
-    with engine.connect() as connection:
-        pairs = connection.execute(select(SampleBlock.trial_id, SampleBlock.capture_id).distinct()).all()
-    return sorted(((t, c) for t, c in pairs),
-                  key=lambda p: (p[0] is None, p[0] or 0, p[1] is None, p[1] or 0))
 
 
 def parquet_name(trial_id: int | None, capture_id: int | None) -> str:
@@ -587,7 +569,9 @@ def iter_zip(engine: Engine, *, config: ExportConfig | None = None) -> Iterator[
             data = sink.take()
             if data:
                 yield data
-        for trial_id, capture_id in sample_groups(engine):
+        with engine.connect() as connection:
+            groups = sample_groups(connection)
+        for trial_id, capture_id in groups:
             # Parquet is compressed already (zstd): stored, not deflated again
             info = zipfile.ZipInfo(parquet_name(trial_id, capture_id))
             info.compress_type = zipfile.ZIP_STORED

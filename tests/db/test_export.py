@@ -193,9 +193,11 @@ def test_the_parquet_export_holds_every_value_the_loop_recorded(engine, session_
     sent[10], sent[11] = sent[11], sent[10]
     buttons = [SampleRecord(t_ns=5_000 + k, seq=k, buttons=(k % 64, None), capture_id=capture_id)
                for k in range(700)]
+    practice = [SampleRecord(t_ns=9_000 + k, seq=k, buttons=(1, 2)) for k in range(150)]  # neither
     with Recorder(session_factory) as recorder:
         recorder.record_samples(sent)
         recorder.record_samples(buttons)
+        recorder.record_samples(practice)
     config = export.ExportConfig(samples_per_row_group=1_000)  # several row groups
     table = pq.read_table(io.BytesIO(b"".join(export.iter_parquet(engine, trial_id=trial_id, config=config))))
     assert pq.ParquetFile(io.BytesIO(b"".join(export.iter_parquet(engine, trial_id=trial_id,
@@ -221,3 +223,13 @@ def test_the_parquet_export_holds_every_value_the_loop_recorded(engine, session_
     frames = pq.read_table(io.BytesIO(b"".join(export.iter_parquet(engine, capture_id=capture_id)))).to_pylist()
     assert [(r["t_ns"], r["seq"], r["buttons_mask"], r["speed_level"], r["c1"]) for r in frames] == [
         (s.t_ns, s.seq, s.buttons[0], None, None) for s in buttons]
+
+    with zipfile.ZipFile(io.BytesIO(b"".join(export.iter_zip(engine)))) as archive:
+        names = [n for n in archive.namelist() if n.endswith(".parquet")]
+        assert names == [f"samples/trial_{trial_id}.parquet", f"samples/capture_{capture_id}.parquet",
+                         "samples/unassigned.parquet"]
+        free = pq.read_table(io.BytesIO(archive.read("samples/unassigned.parquet"))).to_pylist()
+        zipped = pq.read_table(io.BytesIO(archive.read(f"samples/trial_{trial_id}.parquet")))
+    assert zipped.equals(table)
+    assert [(r["t_ns"], r["buttons_mask"], r["speed_level"], r["trial_id"]) for r in free] == [
+        (s.t_ns, 1, 2, None) for s in practice]
