@@ -181,6 +181,39 @@ def test_export_routes_stream_csv_and_zip(client, subject) -> None:
     assert codebook.startswith("file,column,unit,meaning")
 
 
+def test_a_trials_and_a_captures_samples_are_served_as_parquet(client, subject, session_factory) -> None:
+    import pyarrow.parquet as pq
+
+    from app.db.recorder import Recorder, SampleRecord
+
+    capture = client.post(f"/api/subjects/{subject['id']}/captures",
+                          json={"interface": "pedal", "direction": "F", "repetition": 1})
+    assert capture.status_code == 201, capture.text
+    capture = capture.json()
+    trial = client.post(f"/api/subjects/{subject['id']}/trials", json={"task": "peg", "interface": "pedal",
+                                                                    "phase": "task"})
+    assert trial.status_code == 201, trial.text
+    trial = trial.json()
+    with Recorder(session_factory) as recorder:
+        recorder.record_samples(SampleRecord(t_ns=k, seq=k, counts=(512,) * 8, newtons=(0.25,) * 8,
+                                             trial_id=trial["id"]) for k in range(250))
+        recorder.record_samples(SampleRecord(t_ns=k, seq=k, counts=(k,) * 8, capture_id=capture["id"])
+                                for k in range(120))
+    listed = client.get("/api/export").json()
+    assert listed["trial_samples"] == "/api/export/trials/{trial_id}/samples.parquet"
+    r = client.get(f"/api/export/trials/{trial['id']}/samples.parquet")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/vnd.apache.parquet"
+    rows = pq.read_table(io.BytesIO(r.content)).to_pylist()
+    assert [(x["t_ns"], x["c1"], x["n8"], x["buttons_mask"]) for x in rows] == [(k, 512, 0.25, None)
+                                                                                for k in range(250)]
+    r = client.get(f"/api/export/captures/{capture['id']}/samples.parquet")
+    assert [x["c8"] for x in pq.read_table(io.BytesIO(r.content)).to_pylist()] == list(range(120))
+    assert client.get(f"/api/subjects/{subject['id']}/captures").json()[0]["n_samples"] == 120
+    missing = client.get("/api/export/trials/999999/samples.parquet")
+    assert missing.status_code == 404 and "999999" in missing.text
+    assert client.get("/api/export/captures/999999/samples.parquet").status_code == 404
+
+
 def test_openapi_documents_every_route(client) -> None:
     spec = client.get("/openapi.json").json()
     for path in ("/api/events", "/api/subjects/{subject_id}/next-action", "/api/export/all.zip",

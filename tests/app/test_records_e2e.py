@@ -203,15 +203,19 @@ def test_a_nan_sent_to_the_virtual_foot_is_a_422_not_a_reset_connection(client):
 
 
 def _export(client) -> dict[str, list[dict]]:
+    """The zip's files by name: a CSV as its rows of text, a samples Parquet file as its rows of values."""
     import csv
     import io
     import zipfile
+
+    import pyarrow.parquet as pq
 
     client.app.state.recorder.flush(10)
     r = client.get("/api/export/all.zip")
     assert r.status_code == 200
     with zipfile.ZipFile(io.BytesIO(r.content)) as z:
         return {n.removesuffix(".csv"): list(csv.DictReader(io.StringIO(z.read(n).decode("utf-8"))))
+                if n.endswith(".csv") else pq.read_table(io.BytesIO(z.read(n))).to_pylist()
                 for n in z.namelist()}
 
 
@@ -241,11 +245,11 @@ def test_an_analyst_gets_every_a3_measure_of_each_trial_from_the_export_alone(cl
     files = _export(client)
     trials = {int(t["id"]): t for t in files["trials"]}
     events = files["events"]
-    samples = files["samples"]
     codebook = {(r["file"], r["column"]) for r in files["codebook"]}
     for name, rows in files.items():
         if name != "codebook" and rows:
-            assert all((f"{name}.csv", c) in codebook for c in rows[0]), name
+            file = "samples/*.parquet" if name.startswith("samples/") else f"{name}.csv"
+            assert all((file, c) in codebook for c in rows[0]), name
 
     p = trials[peg]
     presses = [e for e in events if e["trial_id"] == str(peg) and e["type"] == "wrong_movement"]
@@ -266,9 +270,10 @@ def test_an_analyst_gets_every_a3_measure_of_each_trial_from_the_export_alone(cl
     total = sum(float(json.loads(e["payload"])["duration_s"]) for e in collisions)
     assert abs(float(w["collisions_duration_s"]) - total) < 1e-9
 
-    peg_ticks = [s for s in samples if s["trial_id"] == str(peg)]
-    wire_ticks = [s for s in samples if s["trial_id"] == str(wire)]
-    assert peg_ticks and all(s["buttons_mask"] != "" and s["cmd_vz"] != "" for s in peg_ticks)
-    assert any(float(s["cmd_vz"]) < 0 for s in peg_ticks), "the DOWN button's command is in the ticks"
-    assert wire_ticks and all(s["c1"] != "" and s["n1"] != "" and s["signal_fx"] != "" and s["cmd_vx"] != ""
-                              for s in wire_ticks)
+    peg_ticks = files[f"samples/trial_{peg}.parquet"]
+    wire_ticks = files[f"samples/trial_{wire}.parquet"]
+    assert all(s["trial_id"] == peg for s in peg_ticks) and all(s["trial_id"] == wire for s in wire_ticks)
+    assert peg_ticks and all(s["buttons_mask"] is not None and s["cmd_vz"] is not None for s in peg_ticks)
+    assert any(s["cmd_vz"] < 0 for s in peg_ticks), "the DOWN button's command is in the ticks"
+    assert wire_ticks and all(s["c1"] is not None and s["n1"] is not None and s["signal_fx"] is not None
+                              and s["cmd_vx"] is not None for s in wire_ticks)
