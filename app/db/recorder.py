@@ -96,7 +96,7 @@ class RecorderStats:
     written: int
     dropped: int
     rejected: int
-    batches: int
+    batches: int  # sample blocks written
     commands: int
     buffered: int
     errors: int
@@ -284,7 +284,7 @@ class Recorder:
     def flush(self, timeout: float = 5.0) -> bool:
         """Wait until everything buffered before this call is committed; False on timeout."""
         if not self.running:
-            return not self._samples and not self._commands
+            return not self._samples and not self._commands and not self._open
         try:
             self.submit(lambda session: None).result(timeout)
         except TimeoutError:

@@ -163,6 +163,52 @@ def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(
     assert len(pushed) and np.any(pushed["cmd_vx"] > 0), "the push was sent to the arm as +x velocity"
 
 
+def test_the_parquet_export_of_a_pedal_trial_holds_every_value_the_loop_recorded(client):
+    """Issue 14: what the control loop handed to the recorder, read back from the route's Parquet file."""
+    import io
+
+    import pyarrow.parquet as pq
+
+    wait_for(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
+    recorder = client.app.state.recorder
+    handed = []
+    accept = recorder.record_sample
+
+    def keep(sample):  # the station's hook calls the recorder's instance: every tick passes here
+        handed.append(sample)
+        return accept(sample)
+
+    recorder.record_sample = keep
+    sid = _subject(client)
+    tid = client.post(f"/api/subjects/{sid}/trials", json={"task": "wire", "interface": "pedal",
+                                                          "phase": "task"}).json()["id"]
+    assert client.post(f"/api/trials/{tid}/run", json={"wire_path": "w120x70"}).status_code == 200
+    for push in ({"fx": 6.0}, {"fy": -5.0, "m": 0.2}, {}):
+        client.put("/api/virtual/foot", json=push)
+        time.sleep(0.4)
+    assert client.post(f"/api/trials/{tid}/interrupt", json={"reason": "done"}).status_code == 200
+    recorder.flush(10)
+    mine = sorted((s for s in handed if getattr(s, "trial_id", None) == tid), key=lambda s: (s.t_ns, s.seq))
+    assert len(mine) > 100  # a second of ticks; the point is that each one is there as it was handed over
+    r = client.get(f"/api/export/trials/{tid}/samples.parquet")
+    assert r.status_code == 200
+    rows = pq.read_table(io.BytesIO(r.content)).to_pylist()
+    assert len(rows) == len(mine)
+
+    def f32(values) -> list[float]:
+        return [float(np.float32(v)) for v in values]
+
+    for row, s in zip(rows, mine, strict=True):
+        assert (row["t_ns"], row["seq"], row["trial_id"]) == (s.t_ns, s.seq, tid)
+        assert [row[f"c{i}"] for i in range(1, 9)] == [int(c) for c in s.counts]
+        assert [row[f"n{i}"] for i in range(1, 9)] == f32(s.newtons)
+        assert [row[c] for c in ("signal_fx", "signal_fy", "signal_fz", "signal_m")] == f32(s.signal)
+        assert [row[c] for c in ("cmd_vx", "cmd_vy", "cmd_vz", "cmd_wz")] == f32(s.command)
+        assert [row[c] for c in ("tool_x", "tool_y", "tool_z", "tool_yaw")] == f32(s.pose)
+        assert [row[f"j{i}"] for i in range(1, 7)] == f32(s.joints)
+        assert row["buttons_mask"] is None
+
+
 def test_a_practice_ends_at_its_practice_time_with_a_countdown(client):
     sid = _subject(client)
     tid = client.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "buttons",
