@@ -1062,7 +1062,7 @@ def export_codebook() -> StreamingResponse:
 @router.get("/export/{name}.csv", tags=["export"], response_class=StreamingResponse,
             summary="One table as CSV (UTF-8, streamed)")
 def export_table(name: str, engine: EngineDep) -> StreamingResponse:
-    if name not in export.EXPORTS:
+    if name not in export.EXPORT_NAMES:
         raise records.NotFoundError(f"no export named {name!r}; known: {', '.join(export.EXPORT_NAMES)}")
     return _csv_response(export.iter_csv(engine, name), name)
 
