@@ -23,13 +23,14 @@ block for exports that must keep memory flat.
 
 from __future__ import annotations
 
+import logging
 import struct
 import zlib
 from collections.abc import Iterator, Sequence
 from typing import Any, Literal
 
 import numpy as np
-from sqlalchemy import Connection, select
+from sqlalchemy import Connection, func, select
 from sqlalchemy.orm import Session
 
 from app.db.models import (
@@ -42,6 +43,8 @@ from app.db.models import (
     SAMPLE_SIGNAL_COLUMNS,
     SampleBlock,
 )
+
+logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 # Columns whose values are integers (never fractional), in block order after t_ns and seq.
@@ -186,7 +189,9 @@ def decode_block(payload: bytes) -> np.ndarray:
     return out
 
 
-def columns_from_rows(rows: Sequence[Sequence[Any]], fields: Sequence[str] = SAMPLE_FIELDS) -> dict[str, np.ndarray]:
+def columns_from_rows(
+    rows: Sequence[Sequence[Any]], *, fields: Sequence[str] = SAMPLE_FIELDS,
+) -> dict[str, np.ndarray]:
     """Rows of values named by ``fields`` (None for NULL) as the column arrays :func:`encode_block` takes."""
     index = {name: i for i, name in enumerate(fields)}
     matrix = np.array(rows, np.float64).reshape(len(rows), len(fields))  # numpy reads None as NaN
@@ -266,8 +271,6 @@ def read_samples(
 
 def count_samples(db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None) -> int:
     """How many samples a trial or capture holds, without decoding them."""
-    from sqlalchemy import func
-
     query = select(func.coalesce(func.sum(SampleBlock.n), 0)).where(
         _where(trial_id=trial_id, capture_id=capture_id))
     return int(db.execute(query).scalar_one())
