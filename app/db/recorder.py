@@ -113,15 +113,15 @@ class _Command:
 # The tuple layout of one buffered sample: its trial and capture, then every field of a block.
 SAMPLE_COLUMNS: tuple[str, ...] = ("trial_id", "capture_id", *SAMPLE_FIELDS)
 _GROUPS = (
-    (SAMPLE_BUTTON_COLUMNS, "buttons", int),
-    (SAMPLE_COUNT_COLUMNS, "counts", int),
-    (SAMPLE_NEWTON_COLUMNS, "newtons", float),
-    (SAMPLE_SIGNAL_COLUMNS, "signal", float),
-    (SAMPLE_COMMAND_COLUMNS, "command", float),
-    (SAMPLE_POSE_COLUMNS, "pose", float),
-    (SAMPLE_JOINT_COLUMNS, "joints", float),
+    (SAMPLE_BUTTON_COLUMNS, "buttons"),
+    (SAMPLE_COUNT_COLUMNS, "counts"),
+    (SAMPLE_NEWTON_COLUMNS, "newtons"),
+    (SAMPLE_SIGNAL_COLUMNS, "signal"),
+    (SAMPLE_COMMAND_COLUMNS, "command"),
+    (SAMPLE_POSE_COLUMNS, "pose"),
+    (SAMPLE_JOINT_COLUMNS, "joints"),
 )
-assert SAMPLE_COLUMNS == ("trial_id", "capture_id", "t_ns", "seq", *(c for names, _, _ in _GROUPS for c in names))
+assert SAMPLE_COLUMNS == ("trial_id", "capture_id", "t_ns", "seq", *(c for names, _ in _GROUPS for c in names))
 
 
 def sample_to_tuple(sample: SampleRecord | Mapping[str, Any]) -> tuple[Any, ...]:
@@ -132,14 +132,16 @@ def sample_to_tuple(sample: SampleRecord | Mapping[str, Any]) -> tuple[Any, ...]
             raise ValueError(f"unknown sample columns {sorted(unknown)}")
         return tuple(sample.get(c) for c in SAMPLE_COLUMNS)
     values: list[Any] = [sample.trial_id, sample.capture_id, int(sample.t_ns), int(sample.seq)]
-    for names, attribute, cast in _GROUPS:
+    for names, attribute in _GROUPS:
         group = getattr(sample, attribute)
         if group is None:
             values.extend([None] * len(names))
             continue
         if len(group) != len(names):
             raise ValueError(f"expected {len(names)} {attribute} values, got {len(group)}")
-        values.extend(None if v is None else cast(v) for v in group)  # a button capture has no level
+        # No cast per value: the block's one numpy conversion types them (None, e.g. a button capture's
+        # missing level, becomes empty) and a value that is no number rejects only its own sample.
+        values.extend(group)
     return tuple(values)
 
 

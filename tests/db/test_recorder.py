@@ -147,10 +147,11 @@ def test_a_bad_row_is_rejected_without_losing_its_batch(session_factory, subject
         recorder.record_samples([_sample(trial_id, 0), _sample(999_999, 1), _sample(trial_id, 2)])
         recorder.record_sample({"t_ns": 5, "seq": 3, "trial_id": trial_id})  # a dict keyed by column works
         recorder.record_sample(SampleRecord(t_ns=6, seq=4, counts=(1, 2, 3)))  # 3 counts, not 8: rejected
+        recorder.record_sample(SampleRecord(t_ns=7, seq=5, newtons=("x",) * 8, trial_id=trial_id))  # no number
         assert recorder.flush(10.0)
     with session_factory() as session:
         assert read_samples(session, trial_id=trial_id)["seq"].tolist() == [3, 0, 2]  # time order: t_ns 5 first
-    assert recorder.stats().rejected == 2
+    assert recorder.stats().rejected == 3
 
 
 def test_submit_before_start_is_refused(session_factory) -> None:
