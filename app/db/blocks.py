@@ -5,8 +5,10 @@ every column of its samples as a typed array, delta- (integers) or XOR- (floats)
 previous sample, byte-shuffled so equal high bytes line up, then zlib-compressed: a few tens of bytes a
 sample, in the same database (SQLite and PostgreSQL alike), so crash recovery and multi-site keep working.
 
-A float column with few distinct values in a block (tared newtons: a 10-bit count times a gain; a
-command held still) is stored as its distinct values plus an index per sample, delta-coded.
+Each column is coded the way that suits it: integers raw or delta-coded, floats delta- or XOR-coded
+(the smaller by an estimate of their bits), a float column with few distinct values in a block as its
+distinct values plus an index per sample, and tared newtons, which the station's linear calibration
+makes a * counts + b, as a and b and the few samples that rounding makes miss.
 
 The payload is pure bytes in, arrays out (:func:`encode_block`, :func:`decode_block`), tested without a
 database. Its first byte is a format version, so a block written today is read by every later version.
@@ -58,12 +60,18 @@ VALUE_COLUMNS: tuple[str, ...] = (*INT_COLUMNS, *FLOAT_COLUMNS)
 SAMPLE_FIELDS: tuple[str, ...] = ("t_ns", "seq", *VALUE_COLUMNS)
 SAMPLE_DTYPE = np.dtype([("t_ns", "<i8"), ("seq", "<i8"), *((c, "<f8") for c in VALUE_COLUMNS)])
 FloatWidth = Literal[4, 8]
-# Block header: version, float width, sample count, columns with any value, columns with some NULLs,
-# float columns stored as distinct values and indexes.
-_HEADER = struct.Struct("<BBIQQQ")
+# Block header: version, float width, sample count, columns with any value, columns with some NULLs.
+# Then the NULL masks, one code byte per present value column (how it is coded), the columns.
+_HEADER = struct.Struct("<BBIQQ")
+# How a column is coded (its bit patterns as unsigned integers): the smallest of RAW / DELTA / DELTA2 /
+# XOR by an estimate of its bits; DICTIONARY when it has few distinct values; AFFINE for tared newtons
+# that are a linear function of their cell's counts (the station's calibration, SPEC section 3).
+RAW, DELTA, DELTA2, XOR, DICTIONARY, AFFINE = range(6)
 # At most this many distinct values: an index delta then fits a signed byte.
 _DICTIONARY_MAX = 32
 _ZLIB_LEVEL = 6  # level 9 saves under 2% more on samples and costs twice the time
+_NEWTON_COUNT = dict(zip(SAMPLE_NEWTON_COLUMNS, SAMPLE_COUNT_COLUMNS, strict=True))
+_AFFINE = struct.Struct("<ddH")
 
 
 def _shuffle(data: np.ndarray) -> bytes:
@@ -77,8 +85,18 @@ def _unshuffle(raw: bytes, n: int, dtype: np.dtype) -> np.ndarray:
 
 def _delta(values: np.ndarray) -> np.ndarray:
     out = values.copy()
-    out[1:] = values[1:] - values[:-1]
+    out[1:] = values[1:] - values[:-1]  # unsigned: wraps, and the running sum wraps back exactly
     return out
+
+
+def _zigzag(u: np.ndarray) -> np.ndarray:
+    """Small signed differences as small unsigned numbers (-1 -> 1, 1 -> 2), so their high bytes are 0."""
+    signed = u.view(np.int64 if u.itemsize == 8 else np.int32)
+    return ((signed << 1) ^ (signed >> (8 * u.itemsize - 1))).view(u.dtype)
+
+
+def _unzigzag(z: np.ndarray) -> np.ndarray:
+    return (z >> 1) ^ (np.zeros_like(z) - (z & 1))
 
 
 def _xor_previous(bits: np.ndarray) -> np.ndarray:
@@ -87,8 +105,48 @@ def _xor_previous(bits: np.ndarray) -> np.ndarray:
     return out
 
 
-def _unxor(bits: np.ndarray) -> np.ndarray:
-    return np.bitwise_xor.accumulate(bits)
+def _code(u: np.ndarray, code: int) -> np.ndarray:
+    if code == RAW:
+        return u
+    if code == XOR:
+        return _xor_previous(u)
+    once = _zigzag(_delta(u))
+    return once if code == DELTA else _zigzag(_delta(once))
+
+
+def _uncode(c: np.ndarray, code: int) -> np.ndarray:
+    if code == RAW:
+        return c
+    if code == XOR:
+        return np.bitwise_xor.accumulate(c)
+    if code == DELTA2:
+        c = np.cumsum(_unzigzag(c), dtype=c.dtype)
+    return np.cumsum(_unzigzag(c), dtype=c.dtype)
+
+
+def _bits_estimate(coded: np.ndarray) -> float:
+    return float(np.log2(coded.astype(np.float64) + 1.0).sum())
+
+
+def _best(u: np.ndarray, codes: tuple[int, ...]) -> tuple[int, np.ndarray]:
+    """The code whose output has the fewest significant bits (a cheap stand-in for compressing each)."""
+    tried = [(_bits_estimate(coded), code, coded) for code in codes for coded in (_code(u, code),)]
+    _, code, coded = min(tried, key=lambda t: (t[0], t[1]))
+    return code, coded
+
+
+def _affine(values: np.ndarray, counts: np.ndarray, bits: np.ndarray, float_type: type) -> bytes | None:
+    """newtons = a * counts + b, as the calibration makes them: a, b and the few samples it misses."""
+    lo, hi = int(np.argmin(counts)), int(np.argmax(counts))
+    if counts[hi] == counts[lo]:
+        return None
+    a = (values[hi] - values[lo]) / (counts[hi] - counts[lo])
+    b = values[lo] - a * counts[lo]
+    predicted = (a * counts + b).astype(float_type).view(bits.dtype)
+    missed = np.flatnonzero(predicted != bits)
+    if len(missed) > len(bits) // 4:
+        return None
+    return _AFFINE.pack(a, b, len(missed)) + missed.astype(np.uint16).tobytes() + bits[missed].tobytes()
 
 
 def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4) -> bytes:
@@ -104,8 +162,10 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
         raise ValueError(f"seq has {len(seq)} values, t_ns {n}")
     parts = [_shuffle(_delta(t_ns)), _shuffle(_delta(seq))]
     masks: list[bytes] = []
-    present = partial = dictionary = 0
-    floats: list[tuple[int, np.ndarray]] = []
+    codes = bytearray()
+    present = partial = 0
+    floats: list[tuple[int, str, np.ndarray, np.ndarray]] = []
+    counts: dict[str, np.ndarray] = {}  # the counts without NULLs, for AFFINE newtons
     float_type = np.float32 if float_width == 4 else np.float64
     bits_type = np.uint32 if float_width == 4 else np.uint64
     for i, name in enumerate(VALUE_COLUMNS):
@@ -124,30 +184,44 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
             ints = values.astype(np.int64)
             if not np.array_equal(ints, values):
                 raise ValueError(f"{name} holds a non-integer value")
-            parts.append(_shuffle(_delta(ints)))
+            if not null.any():
+                counts[name] = values
+            code, coded = _best(ints.view(np.uint64), (RAW, DELTA, DELTA2))
+            codes.append(code)
+            parts.append(_shuffle(coded))
         else:
             # bit patterns, not values: -0.0 stays -0.0 (and a dictionary keeps it apart from 0.0)
-            floats.append((i, values.astype(float_type).view(bits_type)))
+            floats.append((i, name, values if not null.any() else None, values.astype(float_type).view(bits_type)))
     if floats:
         # distinct values per column, all columns in one sort (VALUE_COLUMNS ends with the floats)
-        ordered = np.sort(np.column_stack([bits for _, bits in floats]), axis=0)
+        ordered = np.sort(np.column_stack([bits for *_, bits in floats]), axis=0)
         starts = np.vstack([np.ones((1, len(floats)), bool), ordered[1:] != ordered[:-1]])
-        for k, ((i, bits), n_distinct) in enumerate(zip(floats, starts.sum(axis=0), strict=True)):
+        for k, ((_i, name, values, bits), n_distinct) in enumerate(zip(floats, starts.sum(axis=0), strict=True)):
+            cell = _NEWTON_COUNT.get(name)
+            affine = None
             if n_distinct <= _DICTIONARY_MAX:
-                dictionary |= 1 << i
                 distinct = ordered[starts[:, k], k]
                 index = np.searchsorted(distinct, bits)
+                codes.append(DICTIONARY)
                 parts.append(bytes([len(distinct)]) + distinct.tobytes() + _delta(index.astype(np.int8)).tobytes())
+                continue
+            if cell in counts and values is not None:
+                affine = _affine(values, counts[cell], bits, float_type)
+            if affine is not None:
+                codes.append(AFFINE)
+                parts.append(affine)
             else:
-                parts.append(_shuffle(_xor_previous(bits)))
-    header = _HEADER.pack(FORMAT_VERSION, float_width, n, present, partial, dictionary)
-    return zlib.compress(header + b"".join(masks) + b"".join(parts), _ZLIB_LEVEL)
+                code, coded = _best(bits, (DELTA, DELTA2, XOR))
+                codes.append(code)
+                parts.append(_shuffle(coded))
+    header = _HEADER.pack(FORMAT_VERSION, float_width, n, present, partial)
+    return zlib.compress(header + b"".join(masks) + bytes(codes) + b"".join(parts), _ZLIB_LEVEL)
 
 
 def decode_block(payload: bytes) -> np.ndarray:
     """The samples of one block, as SAMPLE_DTYPE rows in the order they were written."""
     raw = zlib.decompress(payload)
-    version, float_width, n, present, partial, dictionary = _HEADER.unpack_from(raw)
+    version, float_width, n, present, partial = _HEADER.unpack_from(raw)
     if version != FORMAT_VERSION:
         raise ValueError(f"sample block format {version} is not known (this station reads {FORMAT_VERSION})")
     out = np.empty(n, SAMPLE_DTYPE)
@@ -158,29 +232,46 @@ def decode_block(payload: bytes) -> np.ndarray:
         if partial >> i & 1:
             nulls[i] = np.unpackbits(np.frombuffer(raw, np.uint8, mask_len, offset), count=n).astype(bool)
             offset += mask_len
+    n_present = bin(present).count("1")
+    codes = iter(raw[offset:offset + n_present])
+    offset += n_present
     i64 = np.dtype(np.int64)
     for name in ("t_ns", "seq"):
         out[name] = np.cumsum(_unshuffle(raw[offset:offset + 8 * n], n, i64))
         offset += 8 * n
     bits_dtype = np.dtype(np.uint32 if float_width == 4 else np.uint64)
     float_type = np.float32 if float_width == 4 else np.float64
+    stored: dict[str, np.ndarray] = {}  # integer columns as stored (NULLs as 0), for AFFINE newtons
     for i, name in enumerate(VALUE_COLUMNS):
         if not present >> i & 1:
             out[name] = np.nan
             continue
+        code = next(codes)
         if name in INT_COLUMNS:
-            values = np.cumsum(_unshuffle(raw[offset:offset + 8 * n], n, i64)).astype(np.float64)
+            u64 = np.dtype(np.uint64)
+            ints = _uncode(_unshuffle(raw[offset:offset + 8 * n], n, u64), code).view(np.int64)
+            stored[name] = ints.astype(np.float64)
+            values = stored[name].copy()
             offset += 8 * n
-        elif dictionary >> i & 1:
+        elif code == DICTIONARY:
             k = raw[offset]
             distinct = np.frombuffer(raw, bits_dtype, k, offset + 1)
             offset += 1 + k * bits_dtype.itemsize
             index = np.cumsum(np.frombuffer(raw, np.int8, n, offset), dtype=np.int64)
             offset += n
             values = distinct[index].view(float_type).astype(np.float64)
+        elif code == AFFINE:
+            a, b, m = _AFFINE.unpack_from(raw, offset)
+            offset += _AFFINE.size
+            missed = np.frombuffer(raw, np.uint16, m, offset).astype(np.int64)
+            offset += 2 * m
+            bits = (a * stored[_NEWTON_COUNT[name]] + b).astype(float_type).view(bits_dtype).copy()
+            bits[missed] = np.frombuffer(raw, bits_dtype, m, offset)
+            offset += m * bits_dtype.itemsize
+            values = bits.view(float_type).astype(np.float64)
         else:
             size = bits_dtype.itemsize * n
-            values = _unxor(_unshuffle(raw[offset:offset + size], n, bits_dtype)).view(float_type)
+            values = _uncode(_unshuffle(raw[offset:offset + size], n, bits_dtype), code).view(float_type)
             values = values.astype(np.float64)
             offset += size
         if i in nulls:

@@ -2,8 +2,8 @@
 
 The samples are real: the whole station (`create_app`: virtual pedal and button box behind ptys, the
 control loop with pybullet, the recorder) runs a pedal wire trial with the virtual foot pushing in
-changing directions, then a button peg trial with the buttons changing, ``trial_s`` each. Their samples
-are then written, in the same run, into fresh SQLite files three ways: a row per sample (the layout
+changing directions, then a button peg trial with the buttons changing, ``trial_s`` each. The samples
+the control loop handed to the recorder (its float64 values, caught at the hand-over) are then written, in the same run, into fresh SQLite files three ways: a row per sample (the layout
 before migration 0005, its two indexes), blocks of float32 (what the recorder writes) and blocks of
 float64 (what the migration writes from old databases). Bytes per sample = the file's growth over the
 empty schema, WAL checkpointed, divided by the samples. Issue 14's goal: at most 48 bytes a sample.
@@ -23,9 +23,9 @@ import numpy as np
 from fastapi.testclient import TestClient
 
 from app.control.buttons import DOWN, FORWARD, LEFT, RIGHT, UP
-from app.db.blocks import SAMPLE_FIELDS, read_samples
+from app.db.blocks import SAMPLE_FIELDS
 from app.db.migrate import upgrade_to_head
-from app.db.recorder import Recorder, RecorderConfig
+from app.db.recorder import Recorder, RecorderConfig, sample_to_tuple
 from app.db.session import make_engine, make_sessionmaker
 from app.main import create_app
 from app.settings import Settings
@@ -48,7 +48,7 @@ def _wait(predicate, timeout: float) -> None:
         time.sleep(0.05)
 
 
-def _record_trials(config: StorageBenchConfig) -> dict[str, np.ndarray]:
+def _record_trials(config: StorageBenchConfig) -> dict[str, list[tuple]]:
     settings = Settings(data_dir=Path(tempfile.mkdtemp()), viser_port=0, _env_file=None)
     rng = np.random.default_rng(14)
     with TestClient(create_app(settings)) as client:
@@ -57,6 +57,15 @@ def _record_trials(config: StorageBenchConfig) -> dict[str, np.ndarray]:
         study = client.post("/api/studies", json={"name": f"bench {time.monotonic_ns()}"}).json()
         sid = client.post(f"/api/studies/{study['id']}/subjects", json={"code": "B01", "sex": "male"}).json()["id"]
         trials = {}
+        recorder = client.app.state.recorder
+        handed: list = []
+        accept = recorder.record_sample
+
+        def keep(sample):  # what the loop hands over, before the recorder stores it
+            handed.append(sample)
+            return accept(sample)
+
+        recorder.record_sample = keep
 
         wire = client.post(f"/api/subjects/{sid}/trials", json={"task": "wire", "interface": "pedal",
                                                                  "phase": "task"}).json()["id"]
@@ -85,9 +94,9 @@ def _record_trials(config: StorageBenchConfig) -> dict[str, np.ndarray]:
         client.post(f"/api/trials/{peg}/interrupt", json={"reason": "benchmark"})
         trials["buttons"] = peg
 
-        client.app.state.recorder.flush(30)
-        with client.app.state.sessionmaker() as session:
-            return {kind: read_samples(session, trial_id=tid) for kind, tid in trials.items()}
+        recorder.flush(30)
+        rows = [sample_to_tuple(sample) for sample in handed]
+        return {kind: [row[2:] for row in rows if row[0] == tid] for kind, tid in trials.items()}
 
 
 def _file_bytes(path: Path) -> int:
@@ -104,7 +113,7 @@ ROW_TABLE = (
 )
 
 
-def _rows_bytes(samples: np.ndarray, directory: Path) -> int:
+def _rows_bytes(samples: list[tuple], directory: Path) -> int:
     """A row per sample, as migration 0003 left the samples table (same columns, same two indexes)."""
     path = directory / "rows.db"
     with sqlite3.connect(path) as c:
@@ -114,21 +123,20 @@ def _rows_bytes(samples: np.ndarray, directory: Path) -> int:
         c.execute("CREATE INDEX ix_samples_capture_id_t_ns ON samples (capture_id, t_ns)")
     empty = _file_bytes(path)
     names = ["trial_id", *SAMPLE_FIELDS]
-    rows = [(1, *(None if v != v else v for v in values)) for values in samples.tolist()]
-    rows = [(r[0], int(r[1]), int(r[2]), *r[3:]) for r in rows]
+    rows = [(1, *(None if v is None else float(v) if i > 1 else int(v) for i, v in enumerate(values)))
+            for values in samples]
     with sqlite3.connect(path) as c:
         c.executemany(f"INSERT INTO samples ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})", rows)
     return _file_bytes(path) - empty
 
 
-def _blocks_bytes(samples: np.ndarray, directory: Path, *, float_width: int) -> tuple[int, float]:
+def _blocks_bytes(samples: list[tuple], directory: Path, *, float_width: int) -> tuple[int, float]:
     """Blocks, written by the station's recorder into a database migrated to head; and its rate."""
     path = directory / f"blocks{float_width}.db"
     url = f"sqlite:///{path}"
     upgrade_to_head(url)
     empty = _file_bytes(path)
-    records = [{name: (None if value != value else (int(value) if name in ("t_ns", "seq") else value))
-                for name, value in zip(SAMPLE_FIELDS, values, strict=True)} for values in samples.tolist()]
+    records = [dict(zip(SAMPLE_FIELDS, values, strict=True)) for values in samples]
     engine = make_engine(url)
     recorder = Recorder(make_sessionmaker(engine), config=RecorderConfig(float_width=float_width)).start()
     t0 = time.perf_counter()

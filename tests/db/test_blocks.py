@@ -75,3 +75,13 @@ def test_an_unknown_format_version_is_refused_not_misread() -> None:
     raw[0] = 99
     with pytest.raises(ValueError, match="format 99"):
         decode_block(zlib.compress(bytes(raw)))
+
+
+def test_tared_newtons_linear_in_their_counts_cost_a_few_bytes_a_block() -> None:
+    """SPEC section 3: counts become newtons by a linear calibration; the block stores the line."""
+    columns = _block()
+    rng = np.random.default_rng(5)
+    linear = len(encode_block(columns))
+    for i in range(1, 8):  # the same magnitudes, no longer a function of the counts
+        columns[f"n{i}"] = columns[f"n{i}"] + rng.normal(0, 0.01, 100)
+    assert linear < len(encode_block(columns)) - 7 * 100  # more than a byte a sample a cell saved
