@@ -124,15 +124,16 @@ def _uncode(c: np.ndarray, code: int) -> np.ndarray:
     return np.cumsum(_unzigzag(c), dtype=c.dtype)
 
 
-def _bits_estimate(coded: np.ndarray) -> float:
-    return float(np.log2(coded.astype(np.float64) + 1.0).sum())
-
-
-def _best(u: np.ndarray, codes: tuple[int, ...]) -> tuple[int, np.ndarray]:
-    """The code whose output has the fewest significant bits (a cheap stand-in for compressing each)."""
-    tried = [(_bits_estimate(coded), code, coded) for code in codes for coded in (_code(u, code),)]
-    _, code, coded = min(tried, key=lambda t: (t[0], t[1]))
-    return code, coded
+def _best(columns: list[np.ndarray], codes: tuple[int, ...]) -> list[tuple[int, np.ndarray]]:
+    """Per column, the code whose output has the fewest significant bits (a cheap stand-in for
+    compressing each way): every column and code in a few whole-matrix operations."""
+    if not columns:
+        return []
+    matrix = np.column_stack(columns)
+    coded = [_code(matrix, code) for code in codes]  # along axis 0: each column on its own
+    bits = np.stack([np.log2(c.astype(np.float64) + 1.0).sum(axis=0) for c in coded])
+    choice = np.argmin(bits, axis=0)  # ties: the first of ``codes``
+    return [(codes[k], coded[k][:, j]) for j, k in enumerate(choice.tolist())]
 
 
 def _affine(values: np.ndarray, counts: np.ndarray, bits: np.ndarray, float_type: type) -> bytes | None:
@@ -166,6 +167,7 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
     present = partial = 0
     floats: list[tuple[int, str, np.ndarray, np.ndarray]] = []
     counts: dict[str, np.ndarray] = {}  # the counts without NULLs, for AFFINE newtons
+    integers: list[np.ndarray] = []
     float_type = np.float32 if float_width == 4 else np.float64
     bits_type = np.uint32 if float_width == 4 else np.uint64
     for i, name in enumerate(VALUE_COLUMNS):
@@ -186,13 +188,15 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
                 raise ValueError(f"{name} holds a non-integer value")
             if not null.any():
                 counts[name] = values
-            code, coded = _best(ints.view(np.uint64), (RAW, DELTA, DELTA2))
-            codes.append(code)
-            parts.append(_shuffle(coded))
+            integers.append(ints.view(np.uint64))
         else:
             # bit patterns, not values: -0.0 stays -0.0 (and a dictionary keeps it apart from 0.0)
             floats.append((i, name, values if not null.any() else None, values.astype(float_type).view(bits_type)))
+    for code, coded in _best(integers, (RAW, DELTA, DELTA2)):
+        codes.append(code)
+        parts.append(_shuffle(coded))
     if floats:
+        best = _best([bits for *_, bits in floats], (DELTA, DELTA2, XOR))
         # distinct values per column, all columns in one sort (VALUE_COLUMNS ends with the floats)
         ordered = np.sort(np.column_stack([bits for *_, bits in floats]), axis=0)
         starts = np.vstack([np.ones((1, len(floats)), bool), ordered[1:] != ordered[:-1]])
@@ -211,7 +215,7 @@ def encode_block(columns: dict[str, np.ndarray], *, float_width: FloatWidth = 4)
                 codes.append(AFFINE)
                 parts.append(affine)
             else:
-                code, coded = _best(bits, (DELTA, DELTA2, XOR))
+                code, coded = best[k]
                 codes.append(code)
                 parts.append(_shuffle(coded))
     header = _HEADER.pack(FORMAT_VERSION, float_width, n, present, partial)
