@@ -12,11 +12,13 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from sqlalchemy import select
 
 from app.control.buttons import DOWN, RIGHT
-from app.db.models import Event, SampleRow
+from app.db.blocks import read_samples
+from app.db.models import Event
 from app.settings import Settings
 from tests.app.conftest import wait_for
 
@@ -44,6 +46,13 @@ def _rows(client, model, *where):
     client.app.state.recorder.flush(10)
     with client.app.state.sessionmaker() as s:
         return s.scalars(select(model).where(*where).order_by(model.id)).all()
+
+
+def _samples(client, **which) -> np.ndarray:
+    """The samples of one trial or capture, as app/db/blocks.py read_samples returns them (NaN: empty)."""
+    client.app.state.recorder.flush(10)
+    with client.app.state.sessionmaker() as s:
+        return read_samples(s, **which)
 
 
 def _live(client) -> dict:
@@ -120,15 +129,16 @@ def test_a_hand_finished_peg_trial_keeps_both_wrong_counts_its_layout_and_every_
         assert abs((hit.at - started_at).total_seconds() - offset_s) < 0.05
 
     # finding 4: per tick, what drove the arm and what was sent
-    samples = _rows(client, SampleRow, SampleRow.trial_id == tid)
+    samples = _samples(client, trial_id=tid)
     assert len(samples) > 500
-    assert all(s.buttons_mask is not None and s.speed_level == 2 for s in samples)
-    assert all(s.signal_fx is None and s.c1 is None for s in samples), "no pedal columns in a button trial"
-    down = [s for s in samples if s.buttons_mask == DOWN]
-    assert down, "the held DOWN button is in the samples"
-    moving = [s for s in down if s.cmd_vz != 0.0]
-    assert moving and all(s.cmd_vz == -50.0 for s in moving), "the gated command: 50 mm/s down (level 2)"
-    assert any(s.cmd_vx == 50.0 for s in samples if s.buttons_mask == RIGHT)
+    assert not np.isnan(samples["buttons_mask"]).any() and np.all(samples["speed_level"] == 2)
+    assert np.isnan(samples["signal_fx"]).all() and np.isnan(samples["c1"]).all(), "no pedal columns in a button trial"
+    down = samples[samples["buttons_mask"] == DOWN]
+    assert len(down), "the held DOWN button is in the samples"
+    moving = down[down["cmd_vz"] != 0.0]
+    assert len(moving) and np.all(moving["cmd_vz"] == -50.0), "the gated command: 50 mm/s down (level 2)"
+    assert np.any(samples["cmd_vx"][samples["buttons_mask"] == RIGHT] == 50.0)
+    assert np.all(np.diff(samples["t_ns"]) > 0), "in time order, one sample per tick"
 
 
 def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(client):
@@ -150,12 +160,59 @@ def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(
     assert rec["collisions_count"] is not None
     events = _rows(client, Event, Event.trial_id == tid, Event.type == "run_result")
     assert len(events) == 1 and events[0].payload["result"]["stopped_by"] == "observer-1"
-    samples = _rows(client, SampleRow, SampleRow.trial_id == tid)
+    samples = _samples(client, trial_id=tid)
     assert len(samples) > 500
-    assert all(s.c1 is not None and s.n1 is not None and s.signal_fx is not None for s in samples)
-    assert all(s.buttons_mask is None for s in samples)
-    pushed = [s for s in samples if s.signal_fx > 4.0]  # the 8 N push to the right, through statics
-    assert pushed and any(s.cmd_vx > 0 for s in pushed), "the push was sent to the arm as +x velocity"
+    for column in ("c1", "n1", "signal_fx"):
+        assert not np.isnan(samples[column]).any(), column
+    assert np.isnan(samples["buttons_mask"]).all()
+    pushed = samples[samples["signal_fx"] > 4.0]  # the 8 N push to the right, through statics
+    assert len(pushed) and np.any(pushed["cmd_vx"] > 0), "the push was sent to the arm as +x velocity"
+
+
+def test_the_parquet_export_of_a_pedal_trial_holds_every_value_the_loop_recorded(client):
+    """Issue 14: what the control loop handed to the recorder, read back from the route's Parquet file."""
+    import io
+
+    import pyarrow.parquet as pq
+
+    wait_for(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
+    recorder = client.app.state.recorder
+    handed = []
+    accept = recorder.record_sample
+
+    def keep(sample):  # the station's hook calls the recorder's instance: every tick passes here
+        handed.append(sample)
+        return accept(sample)
+
+    recorder.record_sample = keep
+    sid = _subject(client)
+    tid = client.post(f"/api/subjects/{sid}/trials", json={"task": "wire", "interface": "pedal",
+                                                          "phase": "task"}).json()["id"]
+    assert client.post(f"/api/trials/{tid}/run", json={"wire_path": "w120x70"}).status_code == 200
+    for push in ({"fx": 6.0}, {"fy": -5.0, "m": 0.2}, {}):
+        client.put("/api/virtual/foot", json=push)
+        time.sleep(0.4)
+    assert client.post(f"/api/trials/{tid}/interrupt", json={"reason": "done"}).status_code == 200
+    recorder.flush(10)
+    mine = sorted((s for s in handed if getattr(s, "trial_id", None) == tid), key=lambda s: (s.t_ns, s.seq))
+    assert len(mine) > 100  # a second of ticks; the point is that each one is there as it was handed over
+    r = client.get(f"/api/export/trials/{tid}/samples.parquet")
+    assert r.status_code == 200
+    rows = pq.read_table(io.BytesIO(r.content)).to_pylist()
+    assert len(rows) == len(mine)
+
+    def f32(values) -> list[float]:
+        return [float(np.float32(v)) for v in values]
+
+    for row, s in zip(rows, mine, strict=True):
+        assert (row["t_ns"], row["seq"], row["trial_id"]) == (s.t_ns, s.seq, tid)
+        assert [row[f"c{i}"] for i in range(1, 9)] == [int(c) for c in s.counts]
+        assert [row[f"n{i}"] for i in range(1, 9)] == f32(s.newtons)
+        assert [row[c] for c in ("signal_fx", "signal_fy", "signal_fz", "signal_m")] == f32(s.signal)
+        assert [row[c] for c in ("cmd_vx", "cmd_vy", "cmd_vz", "cmd_wz")] == f32(s.command)
+        assert [row[c] for c in ("tool_x", "tool_y", "tool_z", "tool_yaw")] == f32(s.pose)
+        assert [row[f"j{i}"] for i in range(1, 7)] == f32(s.joints)
+        assert row["buttons_mask"] is None
 
 
 def test_a_practice_ends_at_its_practice_time_with_a_countdown(client):
@@ -184,10 +241,11 @@ def test_a_button_round_capture_records_the_boxs_frames(client):
     client.put("/api/virtual/buttons", json={"mask": 0})
     client.post(f"/api/captures/{cap['id']}/finish", json={"status": "completed"})
     time.sleep(0.6)  # the follower writes a capture once its end is known
-    samples = _rows(client, SampleRow, SampleRow.capture_id == cap["id"])
+    samples = _samples(client, capture_id=cap["id"])
     assert len(samples) > 50
-    assert {s.buttons_mask for s in samples} <= {0, RIGHT} and RIGHT in {s.buttons_mask for s in samples}
-    assert all(s.c1 is None for s in samples)
+    masks = set(samples["buttons_mask"].tolist())
+    assert masks <= {0, RIGHT} and RIGHT in masks
+    assert np.isnan(samples["c1"]).all()
 
 
 def test_a_nan_sent_to_the_virtual_foot_is_a_422_not_a_reset_connection(client):
@@ -197,15 +255,19 @@ def test_a_nan_sent_to_the_virtual_foot_is_a_422_not_a_reset_connection(client):
 
 
 def _export(client) -> dict[str, list[dict]]:
+    """The zip's files by name: a CSV as its rows of text, a samples Parquet file as its rows of values."""
     import csv
     import io
     import zipfile
+
+    import pyarrow.parquet as pq
 
     client.app.state.recorder.flush(10)
     r = client.get("/api/export/all.zip")
     assert r.status_code == 200
     with zipfile.ZipFile(io.BytesIO(r.content)) as z:
         return {n.removesuffix(".csv"): list(csv.DictReader(io.StringIO(z.read(n).decode("utf-8"))))
+                if n.endswith(".csv") else pq.read_table(io.BytesIO(z.read(n))).to_pylist()
                 for n in z.namelist()}
 
 
@@ -235,11 +297,11 @@ def test_an_analyst_gets_every_a3_measure_of_each_trial_from_the_export_alone(cl
     files = _export(client)
     trials = {int(t["id"]): t for t in files["trials"]}
     events = files["events"]
-    samples = files["samples"]
     codebook = {(r["file"], r["column"]) for r in files["codebook"]}
     for name, rows in files.items():
         if name != "codebook" and rows:
-            assert all((f"{name}.csv", c) in codebook for c in rows[0]), name
+            file = "samples/*.parquet" if name.startswith("samples/") else f"{name}.csv"
+            assert all((file, c) in codebook for c in rows[0]), name
 
     p = trials[peg]
     presses = [e for e in events if e["trial_id"] == str(peg) and e["type"] == "wrong_movement"]
@@ -260,9 +322,10 @@ def test_an_analyst_gets_every_a3_measure_of_each_trial_from_the_export_alone(cl
     total = sum(float(json.loads(e["payload"])["duration_s"]) for e in collisions)
     assert abs(float(w["collisions_duration_s"]) - total) < 1e-9
 
-    peg_ticks = [s for s in samples if s["trial_id"] == str(peg)]
-    wire_ticks = [s for s in samples if s["trial_id"] == str(wire)]
-    assert peg_ticks and all(s["buttons_mask"] != "" and s["cmd_vz"] != "" for s in peg_ticks)
-    assert any(float(s["cmd_vz"]) < 0 for s in peg_ticks), "the DOWN button's command is in the ticks"
-    assert wire_ticks and all(s["c1"] != "" and s["n1"] != "" and s["signal_fx"] != "" and s["cmd_vx"] != ""
-                              for s in wire_ticks)
+    peg_ticks = files[f"samples/trial_{peg}.parquet"]
+    wire_ticks = files[f"samples/trial_{wire}.parquet"]
+    assert all(s["trial_id"] == peg for s in peg_ticks) and all(s["trial_id"] == wire for s in wire_ticks)
+    assert peg_ticks and all(s["buttons_mask"] is not None and s["cmd_vz"] is not None for s in peg_ticks)
+    assert any(s["cmd_vz"] < 0 for s in peg_ticks), "the DOWN button's command is in the ticks"
+    assert wire_ticks and all(s["c1"] is not None and s["n1"] is not None and s["signal_fx"] is not None
+                              and s["cmd_vx"] is not None for s in wire_ticks)
