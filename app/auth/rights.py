@@ -138,6 +138,8 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/api/export/all.zip"): "export",
     ("GET", "/api/export/codebook.csv"): "export",
     ("GET", "/api/export/{name}.csv"): "export",
+    ("GET", "/api/export/trials/{trial_id}/samples.parquet"): "export",
+    ("GET", "/api/export/captures/{capture_id}/samples.parquet"): "export",
 }
 
 #: Routes whose action depends on one field of the JSON body: (method, path) -> (field, value -> action).

@@ -1,7 +1,7 @@
 """Accounts: who signs in with which role, their API tokens, and the first start's one-time sign-in link.
 
-Revision ID: 0004
-Revises: 0003
+Revision ID: 0006
+Revises: 0005
 Create Date: 2026-12-15 18:00:00+00:00
 
 - ``accounts``: name, role (experimenter | observer | admin), argon2 password hash, disabled.
@@ -16,8 +16,8 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "0004"
-down_revision: str | None = "0003"
+revision: str = "0006"
+down_revision: str | None = "0005"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
