@@ -28,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from app.control.watchdog import FigureWindow
 from app.teleop import MappingChoice, RunResult, RunSpec, TeleopConfig, TeleopError
 from hardware import lifeline
 from hardware.link import SerialLink, TimedMessage
@@ -89,6 +90,7 @@ class TeleopProcess:
         self._req_lock = threading.Lock()
         self._snapshot: dict[str, Any] = {}
         self._events: deque[dict] = deque(maxlen=200)
+        self._window = FigureWindow()  # the child's closed seconds of figures: read here, never asked of it
         self.results: deque[RunResult] = deque(maxlen=50)
         self._pump: threading.Thread | None = None
         self._stop = threading.Event()
@@ -174,10 +176,13 @@ class TeleopProcess:
         self._call("set_button_level", level)
 
     def reset_figures(self) -> None:
-        self._call("reset_figures")
+        self._window.reset()
 
     def figures(self) -> dict[str, Any]:
-        return self._call("figures")
+        """The loop's figures from the seconds it has sent (no request: reading them never holds the tick).
+
+        The top-level keys cover every closed second since the start or `reset_figures`."""
+        return {**self._window.totals(), **self._window.figures()}
 
     def snapshot(self) -> dict[str, Any]:
         return self._snapshot
@@ -209,6 +214,8 @@ class TeleopProcess:
         kind = msg[0]
         if kind == "snap":
             self._snapshot = msg[1]
+        elif kind == "fig":
+            self._window.add(msg[1])
         elif kind == "samples":
             if self._on_sample is not None:
                 for row in msg[1]:
@@ -259,6 +266,7 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
         _drain_frames(frames, links, tares, teleop)
         while req.poll():
             method, args, kwargs = req.recv()
+            teleop.served_request()
             if not _answer(teleop, req, method, args, kwargs):
                 done.set()
         if time.monotonic() - flushed[0] > 0.05:  # samples at most 50 ms late at any rate
@@ -268,7 +276,8 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
     flushed = [time.monotonic()]
     teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], tared=tares.tared, config=config,
                     on_sample=on_sample, on_event=lambda k, ev: out.put(("event", k, ev)), on_finish=on_finish,
-                    on_snapshot=lambda snap: out.put(("snap", snap)), pre_tick=pre_tick)
+                    on_snapshot=lambda snap: out.put(("snap", snap)), pre_tick=pre_tick,
+                    on_figures=lambda bucket: out.put(("fig", bucket)))
     teleop.start()
     done.wait()  # this thread sleeps: the control thread is the only busy one in this process
     teleop.stop()  # interrupts a run still going; its result is flushed before we leave

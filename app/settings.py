@@ -45,9 +45,15 @@ class Settings(BaseSettings):
     )
     control_rate_hz: int = Field(1000, ge=100, le=2000, description="Control tick rate of the arm loop.")
     control_process: bool = Field(
-        False, description="Run the control loop in a process of its own (its tick then never waits for the "
-        "web server's GIL; frames reach it one queue hop later). Default: a thread of the station process, "
-        "which measured better on a 2-core machine (README, benchmarks).")
+        True, description="Run the control loop in a process of its own (its tick never waits for the web "
+        "server's GIL; `make bench` measures both). false: a thread of the station process, the earlier "
+        "design, kept for comparison.")
+    control_late_ms: float = Field(
+        10.0, gt=0, le=1000, description="A control tick starting this late stops the arm (watchdog; it "
+        "moves again from neutral input) and is recorded as a `watchdog` event.")
+    control_late_run: int = Field(
+        50, ge=1, le=100_000, description="This many control ticks in a row, each more than one period late, "
+        "stop the arm too (watchdog).")
     study_file: Path | None = Field(None, description="Study definition JSON; default experiments/a3.json.")
     max_body_bytes: int = Field(
         1 << 20, ge=1024, description="Largest request body accepted (bytes); a larger one is answered 413 "

@@ -18,6 +18,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from app.control.watchdog import WatchdogConfig
 from app.db.recorder import Recorder, SampleRecord
 from app.loop import ControlLoop
 from app.settings import Settings
@@ -95,7 +96,8 @@ class Station:
         # the reader threads and the web server share the GIL with the control thread: switch often
         # enough that a 1 kHz tick is not kept waiting for the default 5 ms
         sys.setswitchinterval(0.001)
-        config = TeleopConfig(rate_hz=s.control_rate_hz)
+        config = TeleopConfig(rate_hz=s.control_rate_hz, watchdog=WatchdogConfig(
+            late_after_ms=s.control_late_ms, late_run=s.control_late_run))
         if s.control_process:
             from app.control_process import TeleopProcess
 

@@ -26,6 +26,7 @@ import numpy as np
 from app.control.buttons import ButtonLaw, ButtonLawConfig
 from app.control.ratelaw import ForceRateLaw, RateLaw, ZeroRegion
 from app.control.safety import SafetyConfig, SafetyEvent, SafetyGate
+from app.control.watchdog import Bucket, FigureWindow, TickFigures, Watchdog, WatchdogConfig
 from app.sim.arm import ArmConfig, ArmSim, ArmState
 from app.sim.boards import load_peg_board, load_wire_boards
 from app.tasks.peg import PegScoring, PegScoringConfig
@@ -54,6 +55,7 @@ class TeleopConfig:
     button_level: int = 1  # the button box's speed level (ButtonLawConfig.levels_mm_s index)
     arm: ArmConfig = field(default_factory=ArmConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     buttons: ButtonLawConfig = field(default_factory=ButtonLawConfig)
 
 
@@ -120,6 +122,7 @@ class Teleop:
         on_finish: Callable[[RunResult], None] | None = None,
         on_snapshot: Callable[[dict], None] | None = None,
         pre_tick: Callable[[], None] | None = None,
+        on_figures: Callable[[Bucket], None] | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.config = config or TeleopConfig()
@@ -130,6 +133,7 @@ class Teleop:
         self._on_event = on_event
         self._on_finish = on_finish
         self._on_snapshot = on_snapshot
+        self._on_figures = on_figures  # each closed second of figures (the control process sends them on)
         self._pre_tick = pre_tick  # runs first in every tick, on the control thread (the control process
         # feeds its frames and requests from here, so that thread is the only one busy)
         self._arm: ArmSim | None = None
@@ -177,6 +181,13 @@ class Teleop:
         self._tick_us: deque[float] = deque(maxlen=20_000)
         self.latency_ns: deque[int] = deque(maxlen=self.config.latency_window)
         self._t_fig = clock()
+        self.watchdog = Watchdog(self.config.watchdog)
+        self._tick_figures = TickFigures(clock())
+        self.window = FigureWindow()  # the last second and minute (fed by the loop, read by figures())
+        self._frames_new = 0  # input frames that reached the loop this tick (by seq), for the figures
+        self._recorded = False
+        self._latency_now: int | None = None
+        self._served = False  # this tick performed requests
         self._geom = DEFAULT_GEOMETRY
         self._statics_matrix = command_matrix(self._geom)
         # tared guide forces between slack (-preload) and solid (+k * 20 mm): the elastic region
@@ -339,6 +350,7 @@ class Teleop:
         self._tick_us.clear()
         self.latency_ns.clear()
         self._t_fig = self._clock()
+        self.window.reset()
 
     def figures(self) -> dict[str, Any]:
         tick = np.asarray(self._tick_us) if self._tick_us else np.zeros(1)
@@ -349,6 +361,7 @@ class Teleop:
             "missed_fraction": self.missed / self.ticks if self.ticks else 0.0,
             "tick_us_p50": float(np.percentile(tick, 50)), "tick_us_p99": float(np.percentile(tick, 99)),
             "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p99": float(np.percentile(lat, 99)),
+            "late_stops": self.watchdog.trips, **self.window.figures(),
         }
 
     # --- the thread ------------------------------------------------------------------------------
@@ -367,10 +380,20 @@ class Teleop:
         period = int(1e9 / self.config.rate_hz)
         deadline = self._clock()
         last = deadline
+        excused = False
+        due: int | None = None  # a tick's due time from before a resync (the watchdog measures from it)
         try:
             while not self._stop.is_set():
+                scheduled = deadline if due is None else due  # when this tick was due
+                due = None
                 deadline += period
                 now = self._clock()
+                if excused:  # the last tick served a request (a board load): its own time, not a stall
+                    excused = False
+                else:
+                    late = self.watchdog.observe(now - scheduled, period)
+                    if late is not None:
+                        self._late_stop(now, late)
                 dt = min(max((now - last) / 1e9, 0.2 / self.config.rate_hz), 3.0 / self.config.rate_hz)
                 last = now
                 t0 = time.perf_counter()
@@ -378,13 +401,18 @@ class Teleop:
                     self._tick(arm, now, dt)
                 except Exception as exc:  # a bug must not leave the arm moving or kill the loop
                     self._tick_failed(exc)
-                self._tick_us.append((time.perf_counter() - t0) * 1e6)
+                tick_us = (time.perf_counter() - t0) * 1e6
+                self._tick_us.append(tick_us)
                 self.ticks += 1
                 after = self._clock()
-                if after > deadline:
+                missed = after > deadline
+                self._count_figures(now, tick_us, missed)
+                if missed:
                     self.missed += 1
-                    if after - deadline > 20 * period:  # a long stall: resync instead of bursting
-                        deadline = after
+                    if self._served:  # a request's work (loading a board) is not the loop falling behind
+                        excused, deadline = True, after
+                    elif after - deadline > 20 * period:  # a long stall: resync instead of bursting
+                        due, deadline = deadline, after
                     continue
                 time.sleep((deadline - after) / 1e9)
         finally:
@@ -397,6 +425,31 @@ class Teleop:
                     _, fut = self._requests.popleft()
                     if fut.set_running_or_notify_cancel():
                         fut.set_exception(TeleopError("the control loop stopped"))
+
+    def served_request(self) -> None:
+        """A pre_tick hook performed a request on this tick: its time does not count against the loop."""
+        self._served = True
+
+    def _late_stop(self, now: int, reason: str) -> None:
+        """The loop fell behind: hold the arm through the gate (this very tick) until the input is neutral."""
+        self.gate.hold(reason=f"watchdog: {reason}")
+        self._tick_figures.late_stop()
+        log.warning("control watchdog: %s; the arm holds until neutral input", reason)
+        self._emit("watchdog", {"reason": reason})
+
+    def _count_figures(self, now: int, tick_us: float, missed: bool) -> None:
+        lat = self._latency_now
+        closed = self._tick_figures.tick(now, tick_us=tick_us, missed=missed,
+                                         latency_us=None if lat is None else lat / 1e3,
+                                         frames=self._frames_new, recorded=self._recorded)
+        self._frames_new, self._recorded, self._latency_now = 0, False, None
+        if closed is not None:
+            self.window.add(closed)
+            if self._on_figures is not None:
+                try:
+                    self._on_figures(closed)
+                except Exception:
+                    log.exception("figures callback failed")
 
     def _tick_failed(self, exc: Exception) -> None:
         self.errors += 1
@@ -417,8 +470,10 @@ class Teleop:
 
     def _tick(self, arm: ArmSim, now: int, dt: float) -> None:
         self._now = now
+        self._served = False
         if self._pre_tick is not None:
             self._pre_tick()
+        self._served = self._served or bool(self._requests)
         while self._requests:
             fn, fut = self._requests.popleft()
             if not fut.set_running_or_notify_cancel():
@@ -438,7 +493,8 @@ class Teleop:
         self._cmd = gated.cmd
         state = arm.step(gated.cmd, dt)
         if new_frame_ns is not None:
-            self.latency_ns.append(self._clock() - new_frame_ns)
+            self._latency_now = self._clock() - new_frame_ns
+            self.latency_ns.append(self._latency_now)
         self._state = state
         tcp = np.asarray(state.tcp_mm)
         if self._run is not None and self._scoring is not None:
@@ -450,6 +506,7 @@ class Teleop:
             self._emit_measures()
             if self._on_sample is not None:
                 self._record_sample(now, state)
+                self._recorded = True
             if self._run_done():
                 self._finish(now, status="completed")
             elif self._practice_over(now):
@@ -470,6 +527,9 @@ class Teleop:
         new = None
         if tm is not self._last_tm:
             self._last_tm = tm
+            # frames that reached the link since the last one mapped (the loop maps only the newest)
+            step = tm.msg.seq - self._last_seq if self._last_seq is not None else 1
+            self._frames_new += step if 0 < step <= 1000 else 1
             self._last_seq = tm.msg.seq
             new = tm.t_ns
             if self._interface == "buttons":
