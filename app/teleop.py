@@ -31,8 +31,8 @@ from app.sim.arm import ArmConfig, ArmSim, ArmState
 from app.sim.boards import load_peg_board, load_wire_boards
 from app.tasks.peg import PegScoring, PegScoringConfig
 from app.tasks.wire import WireScoring
+from hardware.pedal.fast_statics import StaticsFastPath
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
-from hardware.pedal.statics import command_from_tared, command_matrix
 
 if TYPE_CHECKING:
     from app.loop import FrameSource
@@ -189,10 +189,7 @@ class Teleop:
         self._latency_now: int | None = None
         self._served = False  # this tick performed requests
         self._geom = DEFAULT_GEOMETRY
-        self._statics_matrix = command_matrix(self._geom)
-        # tared guide forces between slack (-preload) and solid (+k * 20 mm): the elastic region
-        self._elastic_hi = self._geom.solid_force_n - self._geom.preload_n - 0.2
-        self._elastic_lo = -self._geom.preload_n + 0.2
+        self.statics = StaticsFastPath(self._geom)  # the loop's own (it keeps the last pose)
         self._peg_spec = load_peg_board()
         self._wire_boards = load_wire_boards()
 
@@ -554,13 +551,9 @@ class Teleop:
         return self._vel, tm.t_ns, link.connected, self._neutral, new
 
     def _statics(self, tared: np.ndarray) -> np.ndarray:
-        """Statics command for the tick: the home linearisation while every guide is elastic (within 1-5%
-        of the exact model there, 2 µs instead of ~120 µs of forward kinematics), exact beyond."""
-        t = np.asarray(tared, float)
-        t6 = t[:6]
-        if t6.max() < self._elastic_hi and t6.min() > self._elastic_lo:
-            return t @ self._statics_matrix
-        return command_from_tared(t, self._geom)
+        """Statics command for the tick: the exact model in scalar form, warm-started from the last
+        sample's pose (`hardware.pedal.fast_statics`: a few µs, not the batch model's ~120-400)."""
+        return self.statics(tared)
 
     # --- runs ------------------------------------------------------------------------------------
     def _do_start(self, arm: ArmSim, spec: RunSpec) -> dict:

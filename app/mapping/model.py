@@ -24,6 +24,7 @@ import numpy as np
 
 from app.mapping.directions import PATTERNS, SIGNALS
 from app.mapping.zero import ZeroRegions
+from hardware.pedal.fast_statics import StaticsFastPath
 from hardware.pedal.geometry import PedalGeometry
 from hardware.pedal.statics import command_from_tared
 
@@ -118,6 +119,7 @@ class FittedMapping:
         if self.method in KNN_METHODS and self.knn is None:
             raise ModelError(f"{self.method} needs its stored training set")
         self._geom: Any = None
+        self._fast: StaticsFastPath | None = None
 
     # --- evaluation -----------------------------------------------------------------------------
     @property
@@ -138,9 +140,14 @@ class FittedMapping:
         return self._knn_apply(x)[1]
 
     def apply_one(self, sample: np.ndarray) -> np.ndarray:
-        """One sample of 8 tared cells -> command (4,): the precomputed affine map for ICA."""
+        """One sample of 8 tared cells -> command (4,): the precomputed affine map for ICA, the scalar
+        statics model (warm-started from the last sample) for statics; what the control tick calls."""
         if self.method in LINEAR_METHODS:
             return self._w @ sample + self._b
+        if self.method == "statics":
+            if self._fast is None:
+                self._fast = StaticsFastPath(self.geom)
+            return self._fast(np.asarray(sample, dtype=float).reshape(8))
         return self.apply(np.asarray(sample, dtype=float).reshape(1, 8))[0]
 
     def command(self, forces: np.ndarray) -> np.ndarray:
