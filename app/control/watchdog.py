@@ -193,4 +193,5 @@ class FigureWindow:
 
     def figures(self) -> dict[str, Any]:
         buckets = list(self._minute)  # a copy: the loop's thread may append meanwhile
-        return {"last_s": summarise(buckets[-1:]), "last_min": summarise(buckets)}
+        return {"last_s": summarise(buckets[-1:]), "last_10s": summarise(buckets[-10:]),
+                "last_min": summarise(buckets)}
