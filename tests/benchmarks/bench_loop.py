@@ -1,8 +1,8 @@
 """The control loop side by side: thread against process, each bare and under a full station's load.
 
 Each of the four runs is `python -m app` (`tests/app/station_process.py`: virtual pedal at 1 kHz behind a
-pty, link, control loop with pybullet, recorder), the virtual foot pushed left and right every second so
-the arm moves, measured over 10 s (the station's `last_10s` figures). The load is what issue #12 measured:
+pty, link, control loop with pybullet, recorder), the virtual foot pushed left and right every second
+(0.2 s of neutral between pushes, so the arm moves again after a watchdog stop), measured over 10 s (the station's `last_10s` figures). The load is what issue #12 measured:
 the 3D view with one viser client, 20 `/ws/state` + 20 `/ws/live` websocket clients and 50 requests/s of
 `GET /api/teleop/state`, all from a client process of their own. Beside each run a plain 1 kHz sleeper
 (a bare `time.sleep` to absolute deadlines, in its own process) measures what the scheduler gives any
@@ -137,7 +137,9 @@ def measure(*, process: bool, loaded: bool) -> dict:
         while time.monotonic() < t_end:
             k += 1
             http.put("/api/virtual/foot", json={"fx": 6.0 if k % 2 else -6.0})
-            time.sleep(1.0)
+            time.sleep(0.8)
+            http.put("/api/virtual/foot", json={"fx": 0.0})  # neutral: after a watchdog stop the arm goes on
+            time.sleep(0.2)
         fig = http.get("/api/teleop/state").json()["figures"]
         results = [q.get(timeout=60) for _ in procs]
         for p in procs:
@@ -202,11 +204,11 @@ def main() -> None:
           f"{'wdog':>5s} {'ws/s st':>8s} {'ws/s lv':>8s} {'GET p50':>8s} {'GET p99':>8s} {'sleeper missed':>15s} "
           f"{'wake p99':>9s}")
     for name, f in rows.items():
-        def v(key: str, fmt: str, scale: float = 1.0) -> str:
+        def v(key: str, fmt: str, scale: float = 1.0, f: dict = f) -> str:
             x = f.get(key)
             return "-" if x is None else format(x * scale, fmt)
         print(f"{name:16s} {v('ticks_per_s', '8.0f')} {v('missed_fraction', '6.2f', 100)}% {v('tick_us_p99', '7.0f')}us "
-              f"{v('latency_ms_p99', '9.2f')}ms {v('late_stops', '5d')} {v('ws_state_per_client', '8.1f')} "
+              f"{v('latency_ms_p99', '9.2f')}ms {v('late_stops', '5.0f')} {v('ws_state_per_client', '8.1f')} "
               f"{v('ws_live_per_client', '8.1f')} {v('get_ms_p50', '6.1f')}ms {v('get_ms_p99', '6.1f')}ms "
               f"{v('sleeper_missed_fraction', '14.2f', 100)}% {v('sleeper_wake_us_p99', '7.0f')}us")
     for name, f in rows.items():
