@@ -188,6 +188,7 @@ class Teleop:
         self._recorded = False
         self._latency_now: int | None = None
         self._served = False  # this tick performed requests
+        self._last_late: dict[str, Any] | None = None  # the watchdog's last stop
         self._geom = DEFAULT_GEOMETRY
         self.statics = StaticsFastPath(self._geom)  # the loop's own (it keeps the last pose)
         self._peg_spec = load_peg_board()
@@ -374,6 +375,7 @@ class Teleop:
             log.exception("control thread failed to start")
             return
         self._ready.set()
+        self._tick_figures = TickFigures(self._clock())  # the first second starts with the first tick
         period = int(1e9 / self.config.rate_hz)
         deadline = self._clock()
         last = deadline
@@ -430,6 +432,7 @@ class Teleop:
     def _late_stop(self, now: int, reason: str) -> None:
         """The loop fell behind: hold the arm through the gate (this very tick) until the input is neutral."""
         self.gate.hold(reason=f"watchdog: {reason}")
+        self._last_late = {"t_ns": now, "reason": reason}
         self._tick_figures.late_stop()
         log.warning("control watchdog: %s; the arm holds until neutral input", reason)
         self._emit("watchdog", {"reason": reason})
@@ -703,6 +706,8 @@ class Teleop:
                       "outside_workspace": state.outside_workspace, "blocked": state.blocked},
             "safety": {"stopped": self.gate.stopped, "estop": self.gate.estopped,
                        "reasons": sorted(self.gate.reasons)},
+            # the console's line on the loop's own timing: how often it stopped the arm, and the last why
+            "watchdog": {"stops": self.watchdog.trips, "last": self._last_late},
             "run": None,
         }
         if self._run is not None and self._scoring is not None:

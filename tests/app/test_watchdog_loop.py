@@ -131,6 +131,7 @@ def test_a_control_process_stopped_by_the_scheduler_stops_the_arm(process_client
     time.sleep(0.3)
     s = snap()
     assert s["safety"]["stopped"] and s["command"][0] == 0.0  # still pushing, still stopped
+    assert s["watchdog"]["stops"] >= 1 and "late" in s["watchdog"]["last"]["reason"]  # what the console shows
     c.put("/api/virtual/foot", json={"fx": 0.0})
     wait_for(lambda: not snap()["safety"]["stopped"], 10)
     wait_for(lambda: c.get("/api/teleop/state").json()["figures"]["last_min"]["late_stops"] >= 1, 5)
