@@ -7,6 +7,7 @@ and shared with tests/api. Missing server binaries fail with a message telling t
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -31,6 +32,14 @@ def _pg_module():
 
 
 pg = _pg_module()
+
+# The suite runs on shared, loaded machines, where a tick 10 ms late (the station's watchdog bound) comes
+# every few seconds and holds the arm until neutral input; tests that hold a pedal push or a button for a
+# whole trial would then stall. Stations started by tests (in this process or as `python -m app`
+# children, which inherit the environment) get a 250 ms bound and no run limit; the watchdog's own tests
+# set theirs.
+os.environ.setdefault("STATION_CONTROL_LATE_MS", "250")
+os.environ.setdefault("STATION_CONTROL_LATE_RUN", "100000")
 BACKENDS = ["sqlite", "postgresql"]
 
 

@@ -21,9 +21,12 @@ def test_save_load_round_trip(method: str, train, single_test, tmp_path) -> None
     assert loaded.method == method and loaded.zero == model.zero
     np.testing.assert_array_equal(loaded.apply(rec.forces), model.apply(rec.forces))
     np.testing.assert_array_equal(loaded.command(rec.forces), model.command(rec.forces))
+    # the one-sample path: the same affine map (linear methods); statics' scalar form of the model, held
+    # against it over the workspace within a tenth of an ADC count (tests/hardware/test_fast_statics.py)
+    tol = 6e-3 if method == "statics" else 1e-12
     for i in (0, len(rec) // 2):
         np.testing.assert_allclose(loaded.apply_one(rec.forces[i]), model.apply(rec.forces[i:i + 1])[0],
-                                   rtol=1e-12, atol=1e-12)
+                                   rtol=0 if method == "statics" else 1e-12, atol=tol)
 
 
 def test_linear_model_is_small(train, tmp_path) -> None:
