@@ -10,7 +10,7 @@ TEST_STAMP := $(VENV)/.installed-test-$(CKSUM)
 PIP    := $(PY) -m pip install -q --disable-pip-version-check
 DATA   ?= $(or $(STATION_DATA_DIR),data)
 
-.PHONY: setup setup-run system-test run test lint bench clean
+.PHONY: setup setup-run system-test run test lint bench soak clean
 
 setup: $(TEST_STAMP) system-test
 
@@ -46,6 +46,10 @@ test: setup lint
 
 bench: setup
 	$(PY) -m tests.benchmarks
+
+# 30 minutes at 1 kHz with a recorded trial (not in CI; SOAK_S=<seconds> shortens it)
+soak: setup
+	$(PY) -m tests.benchmarks.soak_loop
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
