@@ -90,6 +90,7 @@ class TeleopProcess:
         self._req_lock = threading.Lock()
         self._snapshot: dict[str, Any] = {}
         self._events: deque[dict] = deque(maxlen=200)
+        self._ticks_at_reset = 0
         self._window = FigureWindow()  # the child's closed seconds of figures: read here, never asked of it
         self.results: deque[RunResult] = deque(maxlen=50)
         self._pump: threading.Thread | None = None
@@ -177,12 +178,16 @@ class TeleopProcess:
 
     def reset_figures(self) -> None:
         self._window.reset()
+        self._ticks_at_reset = self._snapshot.get("ticks", 0)
 
     def figures(self) -> dict[str, Any]:
         """The loop's figures from the seconds it has sent (no request: reading them never holds the tick).
 
         The top-level keys cover every closed second since the start or `reset_figures`."""
-        return {**self._window.totals(), **self._window.figures()}
+        out = {**self._window.totals(), **self._window.figures()}
+        # ticks from the newest snapshot (100 Hz): counted before the first second closes, too
+        out["ticks"] = max(out["ticks"], self._snapshot.get("ticks", 0) - self._ticks_at_reset)
+        return out
 
     def snapshot(self) -> dict[str, Any]:
         return self._snapshot

@@ -698,7 +698,7 @@ class Teleop:
 
     def _publish(self, now: int, state: ArmState) -> None:
         snap: dict[str, Any] = {
-            "t_ns": now, "interface": self._interface, "mapping": self._mapping_name,
+            "t_ns": now, "ticks": self.ticks, "interface": self._interface, "mapping": self._mapping_name,
             "tcp_mm": list(state.tcp_mm), "tool_yaw_rad": state.tool_yaw_rad, "q_rad": list(state.q_rad),
             "tcp_velocity_mm_s": list(state.tcp_velocity_mm_s), "signal": self._signal.tolist(),
             "command": self._cmd.tolist(),
