@@ -11,7 +11,7 @@ PIP    := $(PY) -m pip install -q --disable-pip-version-check
 DATA   ?= $(or $(STATION_DATA_DIR),data)
 PORT   ?= /dev/ttyACM0
 
-.PHONY: setup setup-run system-test firmware-tools firmware flash-pedal flash-buttons run test lint bench clean
+.PHONY: setup setup-run system-test firmware-tools firmware flash-pedal flash-buttons run test lint bench soak clean
 
 setup: $(TEST_STAMP) system-test
 
@@ -57,6 +57,10 @@ test: setup firmware-tools lint
 
 bench: setup
 	$(PY) -m tests.benchmarks
+
+# 30 minutes at 1 kHz with a recorded trial (not in CI; SOAK_S=<seconds> shortens it)
+soak: setup
+	$(PY) -m tests.benchmarks.soak_loop
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
