@@ -15,7 +15,6 @@ import time
 
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 
 from app.control.watchdog import WatchdogConfig
 from app.control_process import LinkView
@@ -27,6 +26,7 @@ from hardware.link import TimedMessage
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 from hardware.pedal.statics import FootWrench, equilibrium
 from tests.app.conftest import wait_for
+from tests.signin import station_client
 
 BOUND_MS = 50.0
 PUSH = equilibrium(FootWrench(fx_n=4.0)).forces8 - DEFAULT_GEOMETRY.rest_forces_n  # tared cells of a 4 N push
@@ -106,7 +106,7 @@ def test_a_stalled_tick_holds_the_arm_until_neutral() -> None:
 def process_client(tmp_path):
     settings = Settings(data_dir=tmp_path / "data", viser_port=0, control_process=True,
                         control_late_ms=BOUND_MS, _env_file=None)
-    with TestClient(create_app(settings)) as c:
+    with station_client(create_app(settings)) as c:
         wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 15)
         yield c
 

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fastapi.testclient import TestClient
 
 from app.control.buttons import DOWN, FORWARD, LEFT, RIGHT, UP
 from app.db.blocks import SAMPLE_FIELDS
@@ -29,6 +28,7 @@ from app.db.recorder import Recorder, RecorderConfig, sample_to_tuple
 from app.db.session import make_engine, make_sessionmaker
 from app.main import create_app
 from app.settings import Settings
+from tests.signin import station_client
 
 logger = logging.getLogger(__name__)
 
@@ -51,7 +51,7 @@ def _wait(predicate, timeout: float) -> None:
 def _record_trials(config: StorageBenchConfig) -> dict[str, list[tuple]]:
     settings = Settings(data_dir=Path(tempfile.mkdtemp()), viser_port=0, _env_file=None)
     rng = np.random.default_rng(14)
-    with TestClient(create_app(settings)) as client:
+    with station_client(create_app(settings)) as client:
         _wait(lambda: client.get("/api/health").json()["link"]["connected"], 15)
         _wait(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 10)
         study = client.post("/api/studies", json={"name": f"bench {time.monotonic_ns()}"}).json()

@@ -15,12 +15,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
 from app.db.models import SampleRow
 from app.main import create_app
 from app.settings import Settings
+from tests.signin import station_client
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +36,7 @@ def main() -> None:
     seconds = float(os.environ.get("SOAK_S", "1800"))
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp), viser_port=0, _env_file=None)
-        with TestClient(create_app(settings)) as c:
+        with station_client(create_app(settings)) as c:
             t0 = time.monotonic()
             while not c.get("/api/health").json()["link"]["connected"] and time.monotonic() - t0 < 30:
                 time.sleep(0.1)
