@@ -53,6 +53,7 @@ lint: setup
 	$(VENV)/bin/ruff check .
 
 test: setup firmware-tools lint
+	@bash scripts/setup-browser.sh
 	$(PY) -m pytest
 
 bench: setup

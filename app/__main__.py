@@ -1,7 +1,8 @@
 """`python -m app`: start the station (what `make run` does); `python -m app <command> ...` for the rest.
 
 Why a dispatcher: the station is started with no arguments, exactly as before; tools that work on its
-records sit beside it as subcommands (``audit verify`` today), each on the same STATION_* settings.
+records sit beside it as subcommands (``audit verify``, ``users`` for accounts), each on the same STATION_*
+settings.
 """
 
 from __future__ import annotations
@@ -70,6 +71,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args:
         return serve()
+    if args[0] == "users":  # accounts: add, token, list, disable (app/auth/cli.py)
+        from app.auth.cli import main as users_main
+
+        return users_main(args[1:])
     parser = argparse.ArgumentParser(prog="python -m app", description="The foot-interface study station.")
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("serve", help="start the station (the same as no arguments)")

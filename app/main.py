@@ -7,15 +7,20 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
-from fastapi.responses import RedirectResponse
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from app import pages
+from app.api import accounts as account_routes
 from app.api import intake
+from app.api import observer as observer_routes
 from app.api import runs as run_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
 from app.api import teleop as teleop_routes
 from app.api.deps import install_error_handlers
 from app.api.docs import add_offline_docs
+from app.auth import accounts, install
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
@@ -41,6 +46,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         factory = make_sessionmaker(engine)
         # a trial left running by a crash or a kill is kept, marked interrupted with the reason
         mark_interrupted_trials(factory, "the station stopped while it was running (crash or restart)")
+        _first_start_link(factory, settings)
         recorder = Recorder(factory)
         station: Station | None = None
         try:
@@ -71,19 +77,32 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     install_error_handlers(app)
+    install(app, settings)
+    app.add_exception_handler(StarletteHTTPException, pages.html_errors)
+    app.include_router(pages.router)
+    app.include_router(account_routes.router)
+    app.include_router(observer_routes.router)
     app.include_router(station_routes.router)
     app.include_router(teleop_routes.router)
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
     add_offline_docs(app)
+    app.mount("/static", pages.static_files(), name="static")  # after /static/swagger-ui: it must match first
     # the last added is the outermost: a body over the limit is refused before anything reads it
     app.add_middleware(intake.AccessLog)
     app.add_middleware(intake.BodyLimit, max_bytes=settings.max_body_bytes,
                        larger={MODEL_ROUTE: settings.max_model_body_bytes})
 
-    @app.get("/", include_in_schema=False)
-    def index() -> RedirectResponse:
-        return RedirectResponse("/docs")
-
     return app
+
+
+def _first_start_link(factory: sessionmaker[Session], settings: Settings) -> None:
+    """No account yet: write a one-time link for creating the admin to the log (as Jupyter does)."""
+    with factory() as db:
+        token = accounts.new_first_link(db)
+        db.commit()
+    if token is not None:
+        host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+        log.warning("no accounts yet: open http://%s:%s/auth/first?token=%s to create the admin account "
+                    "(one use, 24 h)", host, settings.port, token)

@@ -10,11 +10,12 @@ from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSo
 from pydantic import Field
 
 from app.api.deps import RecordErrorRoute, StrictIn
+from app.auth.deps import Authorized
 from app.station import Station
 from hardware.virtual.launcher import VirtualDeviceError
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="", route_class=RecordErrorRoute)
+router = APIRouter(prefix="", route_class=RecordErrorRoute, dependencies=[Authorized])
 LIVE_HZ = 30
 
 

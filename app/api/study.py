@@ -30,6 +30,7 @@ from app.api.deps import (
     WhoDep,
     stop_run_of_trial,
 )
+from app.auth.deps import Authorized
 from app.db import export, records
 from app.db.blocks import count_samples
 from app.db.facts import BUTTON_ROUND, DIAGONALS_SKIPPED, kicks_of, subject_facts
@@ -68,7 +69,7 @@ from app.study.definition import CalibrationPhase, DominantLegPhase, Habituation
 
 logger = logging.getLogger(__name__)
 
-router = APIRouter(prefix="/api", route_class=RecordErrorRoute)
+router = APIRouter(prefix="/api", route_class=RecordErrorRoute, dependencies=[Authorized])
 
 PersonEventType = Literal["eye_check_start", "eye_check_stop", "wrong_movement", "note"]
 BackupTestName = Literal["step_forward", "one_leg_balance"]

@@ -9,10 +9,12 @@ from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSo
 from pydantic import Field
 
 from app.api.deps import RecordErrorRoute, StrictIn, WhoDep
+from app.auth.deps import Authorized
 from app.loop import ControlLoop
 from app.teleop import RunSpec, TeleopError
 
-router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], route_class=RecordErrorRoute)
+router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], route_class=RecordErrorRoute,
+                   dependencies=[Authorized])
 STATE_HZ = 30
 
 
@@ -57,7 +59,7 @@ def start_run(body: RunIn, teleop: TeleopDep) -> dict:
 
 @router.post("/stop", summary="Stop the current run (its result is kept as stopped)")
 def stop_run(teleop: TeleopDep, who: WhoDep) -> dict:
-    """Who stopped it (``X-Station-User``) goes with the result: the trial's audit says so."""
+    """Who stopped it (the signed-in account) goes with the result: the trial's audit says so."""
     try:
         res = teleop.stop_run(f"stopped by the {who}", by=who)
     except TeleopError as exc:
@@ -129,7 +131,7 @@ def events(teleop: TeleopDep) -> list[dict]:
     return teleop.events()
 
 
-ws_router = APIRouter()
+ws_router = APIRouter(dependencies=[Authorized])
 
 
 @ws_router.websocket("/ws/state")
@@ -137,10 +139,15 @@ async def state_ws(ws: WebSocket) -> None:
     """Tool pose, LEDs, wrong hits, collisions, clock and safety state at 30 Hz."""
     await ws.accept()
     station = ws.app.state.station
+    loop = asyncio.get_running_loop()
+    due = loop.time()
     try:
         while True:
             teleop = station.teleop
             await ws.send_json(teleop.snapshot() if teleop else {})
-            await asyncio.sleep(1 / STATE_HZ)
+            # paced on deadlines, not a fixed sleep after each send: 30 a second, not 30 minus the send time
+            # (the console's live plot redraws on each one); behind by more than a period, start afresh
+            due = max(due + 1 / STATE_HZ, loop.time() - 1 / STATE_HZ)
+            await asyncio.sleep(max(0.0, due - loop.time()))
     except (WebSocketDisconnect, RuntimeError):
         return

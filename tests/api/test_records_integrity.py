@@ -13,6 +13,8 @@ import time
 import pytest
 from sqlalchemy import text
 
+from tests.signin import sign_in
+
 
 @pytest.fixture
 def subject(client) -> dict:
@@ -156,14 +158,15 @@ def test_a_lone_surrogate_or_nul_in_text_is_a_422(client, running, raw) -> None:
 
 
 # -- finding 9: every change audited, through one function per change ----------------------------------------------
-def test_activating_a_model_audits_both_the_old_and_the_new_and_who_asked(client, subject) -> None:
+def test_activating_a_model_audits_both_the_old_and_the_new_and_who_asked(client, admin_client, subject) -> None:
     sid = subject["id"]
-    first = client.post(f"/api/subjects/{sid}/mapping-models", json={"method": "statics", "model": {}},
-                        headers={"X-Station-User": "alice"}).json()
+    # who asked: the signed-in account (tests/signin.py gives the client alice's, then bob's token)
+    first = sign_in(client, "experimenter", "alice").post(f"/api/subjects/{sid}/mapping-models",
+                                                          json={"method": "statics", "model": {}}).json()
     second = client.post(f"/api/subjects/{sid}/mapping-models",
                          json={"method": "statics", "model": {}, "active": False}).json()
-    client.post(f"/api/mapping-models/{second['id']}/activate", headers={"X-Station-User": "bob"})
-    entries = [e for e in client.get("/api/audit", params={"table": "mapping_models"}).json() if e["field"] == "active"]
+    sign_in(client, "experimenter", "bob").post(f"/api/mapping-models/{second['id']}/activate")
+    entries = [e for e in admin_client.get("/api/audit", params={"table": "mapping_models"}).json() if e["field"] == "active"]
     assert [(e["row_id"], e["who"], e["old_value"], e["new_value"]) for e in entries] == [
         (first["id"], "alice", "False", "True"),
         (first["id"], "bob", "True", "False"),
@@ -171,16 +174,15 @@ def test_activating_a_model_audits_both_the_old_and_the_new_and_who_asked(client
     ]
 
 
-def test_breaks_skips_and_events_are_audited_with_who(client, subject, running) -> None:
-    client.post("/api/events", json={"type": "wrong_movement"}, headers={"X-Station-User": "carol"})
+def test_breaks_skips_and_events_are_audited_with_who(client, admin_client, subject, running) -> None:
+    sign_in(client, "experimenter", "carol").post("/api/events", json={"type": "wrong_movement"})
     client.post(f"/api/trials/{running['id']}/finish", json={"outcome": "completed"})
-    b = client.post(f"/api/subjects/{subject['id']}/breaks", json={
-        "task": "peg", "interface": "pedal", "phase": "task", "after_successes": 1},
-        headers={"X-Station-User": "dave"}).json()
-    client.post(f"/api/breaks/{b['id']}/end", headers={"X-Station-User": "dave"})
-    client.post(f"/api/subjects/{subject['id']}/diagonals/skip", json={"reason": "tired"},
-                headers={"X-Station-User": "erin"})
-    audit = client.get("/api/audit").json()
+    b = sign_in(client, "experimenter", "dave").post(f"/api/subjects/{subject['id']}/breaks", json={
+        "task": "peg", "interface": "pedal", "phase": "task", "after_successes": 1}).json()
+    client.post(f"/api/breaks/{b['id']}/end")
+    sign_in(client, "experimenter", "erin").post(f"/api/subjects/{subject['id']}/diagonals/skip",
+                                                 json={"reason": "tired"})
+    audit = admin_client.get("/api/audit").json()
     seen = {(e["table_name"], e["action"], e["field"], e["who"]) for e in audit}
     assert ("events", "create", None, "carol") in seen
     assert ("breaks", "create", None, "dave") in seen and ("breaks", "update", "ended_at", "dave") in seen
@@ -222,7 +224,8 @@ def _csv(client, name: str) -> list[dict]:
     return list(csv.DictReader(io.StringIO(r.text)))
 
 
-def test_studies_are_exported_and_every_column_is_in_the_codebook(client, subject) -> None:
+def test_studies_are_exported_and_every_column_is_in_the_codebook(admin_client, subject) -> None:
+    client = admin_client  # the admin exports
     studies = _csv(client, "studies")
     assert [s["id"] for s in studies] == [str(subject["study_id"])]
     codebook = _csv(client, "codebook")

@@ -15,6 +15,22 @@ from pathlib import Path
 import httpx
 
 REPO = Path(__file__).resolve().parents[2]
+TOKENS: dict[str, str] = {}
+"""base URL -> the API token of the script account station_process made (every route needs a sign-in)."""
+
+
+def auth(base: str) -> dict[str, str]:
+    """The headers a script sends to the station at ``base``."""
+    return {"Authorization": f"Bearer {TOKENS[base]}"}
+
+
+def script_token(env: dict[str, str], cwd: Path) -> str:
+    """An experimenter account for scripts and its token, made with `python -m app users` on the station's
+    database (as a lab would)."""
+    for args in (["add", "script", "--role", "experimenter", "--no-password"], ["token", "script"]):
+        out = subprocess.run([sys.executable, "-m", "app", "users", *args], cwd=cwd, env=env,
+                             capture_output=True, text=True, timeout=120, check=True)
+    return out.stdout.strip()
 
 
 def free_port() -> int:
@@ -28,7 +44,7 @@ def free_port() -> int:
 def connected(base: str) -> bool:
     """True once the station answers and its pedal link is up."""
     try:
-        return bool(httpx.get(f"{base}/api/health", timeout=2).json()["link"]["connected"])
+        return bool(httpx.get(f"{base}/api/health", headers=auth(base), timeout=2).json()["link"]["connected"])
     except (httpx.HTTPError, KeyError, TypeError, ValueError):
         return False
 
@@ -44,6 +60,7 @@ def station_process(data_dir: Path, *, extra_env: dict[str, str] | None = None,
            "STATION_VISER_PORT": "0", "PYTHONPATH": str(REPO), **(extra_env or {})}
     env.pop("STATION_DATABASE_URL", None)  # the station's own SQLite file in its data folder
     base = f"http://127.0.0.1:{port}"
+    TOKENS[base] = script_token(env, data_dir)
     with (data_dir / "station.log").open("w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=data_dir, env=env, stdout=log,
                                 stderr=subprocess.STDOUT)

@@ -14,7 +14,7 @@ import httpx
 import pytest
 
 from tests.app.conftest import wait_for
-from tests.app.station_process import station_process
+from tests.app.station_process import auth, station_process
 
 MIB = 1 << 20
 BIG = b"[" + b"1," * (5 * MIB) + b"1]"  # the issue's 10 MB array of ones: over the limit
@@ -28,10 +28,11 @@ def _chunks(total: int):
         yield b"1," * 32768
 
 
-def flood(base: str, stop: threading.Event, answers: dict[tuple[str, int], int], lock: threading.Lock) -> None:
-    """One flooding client: round after round of every kind of bad body until told to stop."""
+def flood(base: str, stop: threading.Event, answers: dict[tuple[str, int], int], lock: threading.Lock,
+          headers: dict[str, str] | None = None) -> None:
+    """One flooding client (signed in: its bodies reach the routes): every kind of bad body until told to stop."""
     json_ct = {"content-type": "application/json"}
-    with httpx.Client(base_url=base, timeout=30) as c:
+    with httpx.Client(base_url=base, timeout=30, headers=headers or auth(base)) as c:
         while not stop.is_set():
             for kind, send in (
                 ("big", lambda: c.post("/api/events", content=BIG, headers=json_ct)),
@@ -78,7 +79,7 @@ def test_every_estop_gets_through_a_flood(tmp_path, control_process: bool) -> No
     rounds = 8
     with station_process(tmp_path, extra_env={"STATION_CONTROL_PROCESS": str(control_process).lower()}) as (
             _proc, base):
-        with httpx.Client(base_url=base, timeout=10) as c:
+        with httpx.Client(base_url=base, timeout=10, headers=auth(base)) as c:
             c.put("/api/teleop/interface", json={"interface": "buttons"})
             stop = threading.Event()
             answers: dict[tuple[str, int], int] = {}

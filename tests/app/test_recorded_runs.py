@@ -14,6 +14,7 @@ import pytest
 from app.db.blocks import count_samples, read_samples
 from hardware.virtual.script import DIRECTION_WRENCH
 from tests.app.conftest import wait_for
+from tests.signin import as_role
 
 
 @pytest.fixture
@@ -75,15 +76,15 @@ def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping
         assert np.all(np.diff(seq) == 1), d
         assert len(t) >= 0.8 * window_s * 1000, (d, len(t), window_s)
 
-    r = client.post(f"/api/subjects/{sid}/mapping/fit", json={"method": "statics"},
-                    headers={"X-Station-User": "fitter"})
+    r = as_role(client, "experimenter", "fitter").post(f"/api/subjects/{sid}/mapping/fit",
+                                                       json={"method": "statics"})
     assert r.status_code == 201, r.text
     fit = r.json()
     # one movement per direction: nothing to hold out, so the only table is the training score, labelled so
     assert {a["evaluation"] for a in fit["accuracy"]} == {"training"}
     assert fit["total_accuracy"] is None and fit["rate_hz"] == 50.0
     # the activation is audited as the one who asked (issue #8, finding 9)
-    audit = client.get("/api/audit", params={"table": "mapping_models", "row_id": fit["model_id"]}).json()
+    audit = as_role(client, "admin").get("/api/audit", params={"table": "mapping_models", "row_id": fit["model_id"]}).json()
     assert [(e["who"], e["field"], e["new_value"]) for e in audit] == [
         ("fitter", None, "statics"), ("fitter", "active", "True")]
     rows = {a["direction"]: a for a in fit["accuracy"]}
@@ -199,13 +200,12 @@ def test_while_a_trial_runs_its_interface_mapping_tare_and_level_stay_fixed_and_
 
 
 def test_the_control_loop_in_its_own_process_runs_and_records_a_trial_and_stops_on_estop(tmp_path):
-    from fastapi.testclient import TestClient
-
     from app.main import create_app
     from app.settings import Settings
+    from tests.signin import station_client
 
     settings = Settings(data_dir=tmp_path / "data", viser_port=0, control_process=True, _env_file=None)
-    with TestClient(create_app(settings)) as c:
+    with station_client(create_app(settings)) as c:
         wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 15)
         wait_for(lambda: c.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
         assert type(c.app.state.station.teleop).__name__ == "TeleopProcess"

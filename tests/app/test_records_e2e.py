@@ -21,6 +21,7 @@ from app.db.blocks import read_samples
 from app.db.models import Event
 from app.settings import Settings
 from tests.app.conftest import wait_for
+from tests.signin import as_role
 
 TINY = Path(__file__).resolve().parents[2] / "experiments" / "tiny.json"
 
@@ -151,15 +152,16 @@ def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(
     client.put("/api/virtual/foot", json={"fx": 8.0})
     time.sleep(1.0)
     client.put("/api/virtual/foot", json={})
-    out = client.post(f"/api/trials/{tid}/interrupt", json={"reason": "subject sneezed"},
-                      headers={"X-Station-User": "observer-1"})
+    # stopped by a second experimenter at the station: the record names that account
+    out = as_role(client, "experimenter", "exp-2").post(f"/api/trials/{tid}/interrupt",
+                                                        json={"reason": "subject sneezed"})
     assert out.status_code == 200, out.text
     rec = out.json()
     assert (rec["status"], rec["wire_path"], rec["start_plate"], rec["finish_plate"], rec["tool"]) == (
         "interrupted", "w120x70", "b", "a", "ring")
     assert rec["collisions_count"] is not None
     events = _rows(client, Event, Event.trial_id == tid, Event.type == "run_result")
-    assert len(events) == 1 and events[0].payload["result"]["stopped_by"] == "observer-1"
+    assert len(events) == 1 and events[0].payload["result"]["stopped_by"] == "exp-2"
     samples = _samples(client, trial_id=tid)
     assert len(samples) > 500
     for column in ("c1", "n1", "signal_fx"):
@@ -196,7 +198,7 @@ def test_the_parquet_export_of_a_pedal_trial_holds_every_value_the_loop_recorded
     recorder.flush(10)
     mine = sorted((s for s in handed if getattr(s, "trial_id", None) == tid), key=lambda s: (s.t_ns, s.seq))
     assert len(mine) > 100  # a second of ticks; the point is that each one is there as it was handed over
-    r = client.get(f"/api/export/trials/{tid}/samples.parquet")
+    r = as_role(client, "admin").get(f"/api/export/trials/{tid}/samples.parquet")  # the admin exports
     assert r.status_code == 200
     rows = pq.read_table(io.BytesIO(r.content)).to_pylist()
     assert len(rows) == len(mine)
@@ -263,7 +265,7 @@ def _export(client) -> dict[str, list[dict]]:
     import pyarrow.parquet as pq
 
     client.app.state.recorder.flush(10)
-    r = client.get("/api/export/all.zip")
+    r = as_role(client, "admin").get("/api/export/all.zip")  # the admin exports
     assert r.status_code == 200
     with zipfile.ZipFile(io.BytesIO(r.content)) as z:
         return {n.removesuffix(".csv"): list(csv.DictReader(io.StringIO(z.read(n).decode("utf-8"))))

@@ -9,6 +9,7 @@ import pytest
 
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 from tests.app.conftest import wait_for
+from tests.signin import WS_BASE
 
 
 @pytest.fixture
@@ -81,7 +82,7 @@ def test_unplug_and_replug_through_the_api(client):
 
 
 def test_live_websocket_pushes_at_30_hz(client):
-    with client.websocket_connect("/ws/live") as ws:
+    with client.websocket_connect(WS_BASE + "/ws/live") as ws:
         first = ws.receive_json()
         t0 = time.monotonic()
         n = 0

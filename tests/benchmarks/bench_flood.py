@@ -20,7 +20,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from tests.app.station_process import station_process
+from tests.app.station_process import auth, station_process
 from tests.app.test_flood import flood
 
 ROUNDS = 60
@@ -49,26 +49,26 @@ def _estops(c: httpx.Client, rounds: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(to_loop), np.asarray(answered)
 
 
-def _flooder(base: str, stop: Any, out: Any) -> None:
+def _flooder(base: str, stop: Any, out: Any, headers: dict[str, str]) -> None:
     """One flooding client process: floods until `stop`, then reports its answers."""
     answers: dict[tuple[str, int], int] = {}
-    httpx.get(f"{base}/api/health", timeout=30)
+    httpx.get(f"{base}/api/health", headers=headers, timeout=30)
     out.put("ready")
-    flood(base, stop, answers, threading.Lock())
+    flood(base, stop, answers, threading.Lock(), headers)
     out.put(answers)
 
 
 def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-flood-") as tmp, \
             station_process(Path(tmp), extra_env={"STATION_LOG_LEVEL": "warning"}) as (_proc, base), \
-            httpx.Client(base_url=base, timeout=30) as c:
+            httpx.Client(base_url=base, timeout=30, headers=auth(base)) as c:
         c.put("/api/teleop/interface", json={"interface": "buttons"})  # neutral buttons: resumes at once
         idle_loop, idle_http = _estops(c, ROUNDS)
         # the flooders are processes of their own, as separate clients are: in threads here they would
         # share this process's GIL with the e-stop client and slow its sends, not the server
         ctx = mp.get_context("spawn")
         stop, out = ctx.Event(), ctx.Queue()
-        flooders = [ctx.Process(target=_flooder, args=(base, stop, out), daemon=True) for _ in range(3)]
+        flooders = [ctx.Process(target=_flooder, args=(base, stop, out, auth(base)), daemon=True) for _ in range(3)]
         for f in flooders:
             f.start()
         for _ in flooders:

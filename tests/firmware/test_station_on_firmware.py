@@ -9,12 +9,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from fastapi.testclient import TestClient
-
 from app.main import create_app
 from app.settings import Settings
 from hardware import protocol
 from tests.app.conftest import wait_for
+from tests.signin import station_client
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -24,7 +23,7 @@ def test_the_station_runs_on_both_emulated_boards(tmp_path, monkeypatch, build_d
     monkeypatch.setenv("STATION_BUTTONS_PORT", "sim")
     settings = Settings(data_dir=tmp_path / "data", viser_port=0, _env_file=None)
     assert settings.pedal_port == "sim" and settings.buttons_port == "sim"
-    with TestClient(create_app(settings)) as c:
+    with station_client(create_app(settings)) as c:
         wait_for(lambda: c.get("/api/health").json()["link"]["rate_hz"] > 900, 30)
         health = c.get("/api/health").json()
         pedal, buttons = health["link"], health["links"]["buttons"]
