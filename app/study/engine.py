@@ -610,7 +610,7 @@ def _with_part(definition: StudyDefinition, facts: SubjectFacts, step: PlanStep,
         started_at=max(ends), duration_s=day.parts.min_rest_s, not_before=rest_until,
         instruction=f"The {previous} part of day {step.day} is done. The {name} part "
         f"({_iface(definition, step.interface or '')}) starts after a rest of at least "
-        f"{day.parts.min_rest_s / 60:g} min, at {rest_until:%H:%M} UTC.",
+        f"{say_duration(day.parts.min_rest_s)}, at {rest_until:%H:%M} UTC.",
         reason="rest_between_parts",
     )
 
