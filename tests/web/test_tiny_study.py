@@ -204,7 +204,7 @@ def test_one_subject_of_the_tiny_study_from_sign_in_to_done(browser, station) ->
                 time.sleep(0.05)
             operator = Operator(station, action, sid)
             operator.start()
-            # the observer sees the trial and marks one look at the robot: start, then stop
+            # the observer sees the trial and marks one look at the foot: start, then stop
             tablet.wait_for_function("document.querySelector('[data-testid=observer-trial]').textContent.includes('Trial')")
             tablet.get_by_test_id("eye-check").tap()
             tablet.wait_for_timeout(400)

@@ -7,6 +7,7 @@
   const STATE = "station-observer-looking";
   const $ = id => document.getElementById(id);
   let looking = false;
+  let delivered = 0;  // presses the station has answered (or refused) since the page loaded
   let flushing = false;
 
   const queue = () => JSON.parse(localStorage.getItem(KEY) || "[]");
@@ -25,9 +26,9 @@
     const eye = $("eye");
     eye.classList.toggle("looking", looking);
     eye.setAttribute("aria-pressed", String(looking));
-    eye.textContent = looking ? "Looking at the robot — press when they look back" : "Press when the subject looks at the robot";
+    eye.textContent = looking ? "Looking at the foot — press when they look back" : "Press when the subject looks at their foot";
     const state = $("eye-state");
-    state.textContent = looking ? "● LOOKING AT THE ROBOT" : "○ eyes on the screen";
+    state.textContent = looking ? "● LOOKING AT THE FOOT" : "○ eyes on the screen";
     state.classList.toggle("looking", looking);
     state.dataset.state = looking ? "looking" : "not-looking";
   }
@@ -53,8 +54,9 @@
         try {
           await api("POST", "/api/events", {
             type: item.type, source: "observer", idempotency_key: item.key,
-            // the station stamps its own clock on arrival; the press time is kept with the event
-            payload: { pressed_at: item.pressed_at, queued_ms: Date.now() - Date.parse(item.pressed_at) },
+            // the station stamps its own clock on arrival; the press time is kept with the event. The
+            // body is the same on every retry: a key reused with another body is refused (409)
+            payload: { pressed_at: item.pressed_at },
           }, { quiet: true, headers: { "Idempotency-Key": item.key } });
         } catch (e) {
           if (e.network || e.status >= 500 || e.status === 401) break;  // try again later, same key
@@ -62,18 +64,20 @@
           if (queue().length === 1) { looking = item.type === "eye_check_stop"; localStorage.setItem(STATE, JSON.stringify(looking)); }
         }
         save(queue().filter(x => x.key !== item.key));
+        delivered += 1;
         show();
       }
     } finally { flushing = false; show(); }
   }
 
   async function trial() {
+    const before = delivered;  // a press delivered while this answer was on its way makes it stale
     try {
       const t = await api("GET", "/api/observer/trial", undefined, { quiet: true });
       $("obs-trial").textContent = t.running
         ? `Trial ${t.index} · subject ${t.subject_code} · ${t.task} with the ${t.interface} (${t.phase}) · ${t.eye_checks_count} eye checks`
         : "No trial is running.";
-      if (!queue().length && t.running && !flushing) { looking = t.looking; localStorage.setItem(STATE, JSON.stringify(looking)); show(); }
+      if (!queue().length && t.running && !flushing && delivered === before) { looking = t.looking; localStorage.setItem(STATE, JSON.stringify(looking)); show(); }
     } catch (e) { $("obs-trial").textContent = "The station does not answer: presses are kept here."; }
   }
 
