@@ -2,7 +2,7 @@
 
 Why a dispatcher: the station is started with no arguments, exactly as before; tools that work on its
 records sit beside it as subcommands (``audit verify``, ``users`` for accounts), each on the same STATION_*
-settings.
+settings, and ``demo`` runs one whole trial headless with the virtual operator (app/demo.py).
 """
 
 from __future__ import annotations
@@ -75,9 +75,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         from app.auth.cli import main as users_main
 
         return users_main(args[1:])
+    if args[0] == "demo":  # one trial with the virtual operator, JSON on stdout (app/demo.py)
+        from app.demo import main as demo_main
+
+        return demo_main(args[1:])
     parser = argparse.ArgumentParser(prog="python -m app", description="The foot-interface study station.")
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("serve", help="start the station (the same as no arguments)")
+    # listed for --help only: `users` and `demo` parse their own options and are dispatched above
+    commands.add_parser("users", help="accounts: add, token, list, disable")
+    commands.add_parser("demo", help="run one peg or wire trial headless with the virtual operator; print JSON")
     audit = commands.add_parser("audit", help="the audit log")
     audit_commands = audit.add_subparsers(dest="audit_command", required=True)
     verify = audit_commands.add_parser("verify", help="check the audit log's hash chain")

@@ -4,8 +4,8 @@ Two loops keep it: `app.teleop.Teleop` (a thread of the station process) and
 `app.control_process.TeleopProcess` (the same loop in a child process). The station holds a
 `ControlLoop`, never one of them by name, so every caller is checked against this one list and both
 variants are tested through it (lerobot's `robots/robot.py` is the habit: one small contract, several
-devices behind it). `FrameSource` is what the loop reads of a link: the real `SerialLink` and the
-control process's `LinkView` both provide it.
+devices behind it). `FrameSource` (defined beside the frames in `hardware.link`, re-exported here) is
+what the loop reads of a link: the real `SerialLink` and the control process's `LinkView` both provide it.
 """
 
 from __future__ import annotations
@@ -13,21 +13,14 @@ from __future__ import annotations
 from collections import deque
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
+from hardware.link import FrameSource
+
 if TYPE_CHECKING:
     from app.control.ratelaw import ZeroRegion
     from app.teleop import Interface, MappingChoice, RunResult, RunSpec, SignalFn, TeleopConfig
-    from hardware.link import TimedMessage
     from hardware.pedal.calibration import Tare
 
-
-class FrameSource(Protocol):
-    """The newest frame of a device and whether its link is up."""
-
-    @property
-    def latest(self) -> TimedMessage | None: ...
-
-    @property
-    def connected(self) -> bool: ...
+__all__ = ["ControlLoop", "FrameSource"]
 
 
 @runtime_checkable

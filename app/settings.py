@@ -12,6 +12,11 @@ from typing import Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+OFFLOAD_BYTES = 64 * 1024
+"""Not a knob: a JSON body larger than this is parsed in a worker thread (app.api.intake, and the body
+read of app.auth.deps); parsing this much takes ~0.5 ms, below it the thread hop costs more. Kept here,
+beside `max_body_bytes`, so the API and the auth packages both take it from below and not from each other."""
+
 
 class Settings(BaseSettings):
     """Station configuration. `virtual` for a port spawns the matching virtual device behind a pty."""

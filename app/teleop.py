@@ -35,7 +35,7 @@ from hardware.pedal.fast_statics import StaticsFastPath
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 
 if TYPE_CHECKING:
-    from app.loop import FrameSource
+    from hardware.link import FrameSource
     from hardware.pedal.calibration import Tare
 
 log = logging.getLogger(__name__)

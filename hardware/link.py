@@ -17,6 +17,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
+from typing import Protocol
 
 import serial
 
@@ -31,6 +32,21 @@ class TimedMessage:
 
     msg: protocol.Message
     t_ns: int
+
+
+class FrameSource(Protocol):
+    """What a control loop reads of a link: the newest frame and whether the link is up.
+
+    `SerialLink` provides it, and so does any stand-in that is handed frames some other way (the control
+    process's `LinkView`); it lives here, beside the frames it hands out, so the loop and its contract
+    both take it from the link and not from each other.
+    """
+
+    @property
+    def latest(self) -> TimedMessage | None: ...
+
+    @property
+    def connected(self) -> bool: ...
 
 
 @dataclass

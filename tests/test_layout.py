@@ -63,3 +63,64 @@ def test_the_station_is_in_no_import_circle() -> None:
 
 def test_the_viewer_does_not_know_the_station() -> None:
     assert "app.station" not in import_graph()["app.viewer"]
+
+
+def package_of(module: str) -> str:
+    """`app.api.study` -> `app.api`; a top-level module (`app.station`) is a room of its own."""
+    return ".".join(module.split(".")[:2])
+
+
+def package_circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Circles among app/ and hardware/ packages, each as the path that closes it (Tarjan's SCCs)."""
+    packages: dict[str, set[str]] = {}
+    for module, targets in graph.items():
+        edges = packages.setdefault(package_of(module), set())
+        edges |= {package_of(t) for t in targets} - {package_of(module)}
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    components: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for nxt in packages.get(node, ()):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in on_stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                on_stack.discard(member)
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                components.append(sorted(component))
+
+    for package in sorted(packages):
+        if package not in index:
+            visit(package)
+    return components
+
+
+def test_no_package_is_in_an_import_circle() -> None:
+    """Packages import downwards only (docs/ARCHITECTURE.md): app.tasks scores, it does not drive the loop."""
+    graph = import_graph()
+    circles = package_circles(graph)
+    detail = {" <-> ".join(c): sorted(f"{m} -> {t}" for m, ts in graph.items() for t in ts
+                                      if package_of(m) in c and package_of(t) in c
+                                      and package_of(m) != package_of(t))
+              for c in circles}
+    assert not circles, detail
+
+
+def test_the_circle_finder_sees_a_circle() -> None:
+    """The finder itself: two packages that import each other through one module each are one circle."""
+    graph = {"app.a.x": {"app.b.y"}, "app.b.y": {"app.c"}, "app.c": {"app.a.x"}, "app.d": {"app.a.x"}}
+    assert package_circles(graph) == [["app.a", "app.b", "app.c"]]

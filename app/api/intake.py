@@ -35,10 +35,11 @@ from pydantic import BaseModel
 from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.settings import OFFLOAD_BYTES
+
 log = logging.getLogger(__name__)
 access_log = logging.getLogger("app.access")
 
-OFFLOAD_BYTES = 64 * 1024  # parsing this much JSON takes ~0.5 ms: below it the thread hop costs more
 REFUSAL_LOG_S = 10.0  # at most one log line per this many seconds about refused bodies
 EXCERPT_CHARS = 60  # enough to recognise the value, never enough to echo a flood back
 

@@ -36,17 +36,13 @@ from app.db.models import (
 from app.db.records import get_or_404
 from app.mapping.evaluation import EVALUATION_KINDS, REPORT_RATE_HZ, evaluate_subject
 from app.mapping.fit import FitConfig
-from app.mapping.model import FittedMapping
+from app.mapping.model import METHODS, FittedMapping, method_name
 from app.mapping.recordings import Recording
 from app.mapping.zero import ZeroRegionConfig
 from app.teleop import MappingChoice, RunSpec, TeleopError
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api", route_class=RecordErrorRoute, dependencies=[Authorized])
-
-METHOD_NAMES = {"global_ica": "ica-global", "local_ica": "ica-local", "knn_cells": "knn-cells",
-                "knn_forces": "knn-forces", "statics": "statics", "ica-global": "ica-global",
-                "ica-local": "ica-local", "knn-cells": "knn-cells", "knn-forces": "knn-forces"}
 
 
 class RunTrialIn(StrictIn):
@@ -148,9 +144,9 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
     held out (leave-one-repetition-out) and, when diagonals were captured, the diagonal test; the score on
     the training data is stored too, labelled `training` (app/mapping/evaluation.py)."""
     subject = get_or_404(db, Subject, subject_id)
-    method = METHOD_NAMES.get(body.method)
+    method = method_name(body.method)  # the old hyphenated spelling is still taken
     if method is None:
-        raise HTTPException(422, f"unknown method {body.method!r}; one of {', '.join(sorted(METHOD_NAMES))}")
+        raise HTTPException(422, f"unknown method {body.method!r}; one of {', '.join(METHODS)}")
     rec = capture_recording(db, subject)
     cfg = FitConfig(seed=body.seed, zero=ZeroRegionConfig(source=body.zero_source or "noise",
                                                           measure=body.zero_measure, margin=body.zero_margin))

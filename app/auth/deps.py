@@ -18,10 +18,10 @@ import anyio
 from fastapi import Depends, HTTPException, WebSocketException, status
 from starlette.requests import HTTPConnection
 
-from app.api.intake import OFFLOAD_BYTES
 from app.auth import accounts
 from app.auth.accounts import SESSION_COOKIE, Actor, Sessions
 from app.auth.rights import ACTION_WORDS, BODY_ACTIONS, Action, action_of, may
+from app.settings import OFFLOAD_BYTES
 
 log = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from app.mapping.accuracy import AccuracyTable
 from app.mapping.directions import DIAGONAL_DIRECTIONS, SINGLE_DIRECTIONS
 from app.mapping.fit import FitConfig, FitError, evaluate_mapping, fit_mapping
-from app.mapping.model import METHODS, FittedMapping, ModelError
+from app.mapping.model import LEGACY_METHOD_NAMES, METHODS, FittedMapping, ModelError
 from app.mapping.recordings import RecordingError, read_recording, write_commands, write_recording
 from app.mapping.zero import ZeroRegionConfig
 
@@ -140,13 +140,23 @@ def _zero_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--margin", type=float, default=1.0, help="multiplier on the zero-region band")
 
 
+def _method(name: str) -> str:
+    """--method: the study definition's spelling; an old hyphenated one still works, with a warning."""
+    new = LEGACY_METHOD_NAMES.get(name)
+    if new is None:
+        return name  # a known name, or an unknown one argparse refuses with the list of choices
+    print(f"warning: --method {name} is deprecated; use --method {new} (the study definition's name)",
+          file=sys.stderr)
+    return new
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m app.mapping", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     fit = sub.add_parser("fit", help="fit a mapping on a labelled calibration recording")
     fit.add_argument("--train", required=True, help="labelled recording CSV (subject,direction,rep,t,F1..F8)")
-    fit.add_argument("--method", required=True, choices=METHODS)
+    fit.add_argument("--method", required=True, type=_method, choices=METHODS)
     fit.add_argument("--out", required=True, help="model file to write (JSON)")
     fit.add_argument("--seed", type=int, default=0, help="FastICA random_state (default 0)")
     _zero_options(fit)

@@ -201,7 +201,7 @@ def _fit_ica(rec: Recording, method: Method, cfg: FitConfig, geometry: Any) -> F
             rows = rows[np.linspace(0, rows.size - 1, _SCALE_SAMPLES).astype(int)]
         statics = np.full((len(rec), 4), np.nan)
         statics[rows] = statics_commands(rec.forces[rows], geometry)
-    groups = ((tuple(range(8)), (0, 1, 2, 3)),) if method == "ica-global" else LOCAL_GROUPS
+    groups = ((tuple(range(8)), (0, 1, 2, 3)),) if method == "global_ica" else LOCAL_GROUPS
     matrix = np.zeros((4, 8))
     blocks = []
     for cells, signals in groups:
@@ -237,7 +237,7 @@ def _meta(rec: Recording, cfg: FitConfig, **extra: Any) -> dict[str, Any]:
 
 def _fit_knn(rec: Recording, method: Method, cfg: FitConfig, geometry: Any) -> FittedMapping:
     _check_training(rec, need_singles=False)
-    features: Literal["cells", "forces"] = "cells" if method == "knn-cells" else "forces"
+    features: Literal["cells", "forces"] = "cells" if method == "knn_cells" else "forces"
     x = rec.forces if features == "cells" else statics_commands(rec.forces, geometry)
     labelled = phase_mask(rec, fraction=cfg.knn_label_fraction)
     active = phase_mask(rec, fraction=cfg.knn_rest_fraction)
@@ -266,7 +266,7 @@ def fit_mapping(rec: Recording, method: Method, *, config: FitConfig | None = No
     cfg = config or FitConfig()
     if geometry is None:
         geometry = PedalGeometry()
-    if method in ("ica-global", "ica-local"):
+    if method in ("global_ica", "local_ica"):
         return _fit_ica(rec, method, cfg, geometry)
     if method in KNN_METHODS:
         return _fit_knn(rec, method, cfg, geometry)

@@ -30,10 +30,21 @@ from hardware.pedal.statics import command_from_tared
 
 logger = logging.getLogger(__name__)
 
-Method = Literal["statics", "ica-global", "ica-local", "knn-cells", "knn-forces"]
-METHODS: tuple[str, ...] = ("statics", "ica-global", "ica-local", "knn-cells", "knn-forces")
-LINEAR_METHODS = ("ica-global", "ica-local")
-KNN_METHODS = ("knn-cells", "knn-forces")
+Method = Literal["statics", "global_ica", "local_ica", "knn_cells", "knn_forces"]
+METHODS: tuple[str, ...] = ("statics", "global_ica", "local_ica", "knn_cells", "knn_forces")
+LINEAR_METHODS = ("global_ica", "local_ica")
+KNN_METHODS = ("knn_cells", "knn_forces")
+# the command line once spelled the methods with hyphens; model files and rows written then still do, and
+# `python -m app.mapping fit --method ica-global` is still accepted (with a deprecation message)
+LEGACY_METHOD_NAMES: dict[str, Method] = {"ica-global": "global_ica", "ica-local": "local_ica",
+                                          "knn-cells": "knn_cells", "knn-forces": "knn_forces"}
+
+
+def method_name(name: str) -> Method | None:
+    """The one spelling of a method (the study definition's, `global_ica`), also for an old one; None if unknown."""
+    if name in METHODS:
+        return name  # type: ignore[return-value]
+    return LEGACY_METHOD_NAMES.get(name)
 MODEL_FORMAT = "foot-station/mapping"
 MODEL_VERSION = 1
 
@@ -210,7 +221,7 @@ class FittedMapping:
                               y=np.asarray(k["y"]).astype(str), scale=np.asarray(k["scale"], dtype=float),
                               n_neighbors=int(k["n_neighbors"]))
             return FittedMapping(
-                method=data["method"],
+                method=method_name(data["method"]) or data["method"],  # an unknown name fails the check
                 zero=ZeroRegions.from_dict(data["zero_regions"]),
                 rest=np.asarray(data["rest"], dtype=float),
                 matrix=None if data.get("matrix") is None else np.asarray(data["matrix"], dtype=float),

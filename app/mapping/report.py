@@ -34,31 +34,31 @@ REPORT_NUMBERS: dict[tuple[str, str], dict[str, float]] = {
     ("statics", "single"): {"total": 0.80, "L": 0.6973, "R": 0.6187, "F": 0.96, "B": 0.96, "TU": 0.97,
                             "TD": 0.99, "S": 0.5033, "P": 0.6497},
     ("statics", "diagonal"): {"total": 0.52, "LTU": 0.18, "LTD": 0.24},
-    ("ica-global", "single"): {"total": 0.93, "sd": 0.04, "L": 0.9164, "R": 0.9145, "F": 0.98, "B": 0.97,
+    ("global_ica", "single"): {"total": 0.93, "sd": 0.04, "L": 0.9164, "R": 0.9145, "F": 0.98, "B": 0.97,
                                "TU": 0.96, "TD": 0.98, "S": 0.8803, "P": 0.8805},
-    ("ica-global", "diagonal"): {"total": 0.65, "LTU": 0.46, "LF": 0.86},
-    ("ica-local", "single"): {"total": 0.95, "TD": 1.00, "L": 0.90},
-    ("ica-local", "diagonal"): {"total": 0.63, "LTU": 0.44},  # 4.4.2 gives no other local-ICA diagonal
-    ("knn-cells", "single"): {"total": 0.64, "sd": 0.03, "L": 0.64, "R": 0.63, "F": 0.61, "B": 0.68,
+    ("global_ica", "diagonal"): {"total": 0.65, "LTU": 0.46, "LF": 0.86},
+    ("local_ica", "single"): {"total": 0.95, "TD": 1.00, "L": 0.90},
+    ("local_ica", "diagonal"): {"total": 0.63, "LTU": 0.44},  # 4.4.2 gives no other local-ICA diagonal
+    ("knn_cells", "single"): {"total": 0.64, "sd": 0.03, "L": 0.64, "R": 0.63, "F": 0.61, "B": 0.68,
                               "TU": 0.67, "TD": 0.65, "S": 0.58, "P": 0.66},
-    ("knn-forces", "single"): {"total": 0.60, "sd": 0.06, "L": 0.55, "R": 0.60, "F": 0.59, "B": 0.67,
+    ("knn_forces", "single"): {"total": 0.60, "sd": 0.06, "L": 0.55, "R": 0.60, "F": 0.59, "B": 0.67,
                                "TU": 0.64, "TD": 0.56, "S": 0.49, "P": 0.68},
 }
 
 FIGURE_NAMES: dict[str, str] = {
     "statics": "Fig. 32 (statics)",
-    "ica-global": "Fig. 34 (global ICA)",
-    "ica-local": "Fig. 35 (local ICA)",
-    "knn-cells": "Fig. A8a / Table A4 case 1 (kNN on F1..F8)",
-    "knn-forces": "Fig. A8b / Table A4 case 2 (kNN on Fx, Fy, Fz, M)",
+    "global_ica": "Fig. 34 (global ICA)",
+    "local_ica": "Fig. 35 (local ICA)",
+    "knn_cells": "Fig. A8a / Table A4 case 1 (kNN on F1..F8)",
+    "knn_forces": "Fig. A8b / Table A4 case 2 (kNN on Fx, Fy, Fz, M)",
 }
-FILE_STEMS: dict[str, str] = {"statics": "fig32_statics", "ica-global": "fig34_ica_global",
-                              "ica-local": "fig35_ica_local", "knn-cells": "figA8a_knn_cells",
-                              "knn-forces": "figA8b_knn_forces"}
+FILE_STEMS: dict[str, str] = {"statics": "fig32_statics", "global_ica": "fig34_ica_global",
+                              "local_ica": "fig35_ica_local", "knn_cells": "figA8a_knn_cells",
+                              "knn_forces": "figA8b_knn_forces"}
 # kNN classes are the single directions (Table A4 is single-only), so diagonals are not scored for it.
 RUNS: tuple[tuple[str, str], ...] = (
-    ("statics", "single"), ("statics", "diagonal"), ("ica-global", "single"), ("ica-global", "diagonal"),
-    ("ica-local", "single"), ("ica-local", "diagonal"), ("knn-cells", "single"), ("knn-forces", "single"),
+    ("statics", "single"), ("statics", "diagonal"), ("global_ica", "single"), ("global_ica", "diagonal"),
+    ("local_ica", "single"), ("local_ica", "diagonal"), ("knn_cells", "single"), ("knn_forces", "single"),
 )
 
 CAVEAT = ("Synthetic subjects do not replace real data. They are virtual people whose cross-talk, "
@@ -249,10 +249,10 @@ def write_outputs(result: ReportResult, out_dir: Path, *, charts: bool, seed: in
 
 
 def _table_a4(result: ReportResult) -> list[list[object]]:
-    t1 = result.tables[("knn-cells", "single")]
-    t2 = result.tables[("knn-forces", "single")]
-    r1 = REPORT_NUMBERS[("knn-cells", "single")]
-    r2 = REPORT_NUMBERS[("knn-forces", "single")]
+    t1 = result.tables[("knn_cells", "single")]
+    t2 = result.tables[("knn_forces", "single")]
+    r1 = REPORT_NUMBERS[("knn_cells", "single")]
+    r2 = REPORT_NUMBERS[("knn_forces", "single")]
     rows: list[list[object]] = [[d, _p(t1.direction_mean(d)), _p(t2.direction_mean(d)), _p(r1[d]), _p(r2[d])]
                                 for d in SINGLE_DIRECTIONS]
     rows.append(["Total", _p(t1.total()), _p(t2.total()), _p(r1["total"]), _p(r2["total"])])

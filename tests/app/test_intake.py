@@ -62,7 +62,7 @@ def test_small_invalid_body_keeps_field_and_excerpt(client: TestClient) -> None:
 def test_mapping_model_route_allows_more_than_the_default(client: TestClient) -> None:
     # 2 MiB is over the default 1 MiB and under the model route's 8 MiB: it passes the limit and is
     # refused for what it is (no such subject), not for its size
-    model = {"method": "knn-cells", "model": {"x": [[1.5] * 8] * 50_000}, "accuracy": []}
+    model = {"method": "knn_cells", "model": {"x": [[1.5] * 8] * 50_000}, "accuracy": []}
     body = json.dumps(model).encode()
     assert MIB < len(body) < 8 * MIB
     r = client.post("/api/subjects/999999/mapping-models", content=body,

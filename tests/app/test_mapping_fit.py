@@ -64,10 +64,12 @@ def test_the_fitted_subjects_stored_accuracy_is_held_out_and_comes_with_its_rate
     assert fit["total_accuracy"] == fit["totals"]["held_out"], "the figure shown is the held-out one"
     assert fit["totals"]["training"] == pytest.approx(1.0, abs=0.01)
     assert fit["total_accuracy"] < fit["totals"]["training"]
+    assert fit["method"] == "global_ica", "one name for one method: the study definition's"
 
     with client.app.state.sessionmaker() as s:
         model = s.get(MappingModel, fit["model_id"])
         assert model.rate_hz == 50.0 and model.model["training"]["rate_hz"] == 50.0
+        assert model.method == model.model["method"] == "global_ica"
         kinds = {(a.evaluation, a.direction) for a in s.query(MappingAccuracy).filter_by(model_id=model.id)}
         assert {("held_out", d) for d in SINGLE_DIRECTIONS} <= kinds
         assert {("diagonal_test", d) for d in DIAGONAL_DIRECTIONS[:2]} <= kinds

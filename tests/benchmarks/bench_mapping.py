@@ -50,12 +50,12 @@ def main() -> None:
     big_rec = Recording(train.subject[idx], train.direction[idx], train.rep[idx] + 10 * (np.arange(120_000)
                         // len(train)), train.t[idx], big)
     start = time.perf_counter()
-    fit_mapping(big_rec, "ica-global")
+    fit_mapping(big_rec, "global_ica")
     full_s = time.perf_counter() - start
-    print(f"fit_mapping('ica-global') on 120000 rows (4 restarts, statics scale, zero regions): {full_s:.2f} s "
+    print(f"fit_mapping('global_ica') on 120000 rows (4 restarts, statics scale, zero regions): {full_s:.2f} s "
           f"({full_s / fit_s:.1f}x one FastICA fit)")
 
-    model = fit_mapping(train, "ica-global")
+    model = fit_mapping(train, "global_ica")
     sample = train.forces[len(train) // 2].copy()
     row = sample[None, :]
     n = 20_000

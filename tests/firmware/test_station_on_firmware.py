@@ -40,7 +40,7 @@ def test_the_station_runs_on_both_emulated_boards(tmp_path, monkeypatch, build_d
 
 
 def test_a_demo_peg_trial_runs_end_to_end_on_the_emulated_pedal_firmware(build_dir) -> None:
-    r = subprocess.run([sys.executable, "-m", "app.tasks", "demo", "peg", "--interface", "pedal",
+    r = subprocess.run([sys.executable, "-m", "app", "demo", "peg", "--interface", "pedal",
                         "--device", "sim"], cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)

@@ -62,7 +62,7 @@ def test_min_max_zero_bands_widen_with_the_number_of_samples(captured: Recording
     assert np.all(width_50 < width_full)
 
 
-@pytest.mark.parametrize("method", ["statics", "ica-global"])
+@pytest.mark.parametrize("method", ["statics", "global_ica"])
 def test_stored_accuracy_is_held_out_by_repetition_and_differs_from_the_training_score(
         captured: Recording, method: str) -> None:
     ev = evaluate_subject(captured, method, rate_hz=REPORT_RATE_HZ)
@@ -97,6 +97,6 @@ def test_one_repetition_gives_no_held_out_accuracy_and_says_why(captured: Record
 
 
 def test_knn_is_not_scored_on_diagonals_it_cannot_name(captured: Recording) -> None:
-    ev = evaluate_subject(captured, "knn-cells")
+    ev = evaluate_subject(captured, "knn_cells")
     assert "diagonal_test" not in ev.tables and any("single directions only" in n for n in ev.notes)
     assert "held_out" in ev.tables

@@ -23,7 +23,7 @@ def test_ica_removes_most_of_the_coupled_crosstalk(coupled_data) -> None:
     s_pairs = crosstalk_ratio(statics, test.direction, hold, leaks=COUPLED_LEAKS)
     s_all = crosstalk_ratio(statics, test.direction, hold)
     assert s_pairs > 0.2  # the subject's foot really leaks lateral <-> torsion and forward -> pitch
-    for method in ("ica-global", "ica-local"):
+    for method in ("global_ica", "local_ica"):
         cmd = fit_mapping(train, method, config=FitConfig(seed=3)).apply(test.forces)
         assert crosstalk_ratio(cmd, test.direction, hold, leaks=COUPLED_LEAKS) < s_pairs / 3
         # Over all off-axis signals ICA is lower too, but not by as much: what remains is the pedal's
@@ -31,7 +31,7 @@ def test_ica_removes_most_of_the_coupled_crosstalk(coupled_data) -> None:
         assert crosstalk_ratio(cmd, test.direction, hold) < s_all
 
 
-@pytest.mark.parametrize("method", ["ica-global", "ica-local"])
+@pytest.mark.parametrize("method", ["global_ica", "local_ica"])
 def test_each_direction_drives_its_own_signal(method: str, train, single_test) -> None:
     rec, session = single_test
     model = fit_mapping(train, method)
@@ -48,7 +48,7 @@ def test_each_direction_drives_its_own_signal(method: str, train, single_test) -
 
 
 def test_local_ica_uses_only_its_cells(train) -> None:
-    m = fit_mapping(train, "ica-local").matrix
+    m = fit_mapping(train, "local_ica").matrix
     assert m is not None
     # Fx and M from cells 3-6; Fy and Fz from cells 1, 2, 7, 8 (4.4.2).
     assert np.all(m[[0, 3]][:, [0, 1, 6, 7]] == 0.0)
@@ -56,12 +56,12 @@ def test_local_ica_uses_only_its_cells(train) -> None:
 
 
 def test_deterministic_for_a_seed(train) -> None:
-    a = fit_mapping(train, "ica-global", config=FitConfig(seed=5))
-    b = fit_mapping(train, "ica-global", config=FitConfig(seed=5))
+    a = fit_mapping(train, "global_ica", config=FitConfig(seed=5))
+    b = fit_mapping(train, "global_ica", config=FitConfig(seed=5))
     np.testing.assert_array_equal(a.matrix, b.matrix)
     assert a.zero == b.zero
 
 
 def test_rest_maps_to_zero(train) -> None:
-    model = fit_mapping(train, "ica-global")
+    model = fit_mapping(train, "global_ica")
     np.testing.assert_allclose(model.apply(model.rest), np.zeros(4), atol=1e-12)

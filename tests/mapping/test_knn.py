@@ -9,7 +9,7 @@ from app.mapping.directions import PATTERNS, REST, SINGLE_DIRECTIONS
 from app.mapping.fit import fit_mapping
 
 
-@pytest.mark.parametrize("method", ["knn-cells", "knn-forces"])
+@pytest.mark.parametrize("method", ["knn_cells", "knn_forces"])
 def test_knn_classifies_holds_and_rest(method: str, train, single_test) -> None:
     rec, session = single_test
     model = fit_mapping(train, method)
@@ -22,7 +22,7 @@ def test_knn_classifies_holds_and_rest(method: str, train, single_test) -> None:
     cmd = model.apply(rec.forces)
     pats = np.array([PATTERNS[c] for c in labels])
     np.testing.assert_array_equal(np.sign(cmd), pats)
-    feats = rec.forces if method == "knn-cells" else fit_mapping(train, "statics").apply(rec.forces)
+    feats = rec.forces if method == "knn_cells" else fit_mapping(train, "statics").apply(rec.forces)
     moving = labels != REST
     np.testing.assert_allclose(np.abs(cmd[moving]).max(axis=1), np.linalg.norm(feats[moving], axis=1))
     assert set(model.training["classes"]) == {REST, *SINGLE_DIRECTIONS}

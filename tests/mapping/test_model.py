@@ -29,8 +29,32 @@ def test_save_load_round_trip(method: str, train, single_test, tmp_path) -> None
                                    rtol=0 if method == "statics" else 1e-12, atol=tol)
 
 
+def test_the_methods_are_spelled_as_the_study_definition_spells_them() -> None:
+    """One name for one thing: the fit methods are the study definition's (experiments/a3.json: global_ica)."""
+    from typing import get_args
+
+    from app.study.definition import FitMethod
+
+    assert set(METHODS) == set(get_args(FitMethod))
+
+
+def test_a_model_file_written_with_the_old_hyphenated_name_loads_under_the_one_name(train, tmp_path) -> None:
+    model = fit_mapping(train, "global_ica")
+    data = model.to_dict()
+    data["method"] = "ica-global"  # how `python -m app.mapping fit` wrote it before
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(data))
+    loaded = FittedMapping.load(path)
+    assert loaded.method == "global_ica"
+    np.testing.assert_array_equal(loaded.matrix, model.matrix)
+    data["method"] = "ica_global"  # neither spelling: refused
+    path.write_text(json.dumps(data))
+    with pytest.raises(ModelError, match="unknown method"):
+        FittedMapping.load(path)
+
+
 def test_linear_model_is_small(train, tmp_path) -> None:
-    model = fit_mapping(train, "ica-global")
+    model = fit_mapping(train, "global_ica")
     path = tmp_path / "m.json"
     model.save(path)
     data = json.loads(path.read_text())
@@ -51,4 +75,4 @@ def test_bad_model_files(tmp_path) -> None:
 
 def test_ica_needs_all_single_directions(train) -> None:
     with pytest.raises(FitError, match="lacks single-direction trials: S, P"):
-        fit_mapping(train.only(["REST", "L", "R", "F", "B", "TU", "TD"]), "ica-global")
+        fit_mapping(train.only(["REST", "L", "R", "F", "B", "TU", "TD"]), "global_ica")

@@ -100,7 +100,7 @@ def test_cli_end_to_end(tmp_path: Path) -> None:
     out = _cli("synth", "--seed", "21", "--session", "5", "--set", "all", "--reps", "1", "--out", str(test))
     assert out.returncode == 0, out.stderr
     model = tmp_path / "ica.json"
-    out = _cli("fit", "--train", str(train), "--method", "ica-local", "--out", str(model))
+    out = _cli("fit", "--train", str(train), "--method", "local_ica", "--out", str(model))
     assert out.returncode == 0, out.stderr
     out = _cli("evaluate", "--model", str(model), "--test", str(test), "--json")
     assert out.returncode == 0, out.stderr
@@ -108,6 +108,15 @@ def test_cli_end_to_end(tmp_path: Path) -> None:
     assert set(report["single"]["directions"]) == {"L", "R", "F", "B", "TU", "TD", "S", "P"}
     assert len(report["diagonal"]["directions"]) == 12
     assert 0.0 <= report["single"]["total"] <= 1.0
+    old = tmp_path / "old.json"  # the hyphenated name of before: still fitted, with a deprecation message
+    out = _cli("fit", "--train", str(train), "--method", "ica-local", "--out", str(old))
+    assert out.returncode == 0, out.stderr
+    assert "--method ica-local is deprecated; use --method local_ica" in out.stderr
+    assert json.loads(old.read_text())["method"] == "local_ica"
+    assert "deprecated" not in _cli("fit", "--train", str(train), "--method", "local_ica",
+                                    "--out", str(old)).stderr
+    bad = _cli("fit", "--train", str(train), "--method", "ica_local", "--out", str(old))
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr
     text = _cli("evaluate", "--model", str(model), "--test", str(test))
     assert text.returncode == 0 and "total" in text.stdout
     commands = tmp_path / "cmd.csv"

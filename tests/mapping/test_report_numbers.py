@@ -23,26 +23,26 @@ QUOTES = {
     ("statics", "diagonal", ("total",)): "80% and 52% of correct selections results for single and diagonal",
     ("statics", "diagonal", ("LTU", "LTD")): "in directions of LTU and LTD, with accuracy of 18% and 24%",
     # 4.4.1, global ICA
-    ("ica-global", "single", ("total", "sd")): "the average and standard deviation of 93%±4%",
-    ("ica-global", "single", ("F", "B", "TU", "TD")):
+    ("global_ica", "single", ("total", "sd")): "the average and standard deviation of 93%±4%",
+    ("global_ica", "single", ("F", "B", "TU", "TD")):
         "The accuracy of {F, B, TU, TD} maintain in high level with 98%, 97%, 96% and 98%",
-    ("ica-global", "single", ("L", "R", "S", "P")):
+    ("global_ica", "single", ("L", "R", "S", "P")):
         "The direction of {L, R, S, P} also have a good prediction accuracy with 91.64%, 91.45%, 88.03% and 88.05%",
-    ("ica-global", "diagonal", ("total",)): "The total average accuracy on twelve diagonal directions is 65%",
-    ("ica-global", "diagonal", ("LTU",)): "especially in LTU direction which is 46%",
-    ("ica-global", "diagonal", ("LF",)): "the combined direction of LF has an accuracy rate of 86%",
+    ("global_ica", "diagonal", ("total",)): "The total average accuracy on twelve diagonal directions is 65%",
+    ("global_ica", "diagonal", ("LTU",)): "especially in LTU direction which is 46%",
+    ("global_ica", "diagonal", ("LF",)): "the combined direction of LF has an accuracy rate of 86%",
     # 4.4.2, local ICA
-    ("ica-local", "single", ("total",)): "And the total average accuracy reaches 95%",
-    ("ica-local", "single", ("TD",)): "with toe down direction achieving 100% accuracy",
-    ("ica-local", "single", ("L",)): "Even the lowest direction, left direction, has prediction accuracy of 90%",
-    ("ica-local", "diagonal", ("total",)): "The total average accuracy on twelve diagonal directions is 63%",
-    ("ica-local", "diagonal", ("LTU",)): "46% in global ICA and 44% in local ICA",
+    ("local_ica", "single", ("total",)): "And the total average accuracy reaches 95%",
+    ("local_ica", "single", ("TD",)): "with toe down direction achieving 100% accuracy",
+    ("local_ica", "single", ("L",)): "Even the lowest direction, left direction, has prediction accuracy of 90%",
+    ("local_ica", "diagonal", ("total",)): "The total average accuracy on twelve diagonal directions is 63%",
+    ("local_ica", "diagonal", ("LTU",)): "46% in global ICA and 44% in local ICA",
     # A2, Table A4 (kNN case 1: F1..F8; case 2: Fx, Fy, Fz, M), rows L, R, F, B, TU, TD, S, P
-    ("knn-cells", "single", ("total",)): "The total average prediction rate for case 1 is 64%",
-    ("knn-forces", "single", ("total",)): "similar as that in case 2 which has accuracy of 60%",
-    ("knn-cells", "single", ("L", "R", "F", "B", "TU", "TD", "S", "P")):
+    ("knn_cells", "single", ("total",)): "The total average prediction rate for case 1 is 64%",
+    ("knn_forces", "single", ("total",)): "similar as that in case 2 which has accuracy of 60%",
+    ("knn_cells", "single", ("L", "R", "F", "B", "TU", "TD", "S", "P")):
         "| L | 64 | | R | 63 | | F | 61 | | B | 68 | | TU | 67 | | TD | 65 | | S | 58 | | P | 66 |",
-    ("knn-forces", "single", ("L", "R", "F", "B", "TU", "TD", "S", "P")):
+    ("knn_forces", "single", ("L", "R", "F", "B", "TU", "TD", "S", "P")):
         "| L | 55 | | R | 60 | | F | 59 | | B | 67 | | TU | 64 | | TD | 56 | | S | 49 | | P | 68 |",
 }
 
@@ -65,12 +65,12 @@ def test_each_figure_is_the_reports_sentence(key) -> None:
 
 def test_no_figure_is_shown_that_the_report_does_not_give() -> None:
     quoted = {(m, k, n) for (m, k, names) in QUOTES for n in names}
-    derived = {("knn-cells", "single", "sd"), ("knn-forces", "single", "sd")}
+    derived = {("knn_cells", "single", "sd"), ("knn_forces", "single", "sd")}
     shown = {(m, k, n) for (m, k), ref in REPORT_NUMBERS.items() for n in ref}
     assert shown - quoted == derived
 
 
-@pytest.mark.parametrize("method", ["knn-cells", "knn-forces"])
+@pytest.mark.parametrize("method", ["knn_cells", "knn_forces"])
 def test_knn_spread_is_that_of_table_a4s_eight_values(method: str) -> None:
     ref = REPORT_NUMBERS[(method, "single")]
     values = [ref[d] for d in ("L", "R", "F", "B", "TU", "TD", "S", "P")]

@@ -60,7 +60,7 @@ def test_bad_options_are_refused() -> None:
         ZeroRegionConfig(source="everything")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("method", ["statics", "ica-global"])
+@pytest.mark.parametrize("method", ["statics", "global_ica"])
 def test_fitted_zero_regions_silence_fresh_rest(method: str, train, subject) -> None:
     model = fit_mapping(train, method)
     fresh, _ = subject.record(SINGLE_DIRECTIONS[:1], reps=1, session_seed=9)

@@ -1,7 +1,7 @@
 """One subject of experiments/tiny.json from sign-in to `done` in the experimenter's console, in Chromium.
 
 The experimenter's browser performs every step the protocol card shows; the virtual pedal is scripted during
-the captures (the push the card asks for); the virtual operator of app/tasks/demo.py drives the arm through
+the captures (the push the card asks for); the virtual operator of app/demo.py drives the arm through
 the station's own input path (virtual device -> pty -> link -> mapping -> rate law -> arm) so the task's
 scoring ends each trial; an observer in a second browser context posts an eye check in every trial. The
 admin's export then holds every trial and eye check.
@@ -24,8 +24,8 @@ import pytest
 
 from app.api.runs import active_mapping
 from app.control.ratelaw import ForceRateConfig
+from app.demo import ButtonHand, OperatorConfig, PedalHand, PegOperator, WireOperator
 from app.settings import Settings
-from app.tasks.demo import ButtonHand, OperatorConfig, PedalHand, PegOperator, WireOperator
 from hardware.virtual.script import DIRECTION_WRENCH
 from tests.web.conftest import serve, shot, sign_in
 

@@ -1,4 +1,4 @@
-"""`python -m app.tasks demo`: whole trials through the full path, run as a user runs them (a subprocess).
+"""`python -m app demo`: whole trials through the full path, run as a user runs them (a subprocess).
 
 Each demo starts a virtual device process behind a real pty, the serial link, the control loop with the
 pybullet arm, and the A3 scoring; the assertions come from A3.4 and from geometry, not from a previous
@@ -19,9 +19,9 @@ import pytest
 
 from app.control.buttons import BACKWARD, DOWN, FORWARD, LEFT, RIGHT, UP
 from app.control.ratelaw import ForceRateLaw
+from app.demo import OperatorConfig, PegOperator, sigma_delta_mask, wrench_for_velocity
 from app.sim.arm import ArmConfig
 from app.sim.boards import load_peg_board, load_tools, load_wire_boards
-from app.tasks.demo import OperatorConfig, PegOperator, sigma_delta_mask, wrench_for_velocity
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 from hardware.pedal.statics import FootWrench, command_from_tared, equilibrium
 
@@ -30,7 +30,7 @@ PEG_LIMIT_S = 300.0  # SPEC §7 / A3.4.1: five minutes
 
 
 def run_demo(*args: str, timeout: float = 200.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app.tasks", "demo", *args], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "app", "demo", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=timeout)
 
 

@@ -7,7 +7,7 @@ is that someone: an automatic operator steering the virtual foot (a wrench pushe
 or holding buttons on the virtual button box, closed-loop on the tool position the control loop
 publishes, the way a subject watches the robot.
 
-`python -m app.tasks demo {peg,wire} --interface {pedal,buttons}` runs it and prints the trial result as
+`python -m app demo {peg,wire} --interface {pedal,buttons}` runs it and prints the trial result as
 JSON on stdout. Exit codes: 0 the trial completed (even when it failed per A3 scoring, e.g. a wrong hit),
 1 it did not complete (wall-clock timeout, interrupted, a device or loop failure), 2 bad arguments.
 
@@ -554,13 +554,11 @@ def _report(opts: DemoOptions, res: RunResult | None, *, rate: int, timed_out: b
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m app.tasks", description="Task tools of the station.")
-    sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="run one whole trial headless with a virtual operator; print JSON",
-                       description="Run one peg or wire trial through the full path (virtual device process, "
-                       "pty, serial link, mapping, rate law, safety, arm, scoring) with an automatic "
-                       "operator, and print the result as JSON. Exit 0: completed; 1: not completed "
-                       "(timeout); 2: bad arguments.")
+    d = argparse.ArgumentParser(
+        prog="python -m app demo",
+        description="Run one peg or wire trial through the full path (virtual device process, pty, serial "
+        "link, mapping, rate law, safety, arm, scoring) with an automatic operator, and print the result "
+        "as JSON. Exit 0: completed; 1: not completed (timeout); 2: bad arguments.")
     d.add_argument("task", choices=("peg", "wire"), help="A3 task")
     d.add_argument("--interface", choices=("pedal", "buttons"), required=True, help="input device")
     d.add_argument("--seed", type=int, default=0, help="seed of the virtual pedal's ADC noise (default 0)")
@@ -574,7 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--device", choices=("virtual", "sim"), default="virtual",
                    help="virtual: the Python device; sim: the Mega firmware on simavr (docs/FIRMWARE.md)")
     d.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
-    return p
+    return d
 
 
 def parse_options(argv: list[str] | None = None) -> DemoOptions:
