@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -39,6 +40,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # the link readers and the web server share the GIL with the control thread: switch often enough
+        # that a 1 kHz tick is not kept waiting for the default 5 ms (the process is set up here, not by
+        # the station it starts)
+        sys.setswitchinterval(0.001)
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         definition = load_study(settings.study_path)
         upgrade_to_head(settings.db_url)

@@ -202,20 +202,3 @@ EngineDep = Annotated[Engine, Depends(get_engine)]
 DefinitionDep = Annotated[StudyDefinition, Depends(get_definition)]
 RecorderDep = Annotated[Recorder | None, Depends(get_recorder)]
 WhoDep = Annotated[str, Depends(get_who)]
-
-
-def stop_run_of_trial(request: Request, trial_id: int, reason: str, *, who: str = "experimenter") -> Any:
-    """When the study API ends a trial that the loop is running, the run stops with it and its measures
-    come back (``RunMeasures``, or None when no run was going): the route writes them into the trial
-    with its own outcome, so nothing the run measured is lost (the run's on_finish writes nothing)."""
-    station = getattr(request.app.state, "station", None)
-    teleop = getattr(station, "teleop", None)
-    if teleop is None:
-        return None
-    from app.station import run_measures  # here: the records-only app (tests, tools) never loads the station
-    try:
-        result = teleop.stop_run(reason, trial_id=trial_id, detach=True, by=who)  # None unless its run
-    except Exception as exc:  # the loop refused or is gone: the record is ended all the same
-        logger.warning("could not stop the run of trial %s: %s", trial_id, exc)
-        return None
-    return None if result is None else run_measures(result)

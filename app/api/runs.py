@@ -13,7 +13,7 @@ import logging
 from typing import Literal
 
 import numpy as np
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Request
 from pydantic import Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -33,7 +33,7 @@ from app.db.models import (
     Trial,
     audit,
 )
-from app.db.records import get_or_404
+from app.db.records import get_or_404, run_measures
 from app.mapping.evaluation import EVALUATION_KINDS, REPORT_RATE_HZ, evaluate_subject
 from app.mapping.fit import FitConfig
 from app.mapping.model import METHODS, FittedMapping, method_name
@@ -196,3 +196,20 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
             "undefined_directions": undefined,
             "accuracy": [{"evaluation": a.evaluation, "direction": a.direction, "n_correct": a.n_correct,
                           "n_samples": a.n_samples, "accuracy": a.accuracy} for a in row.accuracy]}
+
+
+def stop_run_of_trial(request: Request, trial_id: int, reason: str, *,
+                      who: str = "experimenter") -> records.RunMeasures | None:
+    """When the study API ends a trial that the loop is running, the run stops with it and its measures
+    come back (``RunMeasures``, or None when no run was going): the route writes them into the trial
+    with its own outcome, so nothing the run measured is lost (the run's on_finish writes nothing)."""
+    station = getattr(request.app.state, "station", None)
+    teleop = getattr(station, "teleop", None)
+    if teleop is None:
+        return None
+    try:
+        result = teleop.stop_run(reason, trial_id=trial_id, detach=True, by=who)  # None unless its run
+    except Exception as exc:  # the loop refused or is gone: the record is ended all the same
+        log.warning("could not stop the run of trial %s: %s", trial_id, exc)
+        return None
+    return None if result is None else run_measures(result)

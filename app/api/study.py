@@ -28,8 +28,8 @@ from app.api.deps import (
     SessionDep,
     StrictIn,
     WhoDep,
-    stop_run_of_trial,
 )
+from app.api.runs import stop_run_of_trial
 from app.auth.deps import Authorized
 from app.db import export, records
 from app.db.blocks import count_samples

@@ -13,8 +13,9 @@ import logging
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
+import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -30,6 +31,9 @@ from app.db.models import (
     audit,
     utcnow,
 )
+
+if TYPE_CHECKING:
+    from app.teleop import RunResult  # the loop's result, read by attribute: the records never run a loop
 
 logger = logging.getLogger(__name__)
 M = TypeVar("M", bound=Base)
@@ -521,3 +525,59 @@ def audit_entries(
     if row_id is not None:
         query = query.where(AuditLog.row_id == row_id)
     return session.scalars(query.offset(offset).limit(limit)).all()
+
+
+# --- runs that ended on the loop -------------------------------------------------------------------------
+
+
+def jsonable(v: Any) -> Any:
+    """A run's result (dataclasses, numpy scalars, tuples) as plain JSON values; anything else as its str."""
+    if isinstance(v, dict):
+        return {str(k): jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [jsonable(x) for x in v]
+    if hasattr(v, "__dataclass_fields__"):
+        return jsonable({f: getattr(v, f) for f in v.__dataclass_fields__})
+    if isinstance(v, float | int | str | bool) or v is None:
+        return v
+    if isinstance(v, np.generic):
+        return v.item()
+    return str(v)
+
+
+def run_measures(result: RunResult) -> RunMeasures:
+    """What a finished run measured, as the records take it (wrong hits and collisions are already
+    events, written as they happened; these are the counts and the whole result for run_result)."""
+    r = result.result
+    peg = result.spec.task == "peg"
+    return RunMeasures(
+        status=result.status, ended_ns=result.ended_ns,
+        sim_wrong_hits=int(r.get("n_wrong_hits", len(r.get("wrong_hits", ())))) if peg else None,
+        collisions_count=None if peg else int(r.get("collisions", 0)),
+        collisions_duration_s=None if peg else float(r.get("collision_time_s", 0.0)),
+        completion_time_s=r.get("completion_time_s"),
+        payload={"status": result.status, "run_kind": result.spec.kind, "path_length_mm": result.path_length_mm,
+                 "started_ns": result.started_ns, "result": jsonable(r)},
+    )
+
+
+def record_run_result(session: Session, trial_id: int, result: RunResult) -> None:
+    """Write a run that ended by itself (scored, practice time over, stop, e-stop, error) into its trial."""
+    trial = session.get(Trial, trial_id)
+    if trial is None or trial.status != "running":
+        logger.warning("run result for trial %s ignored: the trial is %s", trial_id,
+                       "missing" if trial is None else trial.status)
+        return
+    r = result.result
+    measures = run_measures(result)
+    who = str(r.get("stopped_by") or "station")
+    if result.status != "completed":
+        interrupt_trial(session, trial, reason=str(r.get("stop_reason") or result.status), who=who,
+                        measures=measures)
+        return
+    if result.spec.kind == "practice":
+        finish_trial(session, trial, outcome="completed", completion_time_s=None, measures=measures,
+                     who="station")
+        return
+    finish_trial(session, trial, outcome="completed" if r.get("success", True) else "failed",
+                 completion_time_s=None, measures=measures, who="station")

@@ -10,7 +10,7 @@ from sqlalchemy import select
 from app.db import records
 from app.db.migrate import mark_interrupted_trials
 from app.db.models import AuditLog, Event, Trial
-from app.station import record_run_result
+from app.db.records import record_run_result
 from app.teleop import RunResult, RunSpec
 
 
