@@ -18,7 +18,6 @@ from typing import Literal
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.db.models import CalibrationCapture
 from app.db.recorder import Recorder, SampleRecord
 from app.db.records import running_capture
 from hardware.link import SerialLink
@@ -29,17 +28,17 @@ log = logging.getLogger(__name__)
 
 
 class CaptureRecorder:
-    """Records a device at full rate into the calibration capture of its interface running in the database:
-    the pedal's counts, tared newtons and statics signal, or the button box's masks (button rounds).
+    """Records a device at full rate into the calibration capture of its interface: the pedal's counts,
+    tared newtons and statics signal, or the button box's masks (button rounds).
 
-    The database is the truth: the experimenter starts and finishes captures through the study API, and
-    this thread follows. Samples are tagged by time (the capture's monotonic start and end), so the
-    poll interval loses nothing: the last second of samples is kept in a buffer until its capture is
-    known. Runs on its own thread; only the recorder touches the disk.
+    The capture routes tell it when a capture begins and ends (`begin`, `end`, with the capture's own
+    monotonic stamps), so nothing polls the database. Samples are tagged by time against those stamps:
+    the last `HOLD_NS` of samples wait in a buffer, so a frame stamped just before a capture's end but
+    handed over just after it still lands in it. Runs on its own thread; only the recorder touches the disk.
     """
 
-    POLL_S = 0.2
     HOLD_NS = 300_000_000  # keep samples this long before writing, so a capture's end is known first
+    TICK_S = 0.05
 
     def __init__(self, link: SerialLink, *, recorder: Recorder, sessionmaker: Callable[[], Session],
                  tared: Callable[[np.ndarray], np.ndarray], geometry: PedalGeometry,
@@ -53,12 +52,39 @@ class CaptureRecorder:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._buf: deque = deque(maxlen=20_000)
-        self._active: tuple[int, int] | None = None  # (capture id, started_ns)
-        self._sent_ns = 0
+        self._lock = threading.Lock()
+        self._segments: list[list[int | None]] = []  # [capture id, started_ns, ended_ns or None], in order
         self.samples_recorded = 0
+
+    @property
+    def active(self) -> tuple[int, int] | None:
+        """(capture id, started_ns) of the capture being recorded now, or None."""
+        with self._lock:
+            open_ = [s for s in self._segments if s[2] is None]
+        return (int(open_[-1][0]), int(open_[-1][1])) if open_ else None  # type: ignore[arg-type]
+
+    def begin(self, capture_id: int, started_ns: int) -> None:
+        """A capture of this interface started at `started_ns` (a route, after its commit)."""
+        with self._lock:
+            for seg in self._segments:  # at most one runs: one left open would take the new one's samples
+                if seg[2] is None:
+                    seg[2] = started_ns
+            self._segments.append([capture_id, started_ns, None])
+        log.info("%s capture %s recording", self.interface, capture_id)
+
+    def end(self, capture_id: int, ended_ns: int) -> None:
+        """The capture ended at `ended_ns` (completed or discarded: its samples are kept either way)."""
+        with self._lock:
+            for seg in self._segments:
+                if seg[0] == capture_id and seg[2] is None:
+                    seg[2] = ended_ns
 
     def start(self) -> CaptureRecorder:
         self._q = self._link.subscribe(maxsize=50_000)
+        with self.sessionmaker() as session:  # once: a capture left running when the station started
+            cap = running_capture(session)
+            if cap is not None and cap.interface == self.interface:
+                self.begin(cap.id, cap.started_ns)
         self._thread = threading.Thread(target=self._run, name="capture-recorder", daemon=True)
         self._thread.start()
         return self
@@ -69,11 +95,10 @@ class CaptureRecorder:
             self._thread.join(3)
         self._link.unsubscribe(self._q)
         self._drain()
-        if self._active is not None:  # the station stops during a capture: keep what it recorded
-            try:
-                self._flush(self._active[0], upto_ns=time.monotonic_ns())
-            except Exception:
-                log.exception("could not write the last samples of capture %s", self._active[0])
+        try:  # the station stops during a capture: keep what it recorded
+            self._flush(upto_ns=time.monotonic_ns())
+        except Exception:
+            log.exception("could not write the last samples of %s captures", self.interface)
 
     def _drain(self) -> None:
         try:
@@ -83,47 +108,37 @@ class CaptureRecorder:
             pass
 
     def _run(self) -> None:
-        last_poll = 0.0
-        while not self._stop.wait(0.05):
+        while not self._stop.wait(self.TICK_S):
             self._drain()
             try:
-                if time.monotonic() - last_poll >= self.POLL_S:
-                    last_poll = time.monotonic()
-                    self._poll()
-                if self._active is not None:
-                    self._flush(self._active[0], upto_ns=time.monotonic_ns() - self.HOLD_NS)
+                self._flush(upto_ns=time.monotonic_ns() - self.HOLD_NS)
             except Exception:
                 log.exception("capture recording failed; retrying")
 
-    def _poll(self) -> None:
-        with self.sessionmaker() as session:
-            cap = running_capture(session)
-            current = (cap.id, cap.started_ns) if cap is not None and cap.interface == self.interface else None
-            if self._active is not None and current != self._active:
-                done = session.get(CalibrationCapture, self._active[0])
-                end = done.ended_ns if done is not None and done.ended_ns else time.monotonic_ns()
-                self._flush(self._active[0], upto_ns=end)
-                self._active = None
-            if current is not None and self._active is None:
-                self._active = current
-                self._sent_ns = current[1] - 1
-
-    def _flush(self, capture_id: int, *, upto_ns: int) -> None:
+    def _flush(self, *, upto_ns: int) -> None:
+        """Write the buffered samples stamped up to `upto_ns` into the capture their stamp falls in."""
+        with self._lock:
+            segments = [tuple(s) for s in self._segments]
         buf = self._buf
-        while buf and buf[0].t_ns <= self._sent_ns:
-            buf.popleft()
-        rows = []
+        by_capture: dict[int, list] = {}
         while buf and buf[0].t_ns <= upto_ns:
-            rows.append(buf.popleft())
-        if not rows:
-            return
+            tm = buf.popleft()
+            for cid, start, end in segments:  # a sample outside every capture is not a capture's: dropped
+                if start <= tm.t_ns and (end is None or tm.t_ns <= end):
+                    by_capture.setdefault(cid, []).append(tm)
+                    break
+        for cid, rows in by_capture.items():
+            self._write(cid, rows)
+        with self._lock:  # an ended capture whose every sample is written is done with
+            self._segments = [s for s in self._segments if s[2] is None or s[2] > upto_ns]
+
+    def _write(self, capture_id: int, rows: list) -> None:
         recorder = self.recorder
         if self.interface == "buttons":
             for tm in rows:
                 recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, buttons=(tm.msg.mask, None),
                                                     capture_id=capture_id))
             self.samples_recorded += len(rows)
-            self._sent_ns = rows[-1].t_ns
             return
         counts = np.asarray([tm.msg.adc for tm in rows], float)
         tared = self.tared(counts)  # vectorised over rows
@@ -133,4 +148,3 @@ class CaptureRecorder:
             recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, counts=tm.msg.adc, newtons=t,
                                                 signal=c, capture_id=capture_id))
         self.samples_recorded += len(rows)
-        self._sent_ns = rows[-1].t_ns

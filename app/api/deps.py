@@ -26,6 +26,7 @@ from sqlalchemy.orm import Session
 
 from app.api.intake import OFFLOAD_BYTES, OffloadingRoute, is_json, validation_error
 from app.auth.deps import actor_name
+from app.capture import CaptureRecorder
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
 from app.study import QuestionnaireError, StudyDefinition
@@ -202,3 +203,9 @@ EngineDep = Annotated[Engine, Depends(get_engine)]
 DefinitionDep = Annotated[StudyDefinition, Depends(get_definition)]
 RecorderDep = Annotated[Recorder | None, Depends(get_recorder)]
 WhoDep = Annotated[str, Depends(get_who)]
+
+
+def capture_recorder(request: Request, interface: str) -> CaptureRecorder | None:
+    """The station's recorder of captures on `interface` (None without a station, a link or a database)."""
+    station = getattr(request.app.state, "station", None)
+    return getattr(station, "captures" if interface == "pedal" else "button_captures", None)

@@ -28,6 +28,7 @@ from app.api.deps import (
     SessionDep,
     StrictIn,
     WhoDep,
+    capture_recorder,
 )
 from app.api.runs import stop_run_of_trial
 from app.auth.deps import Authorized
@@ -468,7 +469,7 @@ class CaptureOut(_Out):
 @router.post("/subjects/{subject_id}/captures", status_code=201, response_model=CaptureOut,
              tags=["calibration"], summary="Start a calibration capture; the station tags samples with its id")
 def start_capture(subject_id: int, body: CaptureIn, db: SessionDep, who: WhoDep,
-                  definition: DefinitionDep) -> CalibrationCapture:
+                  definition: DefinitionDep, request: Request) -> CalibrationCapture:
     get_or_404(db, Subject, subject_id)
     plan = capture_plan(definition, body.interface)
     if body.direction not in plan:
@@ -494,12 +495,15 @@ def start_capture(subject_id: int, body: CaptureIn, db: SessionDep, who: WhoDep,
     audit(db, who=who, action="create", table_name="calibration_captures", row_id=row.id,
           new_value=f"{body.interface} {body.direction} #{body.repetition}")
     db.commit()
+    if (follower := capture_recorder(request, row.interface)) is not None:
+        follower.begin(row.id, row.started_ns)  # after the commit: the capture exists before a sample is its
     return row
 
 
 @router.post("/captures/{capture_id}/finish", response_model=CaptureOut, tags=["calibration"],
              summary="End a capture as completed (counts for the protocol) or discarded")
-def finish_capture(capture_id: int, body: CaptureFinishIn, db: SessionDep, who: WhoDep) -> CaptureOut:
+def finish_capture(capture_id: int, body: CaptureFinishIn, db: SessionDep, who: WhoDep,
+                   request: Request) -> CaptureOut:
     row = get_or_404(db, CalibrationCapture, capture_id)
     if row.status != "running":
         raise ConflictError(f"capture {capture_id} is {row.status}, not running")
@@ -507,6 +511,8 @@ def finish_capture(capture_id: int, body: CaptureFinishIn, db: SessionDep, who: 
     audit(db, who=who, action="update", table_name="calibration_captures", row_id=row.id, field="status",
           old_value="running", new_value=body.status)
     db.commit()
+    if (follower := capture_recorder(request, row.interface)) is not None:
+        follower.end(row.id, row.ended_ns)
     return _capture_out(db, row)
 
 

@@ -48,9 +48,13 @@ def _capture(client, sid: int, direction: str, hold_s: float) -> int:
                       json={"interface": "pedal", "direction": direction.lower() if direction == "REST" else direction,
                             "repetition": 1})
     assert cap.status_code == 201, cap.text
+    follower = client.app.state.station.captures
+    # the route told the capture recorder: it records this capture now, with nothing polling for it
+    assert follower.active == (cap.json()["id"], cap.json()["started_ns"])
     time.sleep(hold_s)
     done = client.post(f"/api/captures/{cap.json()['id']}/finish", json={"status": "completed"})
     assert done.status_code == 200, done.text
+    assert follower.active is None
     return cap.json()["id"]
 
 
