@@ -119,6 +119,10 @@ class CaptureRecorder:
         """Write the buffered samples stamped up to `upto_ns` into the capture their stamp falls in."""
         with self._lock:
             segments = [tuple(s) for s in self._segments]
+        if not segments:
+            # no capture known: keep the buffer (bounded), as the route that starts one tells it after its
+            # commit, which under load can come later than HOLD_NS after the capture's own start stamp
+            return
         buf = self._buf
         by_capture: dict[int, list] = {}
         while buf and buf[0].t_ns <= upto_ns:

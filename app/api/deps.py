@@ -30,6 +30,7 @@ from app.capture import CaptureRecorder
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
 from app.study import QuestionnaireError, StudyDefinition
+from app.teleop import TeleopError
 
 logger = logging.getLogger(__name__)
 
@@ -126,16 +127,51 @@ class StrictIn(BaseModel):
         return data
 
 
+def _answer(status_code: int, message_of: Callable[[Any], str]) -> Callable[[Request, Exception], Response]:
+    def handler(request: Request, exc: Exception) -> Response:
+        return JSONResponse({"detail": message_of(exc)}, status_code=status_code)
+
+    return handler
+
+
+def _integrity_conflict(request: Request, exc: Exception) -> Response:
+    # A race the checks above the database could not see (two starts at once): the database's constraint
+    # decided; say which one.
+    orig = getattr(exc, "orig", exc)
+    logger.warning("integrity conflict on %s: %s", request.url.path, orig)
+    return JSONResponse({"detail": f"conflicts with a stored record: {orig}"}, status_code=409)
+
+
+def _questionnaire_problems(request: Request, exc: Exception) -> Response:
+    problems = [{"item": item, "message": message} for item, message in getattr(exc, "problems", ())]
+    return JSONResponse({"detail": str(exc), "problems": problems}, status_code=422)
+
+
+ERROR_ANSWERS: tuple[tuple[type[Exception], Callable[[Request, Exception], Response]], ...] = (
+    (BadInputError, _answer(422, lambda exc: f"{exc.where}: {exc.message}")),
+    (NotFoundError, _answer(404, lambda exc: exc.message)),
+    (ConflictError, _answer(409, lambda exc: exc.message)),
+    (InvalidError, _answer(422, lambda exc: exc.message)),
+    (IntegrityError, _integrity_conflict),
+    (QuestionnaireError, _questionnaire_problems),
+    (TeleopError, _answer(409, str)),  # the loop refused (a run while another runs, an e-stop held)
+)
+"""Every error a route lets through, and its HTTP answer: the one place errors become 4xx."""
+
+
 def install_error_handlers(app: FastAPI) -> None:
-    """The app-wide 422 handler (create_app and the tests' apps call this): it names the field and quotes
-    a short excerpt of the value, never the value (a NaN or a lone surrogate cannot break it)."""
+    """The app-wide error answers (create_app and the tests' apps call this): the 422 of a bad request names
+    the field and quotes a short excerpt of the value, never the value (a NaN or a lone surrogate cannot
+    break it); the records' and the loop's refusals are answered by :data:`ERROR_ANSWERS`."""
     app.add_exception_handler(RequestValidationError, validation_error)
+    for kind, handler in ERROR_ANSWERS:
+        app.add_exception_handler(kind, handler)
 
 
 class RecordErrorRoute(OffloadingRoute):
-    """An APIRoute whose handler answers record errors with 4xx JSON ``{"detail": message}``, after
-    refusing values no column can keep (:func:`check_request`), and parses large bodies off the event
-    loop (:class:`OffloadingRoute`, which runs the same value check in its worker thread)."""
+    """An APIRoute that refuses values no column can keep (:func:`check_request`) before the handler runs,
+    and parses large bodies off the event loop (:class:`OffloadingRoute`, which runs the same value check
+    in its worker thread). What it raises is answered by the app's handlers (:func:`install_error_handlers`)."""
 
     value_check = staticmethod(check_json_value)
 
@@ -143,25 +179,8 @@ class RecordErrorRoute(OffloadingRoute):
         handler = super().get_route_handler()
 
         async def route_handler(request: Request) -> Response:
-            try:
-                await check_request(request)
-                return await handler(request)
-            except BadInputError as exc:
-                return JSONResponse({"detail": f"{exc.where}: {exc.message}"}, status_code=422)
-            except NotFoundError as exc:
-                return JSONResponse({"detail": exc.message}, status_code=404)
-            except ConflictError as exc:
-                return JSONResponse({"detail": exc.message}, status_code=409)
-            except InvalidError as exc:
-                return JSONResponse({"detail": exc.message}, status_code=422)
-            except IntegrityError as exc:
-                # A race the checks above the database could not see (two starts at once): the database's
-                # constraint decided; say which one.
-                logger.warning("integrity conflict on %s: %s", request.url.path, exc.orig)
-                return JSONResponse({"detail": f"conflicts with a stored record: {exc.orig}"}, status_code=409)
-            except QuestionnaireError as exc:
-                problems = [{"item": item, "message": message} for item, message in exc.problems]
-                return JSONResponse({"detail": str(exc), "problems": problems}, status_code=422)
+            await check_request(request)
+            return await handler(request)
 
         return route_handler
 

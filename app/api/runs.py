@@ -13,7 +13,7 @@ import logging
 from typing import Literal
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, Request
 from pydantic import Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -33,7 +33,7 @@ from app.db.models import (
     Trial,
     audit,
 )
-from app.db.records import get_or_404, run_measures
+from app.db.records import ConflictError, InvalidError, get_or_404, run_measures
 from app.mapping.evaluation import EVALUATION_KINDS, REPORT_RATE_HZ, evaluate_subject
 from app.mapping.fit import FitConfig
 from app.mapping.model import METHODS, FittedMapping, method_name
@@ -60,7 +60,7 @@ def active_mapping(db: Session, subject_id: int) -> MappingChoice:
         model = FittedMapping.from_dict(row.model)
         zero = ZeroRegion.from_bands(model.zero)
     except (ValueError, KeyError, TypeError) as exc:
-        raise HTTPException(422, f"stored mapping model {row.id} is unreadable ({exc}); fit a new one") from None
+        raise InvalidError(f"stored mapping model {row.id} is unreadable ({exc}); fit a new one") from None
     return (model.apply_one, f"{model.method} (model {row.id})", zero)
 
 
@@ -73,7 +73,7 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
     and the task's own scoring ends it: completed or failed with its summary, or interrupted."""
     trial = get_or_404(db, Trial, trial_id)
     if trial.status != "running":
-        raise HTTPException(409, f"trial {trial_id} is {trial.status}; start a new trial to run one")
+        raise ConflictError(f"trial {trial_id} is {trial.status}; start a new trial to run one")
     choice = active_mapping(db, trial.subject_id) if trial.interface == "pedal" else None
     peg = definition.tasks.peg
     practice_s = practice_duration(definition, trial.task) if trial.phase == "practice" else None
@@ -85,8 +85,8 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
                    duration_s=practice_s)
     try:
         started = teleop.start_run(spec, mapping=choice)
-    except (TeleopError, ValueError) as exc:
-        raise HTTPException(409 if isinstance(exc, TeleopError) else 422, str(exc)) from None
+    except ValueError as exc:  # the loop's check of the run; a TeleopError is answered 409 app-wide
+        raise InvalidError(str(exc)) from None
     records.record_layout(db, trial, arrangement_index=started.get("arrangement"),
                           wire_path=started.get("wire_path"), start_plate=started.get("start_plate"),
                           finish_plate=started.get("finish_plate"), tool=started.get("tool"))
@@ -132,7 +132,7 @@ def capture_recording(db: Session, subject: Subject) -> Recording:
                                rep=np.full(n, cap.repetition, dtype=int),
                                t=(samples["t_ns"] - samples["t_ns"][0]) / 1e9, forces=forces))
     if not parts:
-        raise HTTPException(409, f"subject {subject.code} has no completed pedal captures with samples yet")
+        raise ConflictError(f"subject {subject.code} has no completed pedal captures with samples yet")
     return Recording.concat(parts)
 
 
@@ -146,7 +146,7 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
     subject = get_or_404(db, Subject, subject_id)
     method = method_name(body.method)  # the old hyphenated spelling is still taken
     if method is None:
-        raise HTTPException(422, f"unknown method {body.method!r}; one of {', '.join(METHODS)}")
+        raise InvalidError(f"unknown method {body.method!r}; one of {', '.join(METHODS)}")
     rec = capture_recording(db, subject)
     cfg = FitConfig(seed=body.seed, zero=ZeroRegionConfig(source=body.zero_source or "noise",
                                                           measure=body.zero_measure, margin=body.zero_margin))
@@ -157,7 +157,7 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
     try:
         ev = evaluate_subject(rec, method, config=cfg, rate_hz=rate_hz)  # type: ignore[arg-type]
     except ValueError as exc:
-        raise HTTPException(422, f"cannot fit {method}: {exc}") from None
+        raise InvalidError(f"cannot fit {method}: {exc}") from None
     row = MappingModel(subject_id=subject.id, method=method, model=ev.model.to_dict(), active=False,
                        rate_hz=ev.rate_hz)
     row.accuracy = []

@@ -10,8 +10,9 @@ from pydantic import Field
 
 from app.api.deps import RecordErrorRoute, StrictIn, WhoDep
 from app.auth.deps import Authorized
+from app.db.records import InvalidError
 from app.loop import ControlLoop
-from app.teleop import RunSpec, TeleopError
+from app.teleop import RunSpec
 
 router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], route_class=RecordErrorRoute,
                    dependencies=[Authorized])
@@ -40,10 +41,6 @@ class RunIn(StrictIn):
     time_limit_s: float = Field(300.0, gt=0, le=3600)
 
 
-def _refuse(exc: Exception) -> HTTPException:
-    return HTTPException(409 if isinstance(exc, TeleopError) else 422, str(exc))
-
-
 @router.get("/state", summary="The control loop's latest snapshot and figures")
 def state(teleop: TeleopDep) -> dict:
     return {"snapshot": teleop.snapshot(), "figures": teleop.figures()}
@@ -53,17 +50,14 @@ def state(teleop: TeleopDep) -> dict:
 def start_run(body: RunIn, teleop: TeleopDep) -> dict:
     try:
         return teleop.start_run(RunSpec(**body.model_dump()))
-    except (TeleopError, ValueError) as exc:
-        raise _refuse(exc) from None
+    except ValueError as exc:  # the loop's check of the run; a TeleopError is answered 409 app-wide
+        raise InvalidError(str(exc)) from None
 
 
 @router.post("/stop", summary="Stop the current run (its result is kept as stopped)")
 def stop_run(teleop: TeleopDep, who: WhoDep) -> dict:
     """Who stopped it (the signed-in account) goes with the result: the trial's audit says so."""
-    try:
-        res = teleop.stop_run(f"stopped by the {who}", by=who)
-    except TeleopError as exc:
-        raise _refuse(exc) from None
+    res = teleop.stop_run(f"stopped by the {who}", by=who)  # a TeleopError is answered 409 app-wide
     if res is None:
         raise HTTPException(409, "no run is in progress")
     return {"status": res.status, "result": res.result}
@@ -87,10 +81,7 @@ def estop_reset(teleop: TeleopDep) -> dict:
 
 @router.post("/reset-arm", summary="Put the arm back at its home pose (no run in progress)")
 def reset_arm(teleop: TeleopDep) -> dict:
-    try:
-        return teleop.reset_arm()
-    except TeleopError as exc:
-        raise _refuse(exc) from None
+    return teleop.reset_arm()  # a TeleopError (a run in progress) is answered 409 app-wide
 
 
 class InterfaceIn(StrictIn):
@@ -99,10 +90,7 @@ class InterfaceIn(StrictIn):
 
 @router.put("/interface", summary="Which interface drives the arm outside a run")
 def set_interface(body: InterfaceIn, teleop: TeleopDep) -> dict:
-    try:
-        teleop.set_interface(body.interface)
-    except TeleopError as exc:
-        raise _refuse(exc) from None
+    teleop.set_interface(body.interface)  # a TeleopError (a run in progress) is answered 409 app-wide
     return {"interface": body.interface}
 
 
@@ -114,8 +102,8 @@ class LevelIn(StrictIn):
 def set_button_level(body: LevelIn, teleop: TeleopDep) -> dict:
     try:
         teleop.set_button_level(body.level)
-    except (ValueError, TeleopError) as exc:
-        raise _refuse(exc) from None
+    except ValueError as exc:  # a TeleopError is answered 409 app-wide
+        raise InvalidError(str(exc)) from None
     return {"level": body.level}
 
 
