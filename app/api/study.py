@@ -508,11 +508,12 @@ def finish_capture(capture_id: int, body: CaptureFinishIn, db: SessionDep, who: 
     if row.status != "running":
         raise ConflictError(f"capture {capture_id} is {row.status}, not running")
     row.status, row.ended_at, row.ended_ns = body.status, utcnow(), time.monotonic_ns()
+    if (follower := capture_recorder(request, row.interface)) is not None:
+        # told at the stamp, before the commit: a slow commit must not let later samples into the capture
+        follower.end(row.id, row.ended_ns)
     audit(db, who=who, action="update", table_name="calibration_captures", row_id=row.id, field="status",
           old_value="running", new_value=body.status)
     db.commit()
-    if (follower := capture_recorder(request, row.interface)) is not None:
-        follower.end(row.id, row.ended_ns)
     return _capture_out(db, row)
 
 
