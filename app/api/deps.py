@@ -26,9 +26,11 @@ from sqlalchemy.orm import Session
 
 from app.api.intake import OFFLOAD_BYTES, OffloadingRoute, is_json, validation_error
 from app.auth.deps import actor_name
+from app.capture import CaptureRecorder
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
 from app.study import QuestionnaireError, StudyDefinition
+from app.teleop import TeleopError
 
 logger = logging.getLogger(__name__)
 
@@ -125,16 +127,51 @@ class StrictIn(BaseModel):
         return data
 
 
+def _answer(status_code: int, message_of: Callable[[Any], str]) -> Callable[[Request, Exception], Response]:
+    def handler(request: Request, exc: Exception) -> Response:
+        return JSONResponse({"detail": message_of(exc)}, status_code=status_code)
+
+    return handler
+
+
+def _integrity_conflict(request: Request, exc: Exception) -> Response:
+    # A race the checks above the database could not see (two starts at once): the database's constraint
+    # decided; say which one.
+    orig = getattr(exc, "orig", exc)
+    logger.warning("integrity conflict on %s: %s", request.url.path, orig)
+    return JSONResponse({"detail": f"conflicts with a stored record: {orig}"}, status_code=409)
+
+
+def _questionnaire_problems(request: Request, exc: Exception) -> Response:
+    problems = [{"item": item, "message": message} for item, message in getattr(exc, "problems", ())]
+    return JSONResponse({"detail": str(exc), "problems": problems}, status_code=422)
+
+
+ERROR_ANSWERS: tuple[tuple[type[Exception], Callable[[Request, Exception], Response]], ...] = (
+    (BadInputError, _answer(422, lambda exc: f"{exc.where}: {exc.message}")),
+    (NotFoundError, _answer(404, lambda exc: exc.message)),
+    (ConflictError, _answer(409, lambda exc: exc.message)),
+    (InvalidError, _answer(422, lambda exc: exc.message)),
+    (IntegrityError, _integrity_conflict),
+    (QuestionnaireError, _questionnaire_problems),
+    (TeleopError, _answer(409, str)),  # the loop refused (a run while another runs, an e-stop held)
+)
+"""Every error a route lets through, and its HTTP answer: the one place errors become 4xx."""
+
+
 def install_error_handlers(app: FastAPI) -> None:
-    """The app-wide 422 handler (create_app and the tests' apps call this): it names the field and quotes
-    a short excerpt of the value, never the value (a NaN or a lone surrogate cannot break it)."""
+    """The app-wide error answers (create_app and the tests' apps call this): the 422 of a bad request names
+    the field and quotes a short excerpt of the value, never the value (a NaN or a lone surrogate cannot
+    break it); the records' and the loop's refusals are answered by :data:`ERROR_ANSWERS`."""
     app.add_exception_handler(RequestValidationError, validation_error)
+    for kind, handler in ERROR_ANSWERS:
+        app.add_exception_handler(kind, handler)
 
 
 class RecordErrorRoute(OffloadingRoute):
-    """An APIRoute whose handler answers record errors with 4xx JSON ``{"detail": message}``, after
-    refusing values no column can keep (:func:`check_request`), and parses large bodies off the event
-    loop (:class:`OffloadingRoute`, which runs the same value check in its worker thread)."""
+    """An APIRoute that refuses values no column can keep (:func:`check_request`) before the handler runs,
+    and parses large bodies off the event loop (:class:`OffloadingRoute`, which runs the same value check
+    in its worker thread). What it raises is answered by the app's handlers (:func:`install_error_handlers`)."""
 
     value_check = staticmethod(check_json_value)
 
@@ -142,25 +179,8 @@ class RecordErrorRoute(OffloadingRoute):
         handler = super().get_route_handler()
 
         async def route_handler(request: Request) -> Response:
-            try:
-                await check_request(request)
-                return await handler(request)
-            except BadInputError as exc:
-                return JSONResponse({"detail": f"{exc.where}: {exc.message}"}, status_code=422)
-            except NotFoundError as exc:
-                return JSONResponse({"detail": exc.message}, status_code=404)
-            except ConflictError as exc:
-                return JSONResponse({"detail": exc.message}, status_code=409)
-            except InvalidError as exc:
-                return JSONResponse({"detail": exc.message}, status_code=422)
-            except IntegrityError as exc:
-                # A race the checks above the database could not see (two starts at once): the database's
-                # constraint decided; say which one.
-                logger.warning("integrity conflict on %s: %s", request.url.path, exc.orig)
-                return JSONResponse({"detail": f"conflicts with a stored record: {exc.orig}"}, status_code=409)
-            except QuestionnaireError as exc:
-                problems = [{"item": item, "message": message} for item, message in exc.problems]
-                return JSONResponse({"detail": str(exc), "problems": problems}, status_code=422)
+            await check_request(request)
+            return await handler(request)
 
         return route_handler
 
@@ -204,18 +224,7 @@ RecorderDep = Annotated[Recorder | None, Depends(get_recorder)]
 WhoDep = Annotated[str, Depends(get_who)]
 
 
-def stop_run_of_trial(request: Request, trial_id: int, reason: str, *, who: str = "experimenter") -> Any:
-    """When the study API ends a trial that the loop is running, the run stops with it and its measures
-    come back (``RunMeasures``, or None when no run was going): the route writes them into the trial
-    with its own outcome, so nothing the run measured is lost (the run's on_finish writes nothing)."""
+def capture_recorder(request: Request, interface: str) -> CaptureRecorder | None:
+    """The station's recorder of captures on `interface` (None without a station, a link or a database)."""
     station = getattr(request.app.state, "station", None)
-    teleop = getattr(station, "teleop", None)
-    if teleop is None:
-        return None
-    from app.station import run_measures  # here: the records-only app (tests, tools) never loads the station
-    try:
-        result = teleop.stop_run(reason, trial_id=trial_id, detach=True, by=who)  # None unless its run
-    except Exception as exc:  # the loop refused or is gone: the record is ended all the same
-        logger.warning("could not stop the run of trial %s: %s", trial_id, exc)
-        return None
-    return None if result is None else run_measures(result)
+    return getattr(station, "captures" if interface == "pedal" else "button_captures", None)
