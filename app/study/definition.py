@@ -29,7 +29,7 @@ TaskKey = Literal["peg", "wire"]
 BlockPhase = Literal["task", "test"]
 Leg = Literal["left", "right"]
 BackupTest = Literal["step_forward", "one_leg_balance"]
-# The names the fit route takes (app/api/runs.py METHOD_NAMES): a definition can only ask for a method the
+# The names the fit route takes (app/mapping/model.py METHODS): a definition can only ask for a method the
 # station can fit. kNN is one of two (on the cells or on the forces, report A2), never a bare "knn".
 FitMethod = Literal["statics", "global_ica", "local_ica", "knn_cells", "knn_forces"]
 

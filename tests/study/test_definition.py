@@ -256,10 +256,10 @@ def test_peg_led_start_and_wrong_areas_are_fields_defaulting_to_the_text(a3: Stu
 def test_the_fit_method_is_one_the_fit_route_can_map() -> None:
     from typing import get_args
 
-    from app.api.runs import METHOD_NAMES
+    from app.mapping.model import METHODS
     from app.study.definition import FitMethod
 
-    assert set(get_args(FitMethod)) <= set(METHOD_NAMES)
+    assert set(get_args(FitMethod)) <= set(METHODS)
     data = _raw()
     data["days"][0]["phases"][3]["method"] = "knn"
     [(path, _msg)] = _problems(data)
