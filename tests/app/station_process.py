@@ -24,10 +24,10 @@ def auth(base: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {TOKENS[base]}"}
 
 
-def script_token(env: dict[str, str], cwd: Path) -> str:
+def script_token(env: dict[str, str], cwd: Path, *, account: str = "script") -> str:
     """An experimenter account for scripts and its token, made with `python -m app users` on the station's
     database (as a lab would)."""
-    for args in (["add", "script", "--role", "experimenter", "--no-password"], ["token", "script"]):
+    for args in (["add", account, "--role", "experimenter", "--no-password"], ["token", account]):
         out = subprocess.run([sys.executable, "-m", "app", "users", *args], cwd=cwd, env=env,
                              capture_output=True, text=True, timeout=120, check=True)
     return out.stdout.strip()
@@ -51,16 +51,17 @@ def connected(base: str) -> bool:
 
 @contextlib.contextmanager
 def station_process(data_dir: Path, *, extra_env: dict[str, str] | None = None,
-                    start_timeout_s: float = 90.0) -> Iterator[tuple[subprocess.Popen, str]]:
+                    start_timeout_s: float = 90.0, account: str = "script") -> Iterator[tuple[subprocess.Popen, str]]:
     """Start `python -m app` on a free port with its data in `data_dir`; yield (process, base URL) once
     the pedal is connected; SIGKILL it (by pid) on the way out if it is still running."""
     data_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
     env = {**os.environ, "STATION_DATA_DIR": str(data_dir / "data"), "STATION_PORT": str(port),
-           "STATION_VISER_PORT": "0", "PYTHONPATH": str(REPO), **(extra_env or {})}
-    env.pop("STATION_DATABASE_URL", None)  # the station's own SQLite file in its data folder
+           "STATION_VISER_PORT": "0", "PYTHONPATH": str(REPO)}
+    env.pop("STATION_DATABASE_URL", None)  # the station's own SQLite file in its data folder, unless given
+    env.update(extra_env or {})
     base = f"http://127.0.0.1:{port}"
-    TOKENS[base] = script_token(env, data_dir)
+    TOKENS[base] = script_token(env, data_dir, account=account)
     with (data_dir / "station.log").open("w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=data_dir, env=env, stdout=log,
                                 stderr=subprocess.STDOUT)
