@@ -24,6 +24,7 @@ from app.auth import accounts, install
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
+from app.db.sites import check_site
 from app.settings import Settings
 from app.station import Station
 from app.study import load_study
@@ -43,7 +44,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         definition = load_study(settings.study_path)
         upgrade_to_head(settings.db_url)
         engine = make_engine(settings.db_url)
-        factory = make_sessionmaker(engine)
+        factory = make_sessionmaker(engine, site=settings.site)
+        check_site(factory)  # a shared database needs every station to name its site
         # a trial left running by a crash or a kill is kept, marked interrupted with the reason
         mark_interrupted_trials(factory, "the station stopped while it was running (crash or restart)")
         _first_start_link(factory, settings)

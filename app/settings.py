@@ -36,6 +36,14 @@ class Settings(BaseSettings):
     database_url: str | None = Field(
         None, description="SQLAlchemy URL; default sqlite:///<data_dir>/station.db."
     )
+    site: str | None = Field(
+        None, min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.-]+$",
+        description="This station's site when several stations share one PostgreSQL database (multi-site, "
+        "docs/MULTISITE.md): recorded on every trial, capture, session, event and audit row, and what "
+        "'here' means (the running trial). Required on a database other sites write to; refused on SQLite.")
+    spool_dir: Path | None = Field(
+        None, description="Where samples the database could not take are kept until it is back "
+        "(multi-site); default <data_dir>/spool.")
     pedal_rate_hz: int = Field(
         1000, ge=1, le=1700, description="Sample rate asked of the pedal (SET_RATE) and of the virtual pedal; "
         "500 kbaud carries about 1 700 frames/s (SPEC §8)."
@@ -91,6 +99,24 @@ class Settings(BaseSettings):
             raise ValueError(f"production refuses a {'/'.join(sorted(emulated))} device: set "
                              "STATION_PEDAL_PORT and STATION_BUTTONS_PORT to the Megas' ports")
         return self
+
+    @model_validator(mode="after")
+    def _site_needs_a_shared_database(self) -> Settings:
+        if self.site == "local":
+            raise ValueError("STATION_SITE 'local' is the name of a single station's records; give the site "
+                             "its own name (e.g. the lab's city), or unset it")
+        if self.site is not None and self.db_url.startswith("sqlite"):
+            raise ValueError(
+                f"STATION_SITE={self.site!r} names a site of a shared study, but the database is SQLite, "
+                "one station's own file that no other site can write to: set STATION_DATABASE_URL to the "
+                "shared PostgreSQL database (postgresql+psycopg://...), or unset STATION_SITE for a "
+                "single-station study")
+        return self
+
+    @property
+    def spool_path(self) -> Path:
+        """The spool folder in use (samples kept while the database is unreachable)."""
+        return self.spool_dir or self.data_dir / "spool"
 
     @property
     def hosts(self) -> frozenset[str]:

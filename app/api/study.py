@@ -59,7 +59,6 @@ from app.db.models import (
 )
 from app.db.records import ConflictError, InvalidError, get_or_404
 from app.study import (
-    assign_group,
     dominant_leg,
     next_action,
     progress,
@@ -179,6 +178,7 @@ class ScheduleOut(_Out):
 class SubjectOut(_Out):
     id: int
     study_id: int
+    site: str = Field(description="the site that enrolled the subject (STATION_SITE; 'local': one station)")
     code: str
     sex: str
     age: int | None
@@ -201,25 +201,9 @@ def _subject_detail(db: SessionDep, subject: Subject) -> SubjectDetail:
              summary="Register a subject and draw their counterbalanced interface order")
 def create_subject(study_id: int, body: SubjectIn, db: SessionDep, definition: DefinitionDep,
                    who: WhoDep) -> SubjectDetail:
-    study = get_or_404(db, Study, study_id)
-    if db.scalars(select(Subject).where(Subject.study_id == study_id, Subject.code == body.code)).first():
-        raise ConflictError(f"subject code {body.code!r} already exists in study {study_id}")
-    groups = db.scalars(
-        select(Schedule.counterbalance_group).join(Subject, Subject.id == Schedule.subject_id)
-        .where(Subject.study_id == study_id).order_by(Schedule.subject_index)
-    ).all()
     interfaces = [definition.interface_by_number(1).key, definition.interface_by_number(2).key]
-    assignment = assign_group(groups, seed=study.seed, subject_index=len(groups), interfaces=interfaces)
-    subject = Subject(study_id=study_id, code=body.code, sex=body.sex, age=body.age)
-    db.add(subject)
-    db.flush()
-    db.add(Schedule(
-        subject_id=subject.id, counterbalance_group=assignment.group,
-        first_interface=assignment.interface_order[0], interface_order=",".join(assignment.interface_order),
-        seed=assignment.seed, subject_index=assignment.subject_index, tie_broken=assignment.tie_broken,
-    ))
-    audit(db, who=who, action="create", table_name="subjects", row_id=subject.id, new_value=subject.code)
-    db.commit()
+    subject = records.enrol_subject(db, study_id=study_id, code=body.code, sex=body.sex, age=body.age,
+                                    interfaces=interfaces, who=who)
     return _subject_detail(db, subject)
 
 
@@ -278,6 +262,7 @@ class SessionIn(StrictIn):
 
 class SessionOut(_Out):
     id: int
+    site: str = Field(description="the station that wrote it (STATION_SITE; 'local': one station)")
     subject_id: int
     day: int
     phase: str
@@ -452,6 +437,7 @@ class CaptureFinishIn(StrictIn):
 
 class CaptureOut(_Out):
     id: int
+    site: str = Field(description="the station that wrote it (STATION_SITE; 'local': one station)")
     subject_id: int
     session_id: int | None
     interface: str
@@ -531,6 +517,7 @@ class SkipIn(StrictIn):
 
 class EventOut(_Out):
     id: int
+    site: str = Field(description="the station that wrote it (STATION_SITE; 'local': one station)")
     subject_id: int | None
     trial_id: int | None
     capture_id: int | None
@@ -687,6 +674,7 @@ class TrialPatch(StrictIn):
 
 class TrialOut(_Out):
     id: int
+    site: str = Field(description="the station that wrote it (STATION_SITE; 'local': one station)")
     subject_id: int
     session_id: int | None
     task: str
@@ -986,6 +974,7 @@ def list_questionnaires(subject_id: int, db: SessionDep) -> Sequence[Questionnai
 # -- audit log ----------------------------------------------------------------------------------------------------
 class AuditOut(_Out):
     id: int
+    site: str = Field(description="the station that wrote it (STATION_SITE; 'local': one station)")
     at: dt.datetime
     who: str
     action: str
@@ -1045,12 +1034,16 @@ def _parquet_response(chunks: Any, name: str) -> StreamingResponse:
                              headers={"Content-Disposition": f'attachment; filename="{name}.parquet"'})
 
 
+SiteQuery = Annotated[str | None, Query(min_length=1, max_length=40, description="Only this site's rows "
+                                          "(multi-site); default every site's, each row with its site")]
+
+
 @router.get("/export/all.zip", tags=["export"], response_class=StreamingResponse,
             summary="Every table's CSV, codebook.csv and each trial's and capture's samples as Parquet in one "
                     "zip (streamed)")
-def export_zip(engine: EngineDep) -> StreamingResponse:
+def export_zip(engine: EngineDep, site: SiteQuery = None) -> StreamingResponse:
     stamp = utcnow().strftime("%Y%m%dT%H%M%SZ")
-    return StreamingResponse(export.iter_zip(engine), media_type="application/zip",
+    return StreamingResponse(export.iter_zip(engine, site=site), media_type="application/zip",
                              headers={"Content-Disposition": f'attachment; filename="station-{stamp}.zip"'})
 
 
@@ -1062,10 +1055,12 @@ def export_codebook() -> StreamingResponse:
 
 @router.get("/export/{name}.csv", tags=["export"], response_class=StreamingResponse,
             summary="One table as CSV (UTF-8, streamed)")
-def export_table(name: str, engine: EngineDep) -> StreamingResponse:
+def export_table(name: str, engine: EngineDep, site: SiteQuery = None) -> StreamingResponse:
     if name not in export.EXPORT_NAMES:
         raise records.NotFoundError(f"no export named {name!r}; known: {', '.join(export.EXPORT_NAMES)}")
-    return _csv_response(export.iter_csv(engine, name), name)
+    if site is not None and not export.has_site(name):
+        raise InvalidError(f"{name}.csv is shared by every site; export it without ?site=")
+    return _csv_response(export.iter_csv(engine, name, site=site), name)
 
 
 def _csv_response(chunks: Any, name: str) -> StreamingResponse:

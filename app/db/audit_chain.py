@@ -8,6 +8,9 @@ every row and end on the last hash. The first row that breaks one of these is na
 What it cannot see: someone who rewrites a row and recomputes every hash after it, and the head, leaves
 a chain that verifies. Writing the head hash down outside the database (the lab book, a signed mail)
 closes that gap: a later verify must end on a head that extends it.
+
+Several stations on one database (multi-site, docs/MULTISITE.md) write one chain, not one per site:
+every append locks the head row, so the chain is a single line in commit order whichever site wrote.
 """
 
 from __future__ import annotations
@@ -59,6 +62,7 @@ def verify_chain(session: Session, *, batch: int = 5_000) -> ChainReport:
             expected = audit_digest(
                 prev, at=row.at, who=row.who, action=row.action, table_name=row.table_name, row_id=row.row_id,
                 field=row.field, old_value=row.old_value, new_value=row.new_value, reason=row.reason,
+                site=row.site,
             )
             if row.hash != expected:
                 return ChainReport(False, n, None, row.id, "its content does not match its hash (it was edited)")

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from sqlalchemy import Engine, Table, select
+from sqlalchemy import Engine, Select, Table, select
 
 from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, iter_all_blocks, iter_blocks, sample_groups
 from app.db.models import (
@@ -278,6 +278,17 @@ EVENT_PAYLOADS: dict[str, str] = {
     "control_error": "error: what failed in the control tick (the run is interrupted)",
 }
 TABLE_NAMES = tuple(EXPORTS)
+
+# Multi-site (docs/MULTISITE.md): every row of a table that belongs to a site says which. Tables with a
+# site column export it; tables of a subject's records without one export the subject's site (joined).
+_SITE = ("", "the site whose station wrote the row (STATION_SITE; 'local' for a single station)")
+SUBJECT_SITE: set[str] = set()  # files whose site column is the subject's (subjects.site), not their own
+for _name, (_table, _entries_of) in EXPORTS.items():
+    if "site" in _table.c:
+        _entries_of["site"] = _SITE
+    elif "subject_id" in _table.c:
+        _entries_of["site"] = ("", "the site that enrolled the subject (subjects.site)")
+        SUBJECT_SITE.add(_name)
 # The all-samples CSV: one row per sample, trial and capture first (no row id: samples are stored in blocks).
 SAMPLE_COLUMNS: tuple[str, ...] = ("trial_id", "capture_id", *SAMPLE_FIELDS)
 assert tuple(_SAMPLE_ENTRIES) == SAMPLE_COLUMNS
@@ -312,7 +323,7 @@ def _columns(name: str) -> list[str]:
     if name == SAMPLES:
         return list(SAMPLE_COLUMNS)
     table, _entries = EXPORTS[name]
-    return [c.name for c in table.columns]
+    return [c.name for c in table.columns] + (["site"] if name in SUBJECT_SITE else [])
 
 
 def _entries(name: str) -> dict[str, tuple[str, str]]:
@@ -352,8 +363,33 @@ def iter_samples_csv(engine: Engine, *, config: ExportConfig | None = None) -> I
     yield buffer.getvalue()
 
 
-def iter_csv(engine: Engine, name: str, *, config: ExportConfig | None = None) -> Iterator[str]:
-    """The CSV text of one table (rows in id order) or of all samples, in chunks."""
+def has_site(name: str) -> bool:
+    """True for a file whose rows belong to a site (and can be exported per site)."""
+    return name in EXPORTS and (name in SUBJECT_SITE or "site" in EXPORTS[name][0].c)
+
+
+def _table_query(name: str, *, site: str | None) -> Select[Any]:
+    """The rows of one exported table in id order, with their site, of one site when ``site`` is given."""
+    table, _entries = EXPORTS[name]
+    if name in SUBJECT_SITE:
+        subjects = Subject.__table__
+        query = (select(*table.columns, subjects.c.site)
+                 .select_from(table.outerjoin(subjects, table.c.subject_id == subjects.c.id)))
+        site_column = subjects.c.site
+    else:
+        query = select(*table.columns)
+        site_column = table.c.get("site")
+    if site is not None:
+        if site_column is None:
+            raise KeyError(f"{name} is shared by every site; it has no per-site export")
+        query = query.where(site_column == site)
+    return query.order_by(table.c.id)
+
+
+def iter_csv(engine: Engine, name: str, *, config: ExportConfig | None = None,
+             site: str | None = None) -> Iterator[str]:
+    """The CSV text of one table (rows in id order) or of all samples, in chunks; with ``site`` only the
+    rows of that site (multi-site)."""
     if name == SAMPLES:
         yield from iter_samples_csv(engine, config=config)
         return
@@ -367,7 +403,7 @@ def iter_csv(engine: Engine, name: str, *, config: ExportConfig | None = None) -
     writer.writerow(columns)
     with engine.connect() as connection:
         result = connection.execution_options(yield_per=config.rows_per_fetch).execute(
-            select(*[table.c[c] for c in columns]).order_by(table.c.id)
+            _table_query(name, site=site)
         )
         n = 0
         for row in result:
@@ -553,13 +589,15 @@ def iter_parquet(
     yield sink.take()
 
 
-def iter_zip(engine: Engine, *, config: ExportConfig | None = None) -> Iterator[bytes]:
+def iter_zip(engine: Engine, *, config: ExportConfig | None = None, site: str | None = None) -> Iterator[bytes]:
     """A zip of codebook.csv, every table's CSV and each trial's and capture's samples as Parquet,
-    produced as it is written."""
+    produced as it is written. ``site``: the rows of that site in every file that has sites (the shared
+    files, e.g. studies, whole); the samples stay every site's (their trial_id / capture_id say whose)."""
     sink = _Sink()
     with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as archive:  # type: ignore[arg-type]
         for name in ("codebook", *TABLE_NAMES):
-            chunks = iter_codebook() if name == "codebook" else iter_csv(engine, name, config=config)
+            chunks = iter_codebook() if name == "codebook" else iter_csv(
+                engine, name, config=config, site=site if has_site(name) else None)
             with archive.open(f"{name}.csv", "w", force_zip64=True) as member:
                 for chunk in chunks:
                     member.write(chunk.encode("utf-8"))

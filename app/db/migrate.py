@@ -18,7 +18,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import records
-from app.db.models import CalibrationCapture, Trial, audit, utcnow
+from app.db.models import CalibrationCapture, Trial, audit, session_site, utcnow
 
 logger = logging.getLogger(__name__)
 
@@ -37,10 +37,36 @@ def alembic_config(url: str) -> Config:
     return config
 
 
+# Any fixed 64-bit number: the key of the PostgreSQL advisory lock that one migration at a time holds.
+MIGRATION_LOCK = 0x53544154494F4E  # "STATION"
+
+
 def upgrade_to_head(url: str) -> None:
-    """Bring the database at ``url`` to the newest schema (creates it when empty)."""
+    """Bring the database at ``url`` to the newest schema (creates it when empty).
+
+    On PostgreSQL under an advisory lock: stations of several sites starting at once on one database
+    migrate one after the other (the second finds the schema at head) instead of racing on CREATE TABLE.
+    """
     logger.info("migrating database to head")
-    command.upgrade(alembic_config(url), "head")
+    if not url.startswith("postgresql"):
+        command.upgrade(alembic_config(url), "head")
+        return
+    from sqlalchemy import text
+
+    from app.db.session import make_engine
+
+    engine = make_engine(url)
+    try:
+        with engine.connect() as lock:
+            lock.execute(text("SELECT pg_advisory_lock(:key)"), {"key": MIGRATION_LOCK})
+            lock.commit()
+            try:
+                command.upgrade(alembic_config(url), "head")
+            finally:
+                lock.execute(text("SELECT pg_advisory_unlock(:key)"), {"key": MIGRATION_LOCK})
+                lock.commit()
+    finally:
+        engine.dispose()
 
 
 def downgrade_to_base(url: str) -> None:
@@ -49,10 +75,12 @@ def downgrade_to_base(url: str) -> None:
 
 
 def mark_interrupted_trials(session_factory: sessionmaker[Session], reason: str, *, who: str = "station") -> int:
-    """Mark every trial (and calibration capture) left running as interrupted; returns the trial count."""
+    """Mark every trial (and calibration capture) this site left running as interrupted; returns the
+    trial count. Only this site's: on a shared database another site's running trial is running."""
     now = utcnow()
     with session_factory() as session, session.begin():
-        trials = session.scalars(select(Trial).where(Trial.status == "running")).all()
+        site = session_site(session)
+        trials = session.scalars(select(Trial).where(Trial.status == "running", Trial.site == site)).all()
         for trial in trials:
             # what the run recorded live (wrong hits, collisions) is counted into the trial
             measures = records.measures_from_events(session, trial, status="interrupted")
@@ -66,7 +94,8 @@ def mark_interrupted_trials(session_factory: sessionmaker[Session], reason: str,
                 session, who=who, action="update", table_name="trials", row_id=trial.id, field="status",
                 old_value="running", new_value="interrupted", reason=reason,
             )
-        captures = session.scalars(select(CalibrationCapture).where(CalibrationCapture.status == "running")).all()
+        captures = session.scalars(select(CalibrationCapture).where(
+            CalibrationCapture.status == "running", CalibrationCapture.site == site)).all()
         for capture in captures:
             capture.status = "interrupted"
             capture.ended_at = now

@@ -67,6 +67,16 @@ NAMING_CONVENTION = {
     "pk": "pk_%(table_name)s",
 }
 
+# The site of a single-station database (SQLite, or PostgreSQL used by one station without STATION_SITE).
+LOCAL_SITE = "local"
+SITE_LENGTH = 40
+
+
+def _site_column() -> Mapped[str]:
+    """Which station wrote the row (STATION_SITE): stamped on insert from the session (see stamp_site)."""
+    return mapped_column(String(SITE_LENGTH), default=LOCAL_SITE, server_default=LOCAL_SITE, index=True)
+
+
 # SQLite only auto-increments an INTEGER PRIMARY KEY (the rowid alias); BIGINT would need explicit ids.
 BigId = BigInteger().with_variant(Integer(), "sqlite")
 
@@ -135,6 +145,7 @@ class Subject(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), index=True)
     code: Mapped[str] = mapped_column(String(40))
+    site: Mapped[str] = _site_column()  # the site that enrolled the subject
     sex: Mapped[str] = mapped_column(String(12))
     age: Mapped[int | None] = mapped_column(Integer)
     dominant_leg: Mapped[str | None] = mapped_column(String(5))
@@ -160,6 +171,7 @@ class Schedule(Base):
     seed: Mapped[int] = mapped_column(Integer)
     subject_index: Mapped[int] = mapped_column(Integer)  # 0-based enrolment order; with seed fixes the draw
     tie_broken: Mapped[bool] = mapped_column(Boolean)  # the groups were level and the seeded draw chose
+    site: Mapped[str] = _site_column()  # the station whose arrival the draw counted
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
@@ -173,6 +185,7 @@ class StudySession(Base):
     subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
     day: Mapped[int] = mapped_column(Integer)
     phase: Mapped[str] = mapped_column(String(40))
+    site: Mapped[str] = _site_column()
     started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
 
@@ -218,6 +231,7 @@ class CalibrationCapture(Base):
     # "rest", one of the 8 single directions, a diagonal, or a button name (interface 2).
     direction: Mapped[str] = mapped_column(String(40))
     repetition: Mapped[int] = mapped_column(Integer)
+    site: Mapped[str] = _site_column()
     status: Mapped[str] = mapped_column(String(12), default="running")
     started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
@@ -300,6 +314,7 @@ class Trial(Base):
     interface: Mapped[str] = mapped_column(String(8))
     phase: Mapped[str] = mapped_column(String(10))
     index: Mapped[int] = mapped_column(Integer)  # 1-based attempt number in (task, interface, phase)
+    site: Mapped[str] = _site_column()  # the station it runs at: "the running trial" is per site
     day: Mapped[int | None] = mapped_column(Integer)  # protocol day (A3: 2-3 task, 4 test)
     arrangement_index: Mapped[int | None] = mapped_column(Integer)  # peg arrangement, None for wire
     # The foot on the interface (A3.1: the dominant one); None when no dominant leg was decided yet.
@@ -363,6 +378,7 @@ class Event(Base):
     capture_id: Mapped[int | None] = mapped_column(ForeignKey("calibration_captures.id"))
     type: Mapped[str] = mapped_column(String(40))
     source: Mapped[str] = mapped_column(String(12))
+    site: Mapped[str] = _site_column()
     t_ns: Mapped[int] = mapped_column(BigInteger)
     at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     # The trial's task clock at the moment (peg: from the first light; wire: from leaving the start
@@ -448,6 +464,8 @@ class AuditLog(Base):
     old_value: Mapped[str | None] = mapped_column(Text)
     new_value: Mapped[str | None] = mapped_column(Text)
     reason: Mapped[str | None] = mapped_column(Text)
+    # The station that wrote the row; hashed with it unless "local" (rows before revision 0007 are).
+    site: Mapped[str] = _site_column()
     # SHA-256 (hex) of the previous row's hash and this row's content: see audit_digest.
     prev_hash: Mapped[str | None] = mapped_column(String(64))
     hash: Mapped[str | None] = mapped_column(String(64))
@@ -473,13 +491,18 @@ AUDIT_GENESIS = "0" * 64  # the "previous hash" of the first row
 def audit_digest(
     prev_hash: str, *, at: dt.datetime, who: str, action: str, table_name: str, row_id: int | None,
     field: str | None, old_value: str | None, new_value: str | None, reason: str | None,
+    site: str = LOCAL_SITE,
 ) -> str:
     """The hash of one audit row: SHA-256 over the previous hash and the row's fields as JSON.
 
-    ``at`` is written with microseconds in UTC, the precision both SQLite and PostgreSQL keep.
+    ``at`` is written with microseconds in UTC, the precision both SQLite and PostgreSQL keep. A row
+    written by a named site (STATION_SITE) hashes its site last, so moving a row to another site breaks
+    the chain; a "local" row hashes as every row did before sites existed, so old chains still verify.
     """
     stamp = at.astimezone(dt.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
     body = [prev_hash, stamp, who, action, table_name, row_id, field, old_value, new_value, reason]
+    if site != LOCAL_SITE:
+        body.append(site)
     return hashlib.sha256(json.dumps(body, ensure_ascii=False, separators=(",", ":")).encode()).hexdigest()
 
 
@@ -507,6 +530,21 @@ def _refuse_audit_changes(state: Any) -> None:
             raise AuditLogImmutableError("audit_log is append-only; bulk update/delete refused")
 
 
+def session_site(session: Session) -> str:
+    """The site of the station this session writes for (app.db.session.make_sessionmaker's ``site``)."""
+    return str(session.info.get("site") or LOCAL_SITE)
+
+
+@event.listens_for(Session, "before_flush")
+def stamp_site(session: Session, flush_context: Any, instances: Any) -> None:
+    """Every new row with a ``site`` column gets the session's site unless the code set one: one place,
+    so no write path can forget it (a site's running trial and its export depend on it)."""
+    site = session_site(session)
+    for obj in session.new:
+        if "site" in type(obj).__dict__ and getattr(obj, "site", None) is None:
+            obj.site = site
+
+
 def audit(
     session: Session,
     *,
@@ -523,6 +561,9 @@ def audit(
 
     The head row is updated before it is read: on SQLite that takes the write lock, on PostgreSQL the
     row lock, so two sessions never chain onto the same previous row; both are held until the commit.
+    That holds across stations too (several sites on one PostgreSQL database): a second writer's UPDATE
+    waits for the first's commit and then reads the head it left, and the row's id is drawn after the
+    lock, so ids follow the chain (tests/multisite/test_concurrency.py writes from many sessions at once).
     """
     head = session.execute(
         update(AuditChain).where(AuditChain.id == 1).values(rows=AuditChain.rows + 1)
@@ -535,6 +576,7 @@ def audit(
         "at": utcnow(), "who": who, "action": action, "table_name": table_name, "row_id": row_id,
         "field": field, "old_value": None if old_value is None else str(old_value),
         "new_value": None if new_value is None else str(new_value), "reason": reason,
+        "site": session_site(session),
     }
     digest = audit_digest(head, **values)
     entry = AuditLog(**values, prev_hash=head, hash=digest)

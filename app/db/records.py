@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -25,11 +25,15 @@ from app.db.models import (
     CalibrationCapture,
     Event,
     MappingModel,
+    Schedule,
+    Study,
     Subject,
     Trial,
     audit,
+    session_site,
     utcnow,
 )
+from app.study.schedule import assign_group
 
 logger = logging.getLogger(__name__)
 M = TypeVar("M", bound=Base)
@@ -134,10 +138,15 @@ def create_event(
 
 
 def running_trial(session: Session, *, subject_id: int | None = None) -> Trial | None:
-    """The subject's running trial; without a subject, the station's only running trial (if just one)."""
+    """The subject's running trial; without a subject, the station's only running trial (if just one).
+
+    "The station's" is this site's (STATION_SITE): on a database several sites share, the trial
+    running at another site is never the default here."""
     query = select(Trial).where(Trial.status == "running")
     if subject_id is not None:
         query = query.where(Trial.subject_id == subject_id)
+    else:
+        query = query.where(Trial.site == session_site(session))
     trials = session.scalars(query.limit(2)).all()
     return trials[0] if len(trials) == 1 else None
 
@@ -147,6 +156,8 @@ def running_capture(session: Session, *, subject_id: int | None = None) -> Calib
     query = select(CalibrationCapture).where(CalibrationCapture.status == "running")
     if subject_id is not None:
         query = query.where(CalibrationCapture.subject_id == subject_id)
+    else:  # this site's: the samples of this station's pedal go to it
+        query = query.where(CalibrationCapture.site == session_site(session))
     captures = session.scalars(query.limit(2)).all()
     return captures[0] if len(captures) == 1 else None
 
@@ -238,6 +249,12 @@ def record_person_event(
             raise InvalidError(f"trial {trial_id} belongs to subject {trial.subject_id}, not {subject_id}")
     else:
         trial = running_trial(session, subject_id=subject_id)
+    here = session_site(session)
+    if trial is not None and trial.site != here:
+        # an observer at one site watches that site's subject: a trial of another site is not theirs
+        raise ConflictError(f"trial {trial.id} runs at site {trial.site}; this station is site {here}, and "
+                            "records events of its own trials only (post them at the station of site "
+                            f"{trial.site})")
     if type != NOTE:
         # An eye check or a wrong movement is a measure of a trial (A3.4): one outside a running trial
         # would count for nothing, so it is refused rather than stored where no analysis looks.
@@ -270,6 +287,68 @@ def record_person_event(
         return create_event(session, type=type, source=source, idempotency_key=idempotency_key,
                             payload=body or None, same_payload=True)
     return event, created
+
+
+# -- subjects -------------------------------------------------------------------------------------------
+def lock_study(session: Session, study_id: int) -> Study:
+    """The study row, locked until the commit: enrolments of one study (from any site) queue here.
+
+    PostgreSQL: SELECT ... FOR UPDATE, a row lock another station's transaction waits for. SQLite
+    ignores FOR UPDATE, so a no-op UPDATE takes its (database-wide) write lock instead."""
+    if session.get_bind().dialect.name == "sqlite":
+        session.execute(update(Study).where(Study.id == study_id).values(seed=Study.seed)
+                        .execution_options(synchronize_session=False))
+    study = session.scalars(select(Study).where(Study.id == study_id).with_for_update()).first()
+    if study is None:
+        raise NotFoundError(f"studies id {study_id} not found")
+    return study
+
+
+def _code_taken(session: Session, study_id: int, code: str) -> ConflictError | None:
+    holder = session.scalars(select(Subject).where(Subject.study_id == study_id, Subject.code == code)).first()
+    if holder is None:
+        return None
+    return ConflictError(f"subject code {code!r} already exists in study {study_id}: subject {holder.id}, "
+                         f"enrolled at site {holder.site}")
+
+
+def enrol_subject(
+    session: Session, *, study_id: int, code: str, sex: str, age: int | None, interfaces: Sequence[str],
+    who: str,
+) -> Subject:
+    """Register a subject and draw their counterbalanced group (committed); 409 when the code is taken.
+
+    Under the study's row lock (:func:`lock_study`): subjects enrolled at the same moment from several
+    stations are counted one after the other, so after 2n of them the groups hold exactly n each, and
+    each subject's ``subject_index`` is its place in the order of arrival (with the seed it fixes the
+    tie-break draw, app.study.schedule)."""
+    study = lock_study(session, study_id)
+    taken = _code_taken(session, study_id, code)
+    if taken is not None:
+        raise taken
+    groups = session.scalars(
+        select(Schedule.counterbalance_group).join(Subject, Subject.id == Schedule.subject_id)
+        .where(Subject.study_id == study_id).order_by(Schedule.subject_index)
+    ).all()
+    assignment = assign_group(groups, seed=study.seed, subject_index=len(groups), interfaces=interfaces)
+    subject = Subject(study_id=study_id, code=code, sex=sex, age=age)
+    try:
+        session.add(subject)
+        session.flush()
+        session.add(Schedule(
+            subject_id=subject.id, counterbalance_group=assignment.group,
+            first_interface=assignment.interface_order[0], interface_order=",".join(assignment.interface_order),
+            seed=assignment.seed, subject_index=assignment.subject_index, tie_broken=assignment.tie_broken,
+        ))
+        audit(session, who=who, action="create", table_name="subjects", row_id=subject.id, new_value=subject.code)
+        session.commit()
+    except IntegrityError:
+        session.rollback()  # the unique (study, code) index: the same code came in at the same moment
+        taken = _code_taken(session, study_id, code)
+        if taken is None:
+            raise
+        raise taken from None
+    return subject
 
 
 # -- trials ---------------------------------------------------------------------------------------------

@@ -18,6 +18,8 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.db.models import LOCAL_SITE
+
 logger = logging.getLogger(__name__)
 
 
@@ -80,6 +82,10 @@ def make_engine(url: str, *, sqlite: SQLiteOptions | None = None, echo: bool = F
     raise ValueError(f"unsupported database URL {url!r}: use sqlite:///... or postgresql+psycopg://...")
 
 
-def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
-    """Sessions that keep loaded values after commit (routes return objects they just committed)."""
-    return sessionmaker(bind=engine, expire_on_commit=False)
+def make_sessionmaker(engine: Engine, *, site: str | None = None) -> sessionmaker[Session]:
+    """Sessions that keep loaded values after commit (routes return objects they just committed).
+
+    ``site``: the station's STATION_SITE; its sessions stamp it on every row they add and mean it by
+    "here" (the running trial, the running capture). None: the single-station "local" site.
+    """
+    return sessionmaker(bind=engine, expire_on_commit=False, info={"site": site or LOCAL_SITE})

@@ -21,7 +21,6 @@ import pytest
 
 from tests.app.station_process import REPO, auth, station_process
 
-
 N_PER_SITE = 10  # the 20 subjects, half from each station
 
 
