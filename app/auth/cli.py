@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     upgrade_to_head(settings.db_url)
     engine = make_engine(settings.db_url)
     try:
-        with make_sessionmaker(engine)() as db:
+        with make_sessionmaker(engine, site=settings.site)() as db:  # its audit rows name the site
             if args.command == "add":
                 password = None if args.no_password else _read_password()
                 row = accounts.create_account(db, name=args.name, role=args.role, password=password)

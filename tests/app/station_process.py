@@ -24,10 +24,10 @@ def auth(base: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {TOKENS[base]}"}
 
 
-def script_token(env: dict[str, str], cwd: Path, *, account: str = "script") -> str:
+def script_token(env: dict[str, str], cwd: Path, *, account: str = "script", role: str = "experimenter") -> str:
     """An experimenter account for scripts and its token, made with `python -m app users` on the station's
     database (as a lab would)."""
-    for args in (["add", account, "--role", "experimenter", "--no-password"], ["token", account]):
+    for args in (["add", account, "--role", role, "--no-password"], ["token", account]):
         out = subprocess.run([sys.executable, "-m", "app", "users", *args], cwd=cwd, env=env,
                              capture_output=True, text=True, timeout=120, check=True)
     return out.stdout.strip()

@@ -91,7 +91,11 @@ def test_every_table_round_trips_exactly(engine, session_factory, subject_id, ma
             rows = connection.execute(select(table).order_by(table.c.id)).mappings().all()
         assert len(parsed) == len(rows), name
         for got, want in zip(parsed, rows, strict=True):
-            assert list(got) == [c.name for c in table.columns]
+            # a subject's records without a site column of their own carry the subject's (multi-site)
+            joined = ["site"] if name in export.SUBJECT_SITE else []
+            assert list(got) == [c.name for c in table.columns] + joined
+            if joined:
+                assert got["site"] == "local"  # one station, no STATION_SITE
             for column, value in want.items():
                 assert _cell_to_value(got[column], value) == value, (name, column)
 

@@ -19,9 +19,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.app.station_process import REPO, auth, station_process
+from tests.app.station_process import REPO, auth, script_token, station_process
 
 N_PER_SITE = 10  # the 20 subjects, half from each station
+START_S = 240.0  # two stations start on a shared 2-core machine: allow for load
 
 
 @pytest.fixture
@@ -41,8 +42,10 @@ def _csv_rows(text: str) -> list[dict[str, str]]:
 
 
 def test_two_sites_share_one_study(tmp_path: Path, shared_url: str) -> None:
-    with (station_process(tmp_path / "a", extra_env=_env(shared_url, "A"), account="script_a") as (_pa, a),
-          station_process(tmp_path / "b", extra_env=_env(shared_url, "B"), account="script_b") as (_pb, b)):
+    with (station_process(tmp_path / "a", extra_env=_env(shared_url, "A"), account="script_a",
+                          start_timeout_s=START_S) as (_pa, a),
+          station_process(tmp_path / "b", extra_env=_env(shared_url, "B"), account="script_b",
+                          start_timeout_s=START_S) as (_pb, b)):
         study = httpx.post(f"{a}/api/studies", json={"name": "shared", "seed": 11}, headers=auth(a), timeout=30)
         assert study.status_code == 201, study.text
         study_id = study.json()["id"]
@@ -108,17 +111,22 @@ def test_two_sites_share_one_study(tmp_path: Path, shared_url: str) -> None:
         assert "site B" in wrong.json()["detail"]
 
         # one export of the shared study from either station, the site on every row; per site as a filter
-        export = httpx.get(f"{a}/api/export/trials.csv", headers=auth(a), timeout=60)
+        # (by the admin: only the admin exports; one account of the shared database, valid at both sites)
+        admin_env = {**os.environ, "PYTHONPATH": str(REPO), **_env(shared_url, "A")}
+        admin = {"Authorization": f"Bearer {script_token(admin_env, tmp_path, account='admin', role='admin')}"}
+        export = httpx.get(f"{a}/api/export/trials.csv", headers=admin, timeout=60)
         assert export.status_code == 200
         rows = _csv_rows(export.text)
         assert sorted(r["site"] for r in rows) == ["A", "B"]
         for name in ("subjects", "events", "audit_log", "questionnaires"):
-            table = _csv_rows(httpx.get(f"{b}/api/export/{name}.csv", headers=auth(b), timeout=60).text)
+            table = _csv_rows(httpx.get(f"{b}/api/export/{name}.csv", headers=admin, timeout=60).text)
             assert all(r["site"] in ("A", "B") for r in table), name
-        only_b = _csv_rows(httpx.get(f"{a}/api/export/events.csv", params={"site": "B"}, headers=auth(a),
+        only_b = _csv_rows(httpx.get(f"{a}/api/export/events.csv", params={"site": "B"}, headers=admin,
                                      timeout=60).text)
         assert only_b and {r["site"] for r in only_b} == {"B"}
-        assert {int(r["trial_id"]) for r in only_b} == {trials["B"]}
+        assert {r["trial_id"] for r in only_b if r["trial_id"]} == {str(trials["B"])}  # no trial of A's
+        assert sorted(r["type"] for r in only_b if r["type"].startswith("eye_check")) == [
+            "eye_check_start", "eye_check_stop"]
 
     # the audit chain both stations wrote into verifies as a whole
     env = {**os.environ, "PYTHONPATH": str(REPO)}
