@@ -59,6 +59,7 @@ class PostgresServer:
     root: Path | None = None
     _as_user: list[str] = field(default_factory=list)
     _bin: Path | None = None
+    _options: str = ""
 
     @property
     def url(self) -> str:
@@ -89,8 +90,8 @@ class PostgresServer:
             f"-p {self.port} -c listen_addresses=127.0.0.1 -k {self.root} -c fsync=off "
             "-c synchronous_commit=off -c full_page_writes=off -c max_connections=50"
         )
-        self._run(str(self._bin / "pg_ctl"), "-D", str(data), "-o", options, "-l", str(self.root / "log"),
-                  "-w", "-t", str(int(self.start_timeout_s)), "start")
+        self._options = options
+        self._pg_ctl_start()
         deadline = time.monotonic() + self.start_timeout_s
         while time.monotonic() < deadline:
             with socket.socket() as s:
@@ -99,6 +100,20 @@ class PostgresServer:
                     return self.url
             time.sleep(0.05)
         raise RuntimeError(f"postgres did not accept connections on port {self.port}")
+
+    def _pg_ctl_start(self) -> None:
+        assert self.root is not None and self._bin is not None
+        self._run(str(self._bin / "pg_ctl"), "-D", str(self.root / "data"), "-o", self._options, "-l",
+                  str(self.root / "log"), "-w", "-t", str(int(self.start_timeout_s)), "start")
+
+    def pause(self) -> None:
+        """Stop the server and keep its data (a database lost mid-trial, in a test); ``resume`` restarts it."""
+        assert self.root is not None and self._bin is not None
+        self._run(str(self._bin / "pg_ctl"), "-D", str(self.root / "data"), "-m", "immediate", "-w", "stop")
+
+    def resume(self) -> None:
+        """Start the paused server again, on the same port with the same data."""
+        self._pg_ctl_start()
 
     def stop(self) -> None:
         if self.root is None or self._bin is None:

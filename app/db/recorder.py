@@ -9,6 +9,12 @@ Events and other writes (:meth:`record_event`, :meth:`submit`) go through a sepa
 and are committed at once: the writer wakes, closes the blocks open so far, writes them, then the event,
 and commits (PsychoPy lost data when it saved only at exit; we commit as we go).
 :meth:`stop` always drains what is left, in ``finally``.
+
+Losing the database (a shared PostgreSQL server across the network, docs/MULTISITE.md): a write that
+fails for want of a connection puts its sample blocks in the local spool (app/db/spool.py) and keeps its
+commands in memory, in order; the recorder tells ``on_lost`` (the station stops the run), tries the
+database again every ``retry_s``, and once it answers replays the spool, then the held commands, then
+tells ``on_back``. A block the database refuses for its content is still rejected and counted.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from sqlalchemy import Engine, insert
+from sqlalchemy import Engine, insert, text
+from sqlalchemy.exc import InterfaceError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.blocks import SAMPLE_FIELDS, FloatWidth, block_row, columns_from_rows
@@ -40,6 +47,7 @@ from app.db.models import (
 )
 from app.db.records import create_event
 from app.db.session import make_sessionmaker
+from app.db.spool import Spool
 
 logger = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -100,6 +108,9 @@ class RecorderStats:
     commands: int
     buffered: int
     errors: int
+    database_lost: bool = False  # the last write found no database; samples go to the spool
+    spooled: int = 0  # sample blocks waiting in the spool
+    held: int = 0  # commands (events, run results) waiting for the database
 
 
 class _Command:
@@ -170,10 +181,18 @@ class Recorder:
     """Writes samples in batches and events at once, on its own thread. Use as a context manager."""
 
     def __init__(
-        self, target: sessionmaker[Session] | Engine, *, config: RecorderConfig | None = None
+        self, target: sessionmaker[Session] | Engine, *, config: RecorderConfig | None = None,
+        spool: Spool | None = None, on_lost: Callable[[], None] | None = None,
+        on_back: Callable[[], None] | None = None, retry_s: float = 1.0,
     ) -> None:
         self.config = config or RecorderConfig()
         self._sessionmaker = make_sessionmaker(target) if isinstance(target, Engine) else target
+        self._spool = spool
+        self._on_lost, self._on_back, self._retry_s = on_lost, on_back, retry_s
+        # blocks spooled by an earlier run of the station are replayed once the database answers
+        self._lost = spool is not None and len(spool) > 0
+        self._last_try = 0.0
+        self._held: collections.deque[_Command] = collections.deque()
         # A deque, not a queue.Queue: append/popleft are atomic under the GIL and take no lock, so the
         # control thread's cost per sample is one length check and one append.
         self._samples: collections.deque[SampleRecord | Mapping[str, Any]] = collections.deque()
@@ -297,7 +316,8 @@ class Recorder:
         return RecorderStats(
             received=self._received, written=self._written, dropped=self._dropped, rejected=self._rejected,
             batches=self._batches, commands=self._commands_done, buffered=len(self._samples) + len(self._open),
-            errors=self._errors,
+            errors=self._errors, database_lost=self._lost,
+            spooled=0 if self._spool is None else len(self._spool), held=len(self._held),
         )
 
     # -- the writer thread ----------------------------------------------------------------------------
@@ -307,6 +327,8 @@ class Recorder:
                 self._wake.wait(self.config.commit_interval_s)
                 self._wake.clear()
                 self._write_pending()
+                if self._lost and time.monotonic() - self._last_try >= self._retry_s:
+                    self._reconnect()
         except Exception:  # noqa: BLE001 - a writer bug must be logged, then the drain below still runs
             self._errors += 1
             logger.exception("recorder writer failed; draining what is left")
@@ -362,8 +384,55 @@ class Recorder:
             if not self._samples and not self._commands:
                 return
 
+    # -- losing the database --------------------------------------------------------------------------
+    def _connection_lost(self, exc: BaseException) -> bool:
+        """True when ``exc`` says the database is unreachable (not that it refused what was written).
+        Only with a spool, and not on SQLite, whose OperationalError is a local file's (locked, full)."""
+        if self._spool is None or not isinstance(exc, OperationalError | InterfaceError):
+            return False
+        bind = self._sessionmaker.kw.get("bind")
+        return getattr(getattr(bind, "dialect", None), "name", "") != "sqlite"
+
+    def _hold(self, blocks: list[dict[str, Any]], commands: Sequence[_Command]) -> None:
+        """Keep what could not be written: blocks in the spool (on disk), commands in order (memory)."""
+        assert self._spool is not None
+        self._spool.put(blocks)
+        self._held.extend(commands)
+        if not self._lost:
+            self._lost = True
+            self._last_try = time.monotonic()
+            logger.error("the database is unreachable: samples go to the spool %s until it is back",
+                         self._spool.folder)
+            if self._on_lost is not None:
+                # its own thread: the callback stops the run, whose result comes back here as a command
+                threading.Thread(target=self._on_lost, name="recorder-lost", daemon=True).start()
+
+    def _reconnect(self) -> None:
+        """Try the database; when it answers, replay the spool, then the held commands, in order."""
+        self._last_try = time.monotonic()
+        assert self._spool is not None
+        try:
+            with self._sessionmaker() as session:
+                session.execute(text("SELECT 1"))
+            self._spool.replay(self._sessionmaker)
+        except Exception as exc:  # noqa: BLE001 - still down (or down again): the next try is in retry_s
+            logger.info("database still unreachable: %s", type(exc).__name__)
+            return
+        while self._held:
+            command = self._held.popleft()
+            if not self._run_command_alone(command):
+                return  # lost again: it was put back first in line
+        self._lost = False
+        logger.warning("the database is back: the spool is replayed")
+        if self._on_back is not None:
+            threading.Thread(target=self._on_back, name="recorder-back", daemon=True).start()
+
     def _write(self, rows: list[tuple[Any, ...]], commands: list[_Command]) -> None:
         blocks: list[dict[str, Any]] = []
+        if self._lost:  # keep the order: nothing goes to the database before the spool is replayed
+            self._hold(self._encode(rows), commands)
+            self._written_to_spool(rows)
+            return
         try:
             blocks = self._encode(rows)
             with self._sessionmaker() as session:
@@ -371,11 +440,18 @@ class Recorder:
                     session.execute(insert(BLOCK_TABLE), blocks)
                 results = [command.fn(session) for command in commands]
                 session.commit()
-        except Exception:  # noqa: BLE001 - isolate the failing part so the rest is still committed
+        except Exception as exc:  # noqa: BLE001 - isolate the failing part so the rest is still committed
+            if self._connection_lost(exc):
+                self._hold(blocks, commands)
+                self._written_to_spool(rows)
+                return
             logger.exception("recorder batch failed; retrying its parts one by one")
             self._errors += 1
             self._write_blocks_one_by_one(blocks)
-            for command in commands:
+            for i, command in enumerate(commands):
+                if self._lost:  # the database went away meanwhile: the rest wait, in order
+                    self._held.extend(commands[i:])
+                    return
                 self._run_command_alone(command)
             return
         self._written += len(rows)
@@ -398,27 +474,46 @@ class Recorder:
                 self._rejected += 1
         return blocks
 
+    def _written_to_spool(self, rows: list[tuple[Any, ...]]) -> None:
+        # spooled samples count as written: they are on disk and reach the database with the replay
+        self._written += len(rows)
+
     def _write_blocks_one_by_one(self, blocks: list[dict[str, Any]]) -> None:
-        for block in blocks:
+        for i, block in enumerate(blocks):
+            if self._lost:
+                self._hold(blocks[i:], ())
+                self._written += sum(b["n"] for b in blocks[i:])
+                return
             try:
                 with self._sessionmaker() as session:
                     session.execute(insert(BLOCK_TABLE), [block])
                     session.commit()
                 self._written += block["n"]
                 self._batches += 1
-            except Exception:  # noqa: BLE001 - e.g. a trial id the database does not know
+            except Exception as exc:  # noqa: BLE001 - e.g. a trial id the database does not know
+                if self._connection_lost(exc):
+                    self._hold(blocks[i:], ())
+                    self._written += sum(b["n"] for b in blocks[i:])
+                    return
                 self._rejected += block["n"]
                 logger.warning("%d samples rejected by the database: trial=%s capture=%s", block["n"],
                                block["trial_id"], block["capture_id"])
 
-    def _run_command_alone(self, command: _Command) -> None:
+    def _run_command_alone(self, command: _Command) -> bool:
+        """Run one command in its own transaction; False when the database was lost (it is held)."""
         try:
             with self._sessionmaker() as session:
                 result = command.fn(session)
                 session.commit()
         except Exception as exc:  # noqa: BLE001 - the caller sees it through the Future
+            if self._connection_lost(exc):
+                self._held.appendleft(command)
+                if not self._lost:
+                    self._hold([], ())
+                return False
             self._commands_done += 1
             command.future.set_exception(exc)
-            return
+            return True
         self._commands_done += 1
         command.future.set_result(result)
+        return True
