@@ -25,6 +25,7 @@ from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
 from app.db.sites import check_site
+from app.db.spool import Spool
 from app.settings import Settings
 from app.station import Station
 from app.study import load_study
@@ -49,7 +50,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # a trial left running by a crash or a kill is kept, marked interrupted with the reason
         mark_interrupted_trials(factory, "the station stopped while it was running (crash or restart)")
         _first_start_link(factory, settings)
-        recorder = Recorder(factory)
+        # a shared (PostgreSQL) database can be lost mid-trial: samples then go to a local spool
+        spool = Spool(settings.spool_path) if engine.dialect.name != "sqlite" else None
+        recorder = Recorder(factory, spool=spool, on_lost=lambda: _database_lost(app))
         station: Station | None = None
         try:
             recorder.start()
@@ -97,6 +100,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        larger={MODEL_ROUTE: settings.max_model_body_bytes})
 
     return app
+
+
+DATABASE_LOST = ("the station lost its database connection mid-trial; the samples it could not write were "
+                 "kept in its spool and written when the database was back")
+
+
+def _database_lost(app: FastAPI) -> None:
+    """The recorder found no database: stop the run (the arm with it). Its result, which interrupts the
+    trial, waits in the recorder with the spooled samples until the database is back."""
+    station = getattr(app.state, "station", None)
+    teleop = getattr(station, "teleop", None)
+    if teleop is None or not (teleop.snapshot() or {}).get("run"):
+        return
+    log.error("database lost: stopping the run")
+    try:
+        teleop.stop_run(DATABASE_LOST, by="station")
+    except Exception:  # noqa: BLE001 - the loop may be stopping; the arm's own safety holds it then
+        log.exception("could not stop the run after the database was lost")
 
 
 def _first_start_link(factory: sessionmaker[Session], settings: Settings) -> None:

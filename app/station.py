@@ -224,6 +224,9 @@ class Station:
         out = {"status": "ok", "time_ns": time.monotonic_ns(), "links": links,
                "virtual": {k: v.alive for k, v in self.virtual.items()}}
         out["link"] = links["pedal"]
+        if self.recorder is not None:  # multi-site: whether the database is reachable, what waits for it
+            st = self.recorder.stats()
+            out["database"] = {"lost": st.database_lost, "spooled_blocks": st.spooled, "held_writes": st.held}
         return out
 
 

@@ -138,3 +138,40 @@ def test_a_spool_left_by_a_dead_station_is_replayed_once(server, tmp_path: Path)
     with factory() as s:
         assert read_samples(s, trial_id=trial_id)["seq"].tolist() == list(range(20))
     engine.dispose()
+
+
+def test_a_station_that_loses_its_database_interrupts_the_run_and_keeps_its_samples(server, tmp_path: Path) -> None:
+    """The whole station (loop, recorder, routes) on a PostgreSQL server that is stopped during a run."""
+    from app.db.blocks import count_samples
+    from app.main import DATABASE_LOST, create_app
+    from app.settings import Settings
+    from tests.signin import station_client
+
+    upgrade_to_head(server.url)
+    settings = Settings(data_dir=tmp_path / "data", viser_port=0, database_url=server.url, site="A",
+                        pedal_port="none", _env_file=None)
+    with station_client(create_app(settings)) as c:
+        app = c.app
+        study = c.post("/api/studies", json={"name": "outage"}).json()
+        sid = c.post(f"/api/studies/{study['id']}/subjects", json={"code": "A1", "sex": "male"}).json()["id"]
+        tid = c.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "buttons",
+                                                         "phase": "practice"}).json()["id"]
+        assert c.post(f"/api/trials/{tid}/run", json={}).status_code == 200
+        teleop, recorder = app.state.station.teleop, app.state.recorder
+        assert _wait(lambda: recorder.stats().batches >= 3, 30)
+        paused_ns = time.monotonic_ns()
+        server.pause()
+        # the station notices, and the run (and the arm with it) stops within the recorder's next write
+        assert _wait(lambda: recorder.stats().database_lost, 30)
+        assert _wait(lambda: not (teleop.snapshot() or {}).get("run"), 30), "the run went on without a database"
+        server.resume()
+        assert _wait(lambda: not recorder.stats().database_lost, 60)
+        trial = c.get(f"/api/trials/{tid}").json()
+        assert (trial["status"], trial["interrupted_reason"], trial["site"]) == ("interrupted", DATABASE_LOST, "A")
+        stats = recorder.stats()
+        assert (stats.dropped, stats.rejected, stats.spooled, stats.held) == (0, 0, 0, 0)
+        with app.state.sessionmaker() as s:
+            t_ns = read_samples(s, trial_id=tid)["t_ns"]
+            assert count_samples(s, trial_id=tid) == len(t_ns) > 0
+        # the ticks between the server's stop and the run's stop were spooled, and are in the database now
+        assert int(t_ns.max()) > paused_ns
