@@ -32,6 +32,7 @@ from app.db.models import (
     Subject,
     Trial,
     audit,
+    session_site,
 )
 from app.db.records import get_or_404
 from app.mapping.evaluation import EVALUATION_KINDS, REPORT_RATE_HZ, evaluate_subject
@@ -78,6 +79,9 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
     trial = get_or_404(db, Trial, trial_id)
     if trial.status != "running":
         raise HTTPException(409, f"trial {trial_id} is {trial.status}; start a new trial to run one")
+    if trial.site != session_site(db):  # multi-site: this arm and pedal are this site's subject's
+        raise HTTPException(409, f"trial {trial_id} was started at site {trial.site}; run it at that site's "
+                                 f"station (this is site {session_site(db)})")
     choice = active_mapping(db, trial.subject_id) if trial.interface == "pedal" else None
     peg = definition.tasks.peg
     practice_s = practice_duration(definition, trial.task) if trial.phase == "practice" else None

@@ -109,6 +109,9 @@ def test_two_sites_share_one_study(tmp_path: Path, shared_url: str) -> None:
                                                       "trial_id": trials["B"]}, headers=auth(a), timeout=30)
         assert wrong.status_code == 409, wrong.text
         assert "site B" in wrong.json()["detail"]
+        # nor can A's arm run B's trial (its ticks would be recorded as B's subject's)
+        foreign = httpx.post(f"{a}/api/trials/{trials['B']}/run", json={}, headers=auth(a), timeout=30)
+        assert foreign.status_code == 409 and "site B" in foreign.json()["detail"], foreign.text
 
         # one export of the shared study from either station, the site on every row; per site as a filter
         # (by the admin: only the admin exports; one account of the shared database, valid at both sites)
