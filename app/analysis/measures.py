@@ -192,6 +192,8 @@ def uniform_speed(t_s: np.ndarray, positions: np.ndarray, *, config: SmoothnessC
     order = np.argsort(t, kind="stable")
     t, p = t[order], p[order]
     grid = np.arange(t[0], t[-1] + 0.5 / cfg.fs_hz, 1.0 / cfg.fs_hz)
+    if len(grid) < 3:  # shorter than two resampling steps: no speed profile to speak of
+        return np.zeros(0)
     resampled = np.column_stack([np.interp(grid, t, p[:, k]) for k in range(p.shape[1])])
     if cfg.lowpass_hz is not None and len(grid) > 15:
         b, a = butter(4, cfg.lowpass_hz / (cfg.fs_hz / 2))

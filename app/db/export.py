@@ -33,7 +33,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from sqlalchemy import Engine, Table, select
 
-from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, iter_all_blocks, iter_blocks, sample_groups
+from app.analysis.measures import MEASURE_CODEBOOK, MEASURE_COLUMNS, trial_measures
+from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, iter_all_blocks, iter_blocks, read_samples, sample_groups
 from app.db.models import (
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,
@@ -380,6 +381,28 @@ def iter_csv(engine: Engine, name: str, *, config: ExportConfig | None = None) -
     yield buffer.getvalue()
 
 
+MEASURES = "measures"  # measures.csv: app/analysis/measures.py on every trial, in the zip after the tables
+
+
+def iter_measures_csv(engine: Engine) -> Iterator[str]:
+    """One row of measures per trial (id order), computed by app.analysis.measures from the trial's row and
+    its samples, one trial in memory at a time: the report computes the same from the zip."""
+    table = Trial.__table__
+    with engine.connect() as connection:
+        ids = connection.execute(select(table.c.id).order_by(table.c.id)).scalars().all()
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\r\n")
+        writer.writerow(MEASURE_COLUMNS)
+        for trial_id in ids:
+            row = connection.execute(select(table).where(table.c.id == trial_id)).mappings().one()
+            measures = trial_measures(row, read_samples(connection, trial_id=trial_id)).row()
+            writer.writerow([format_cell(measures[c]) for c in MEASURE_COLUMNS])
+            yield buffer.getvalue()
+            buffer.seek(0)
+            buffer.truncate()
+    yield buffer.getvalue()
+
+
 def iter_codebook() -> Iterator[str]:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\r\n")
@@ -392,6 +415,9 @@ def iter_codebook() -> Iterator[str]:
             if name == "events" and column == "payload":
                 for type_, keys in EVENT_PAYLOADS.items():
                     writer.writerow(["events.csv", f"payload[{type_}]", "JSON", safe_text(keys)])
+    for column in MEASURE_COLUMNS:
+        unit, meaning = MEASURE_CODEBOOK[column]
+        writer.writerow([f"{MEASURES}.csv", column, unit, safe_text(meaning)])
     for column in SAMPLE_COLUMNS:  # the Parquet files hold the samples' columns, the same units
         unit, meaning = _SAMPLE_ENTRIES[column]
         writer.writerow([PARQUET_CODEBOOK_FILE, column, unit, safe_text(meaning)])
@@ -558,8 +584,13 @@ def iter_zip(engine: Engine, *, config: ExportConfig | None = None) -> Iterator[
     produced as it is written."""
     sink = _Sink()
     with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as archive:  # type: ignore[arg-type]
-        for name in ("codebook", *TABLE_NAMES):
-            chunks = iter_codebook() if name == "codebook" else iter_csv(engine, name, config=config)
+        for name in ("codebook", *TABLE_NAMES, MEASURES):
+            if name == "codebook":
+                chunks = iter_codebook()
+            elif name == MEASURES:
+                chunks = iter_measures_csv(engine)
+            else:
+                chunks = iter_csv(engine, name, config=config)
             with archive.open(f"{name}.csv", "w", force_zip64=True) as member:
                 for chunk in chunks:
                     member.write(chunk.encode("utf-8"))

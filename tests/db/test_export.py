@@ -143,13 +143,19 @@ def test_zip_holds_every_file_and_a_complete_codebook(engine, session_factory, s
         assert archive.testzip() is None
         names = archive.namelist()
         # the tables as CSV; the samples as Parquet, one file per trial (the all-samples CSV is by route)
-        assert names == ["codebook.csv", *[f"{n}.csv" for n in export.TABLE_NAMES],
+        assert names == ["codebook.csv", *[f"{n}.csv" for n in export.TABLE_NAMES], "measures.csv",
                          f"samples/trial_{trial_id}.parquet"]
+        measures = _parse(archive.read("measures.csv").decode("utf-8"))
         for name in export.TABLE_NAMES:
             assert archive.read(f"{name}.csv").decode("utf-8") == "".join(export.iter_csv(engine, name))
         codebook = _parse(archive.read("codebook.csv").decode("utf-8"))
         parquet = pq.read_table(io.BytesIO(archive.read(f"samples/trial_{trial_id}.parquet")))
     described = {(row["file"], row["column"]) for row in codebook}
+    for column in measures[0]:
+        assert ("measures.csv", column) in described
+    assert [int(r["trial_id"]) for r in measures] == [trial_id]  # one row a trial, from its samples
+    with session_factory() as session:
+        assert int(measures[0]["n_samples"]) == len(read_samples(session, trial_id=trial_id)) > 0
     for name in export.TABLE_NAMES:
         table, _ = export.EXPORTS[name]
         for column in table.columns:
