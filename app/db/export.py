@@ -34,7 +34,14 @@ import pyarrow.parquet as pq
 from sqlalchemy import Engine, Table, select
 
 from app.analysis.measures import MEASURE_CODEBOOK, MEASURE_COLUMNS, trial_measures
-from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, iter_all_blocks, iter_blocks, read_samples, sample_groups
+from app.db.blocks import (
+    INT_COLUMNS,
+    SAMPLE_FIELDS,
+    iter_all_blocks,
+    iter_blocks,
+    read_samples,
+    sample_groups,
+)
 from app.db.models import (
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,

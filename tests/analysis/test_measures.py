@@ -45,8 +45,8 @@ def test_min_jerk_ldlj_is_the_analytic_constant() -> None:
         v = np.linalg.norm(np.gradient(p, 1e-3, axis=0), axis=1)
         assert abs(ldlj(v, 1000) - MIN_JERK_LDLJ) < 0.02
         # through the station's resampling and 10 Hz low-pass: close to it (the filter rounds the jerk)
-        _, l, peak = smoothness(t, p)
-        assert abs(l - MIN_JERK_LDLJ) < 0.15
+        _, jerk, peak = smoothness(t, p)
+        assert abs(jerk - MIN_JERK_LDLJ) < 0.15
         assert abs(peak - 1.875 * amplitude / duration) < 0.01 * amplitude / duration
 
 
@@ -68,9 +68,9 @@ def test_smoothness_is_dimensionless_and_falls_with_submovements() -> None:
             pp.append(ps + [x0, 0, 0])
             t0 += 1.3
             x0 += 50.0 / pieces
-        s, l, _ = smoothness(np.concatenate(tt), np.vstack(pp))
-        assert s < previous[0] - 0.3 and l < previous[1] - 1.0
-        previous = (s, l)
+        s, jerk, _ = smoothness(np.concatenate(tt), np.vstack(pp))
+        assert s < previous[0] - 0.3 and jerk < previous[1] - 1.0
+        previous = (s, jerk)
 
 
 def test_no_movement_has_no_smoothness() -> None:
