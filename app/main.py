@@ -12,6 +12,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import pages
 from app.api import accounts as account_routes
+from app.api import analysis as analysis_routes
 from app.api import intake
 from app.api import observer as observer_routes
 from app.api import runs as run_routes
@@ -87,6 +88,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
+    app.include_router(analysis_routes.router)
     add_offline_docs(app)
     app.mount("/static", pages.static_files(), name="static")  # after /static/swagger-ui: it must match first
     # the last added is the outermost: a body over the limit is refused before anything reads it

@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--export", required=True, type=Path, help="the station's all.zip (GET /api/export/all.zip)")
     r.add_argument("--out", required=True, type=Path, help="directory to write the report into")
     r.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    r.add_argument("--study", type=int, default=None, help="only this study id (default: every subject in the zip)")
     s = sub.add_parser("simulate", help="record, export and analyse N virtual subjects; check the recovery")
     s.add_argument("--subjects", type=int, default=8, help="virtual subjects (default 8)")
     s.add_argument("--out", required=True, type=Path, help="directory for simulated.db, all.zip, report/")
@@ -50,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         if not a.export.is_file():
             parser.error(f"--export {a.export}: no such file")
         try:
-            files, numbers = build_report(a.export, a.out, seed=a.seed)
+            files, numbers = build_report(a.export, a.out, seed=a.seed, study_id=a.study)
         except ExportError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT

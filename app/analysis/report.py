@@ -78,8 +78,25 @@ def _read_samples(archive: zipfile.ZipFile, member: str) -> dict[str, np.ndarray
     return {name: table.column(name).to_numpy() for name in table.column_names}
 
 
-def load_export(path: str | Path) -> Export:
-    """Read an all.zip: every table's CSV, and each trial's measures from its Parquet samples."""
+def _only_study(tables: dict[str, pd.DataFrame], study_id: int) -> dict[str, pd.DataFrame]:
+    """The rows of one study: its subjects and what belongs to them (the zip holds every study)."""
+    out = dict(tables)
+    subjects = tables["subjects"]
+    out["subjects"] = subjects[subjects["study_id"] == study_id]
+    ids = set(out["subjects"]["id"])
+    for name, table in tables.items():
+        if name != "subjects" and "subject_id" in table.columns:
+            out[name] = table[table["subject_id"].isin(ids)]
+    if "mapping_accuracy" in tables and "mapping_models" in out:
+        out["mapping_accuracy"] = tables["mapping_accuracy"][
+            tables["mapping_accuracy"]["model_id"].isin(set(out["mapping_models"]["id"]))]
+    return out
+
+
+def load_export(path: str | Path, *, study_id: int | None = None) -> Export:
+    """Read an all.zip: every table's CSV, and each trial's measures from its Parquet samples.
+
+    ``study_id``: only that study's subjects (None: every subject in the zip)."""
     try:
         archive = zipfile.ZipFile(path)
     except (OSError, zipfile.BadZipFile) as exc:
@@ -90,6 +107,10 @@ def load_export(path: str | Path) -> Export:
             raise ExportError(f"{path}: no trials.csv; is this the station's all.zip (GET /api/export/all.zip)?")
         tables = {n.removesuffix(".csv"): pd.read_csv(archive.open(n)) for n in sorted(names)
                   if n.endswith(".csv") and "/" not in n}
+        if study_id is not None:
+            if study_id not in set(tables.get("studies", pd.DataFrame(columns=["id"]))["id"]):
+                raise ExportError(f"{path}: no study {study_id} in this export")
+            tables = _only_study(tables, study_id)
         rows = []
         for trial in tables["trials"].to_dict("records"):
             member = f"samples/trial_{int(trial['id'])}.parquet"
@@ -456,11 +477,12 @@ class ReportFiles:
     figures: tuple[Path, ...]
 
 
-def build_report(export_path: str | Path, out_dir: str | Path, *, seed: int = 0) -> tuple[ReportFiles, Numbers]:
+def build_report(export_path: str | Path, out_dir: str | Path, *, seed: int = 0, study_id: int | None = None
+                 ) -> tuple[ReportFiles, Numbers]:
     """Read the zip, compute, draw, and write report.html, numbers.csv, measures.csv and figures/."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    export = load_export(export_path)
+    export = load_export(export_path, study_id=study_id)
     numbers, frame, curves = compute(export, seed=seed)
     figures = _figures(frame, curves, numbers, export, out)
     numbers_csv = out / "numbers.csv"

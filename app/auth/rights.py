@@ -8,7 +8,7 @@ a new route is closed until someone decides who may call it.
 The rights, as the study needs them (issue #11): every signed-in role may press the e-stop; the observer
 posts eye checks and notes and reads which trial is running, nothing else; the experimenter does
 everything on subjects, captures, trials and the arm; the admin reads everything, exports, reads the
-audit log and manages accounts.
+audit log and manages accounts; the experimenter and the admin read and regenerate the study report.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Literal
 Role = Literal["experimenter", "observer", "admin"]
 ROLES: tuple[Role, ...] = ("experimenter", "observer", "admin")
 
-Action = Literal["public", "estop", "observe", "person_event", "read", "run", "export", "accounts"]
+Action = Literal["public", "estop", "observe", "person_event", "read", "run", "export", "accounts", "report"]
 
 #: action -> the roles that may do it (``public``: no sign-in needed).
 ACTIONS: dict[Action, frozenset[Role]] = {
@@ -30,6 +30,7 @@ ACTIONS: dict[Action, frozenset[Role]] = {
     "run": frozenset({"experimenter"}),
     "export": frozenset({"admin"}),
     "accounts": frozenset({"admin"}),
+    "report": frozenset({"experimenter", "admin"}),
 }
 
 #: What each action means, for the 403 message ("the observer role may not <this>").
@@ -42,6 +43,7 @@ ACTION_WORDS: dict[Action, str] = {
     "run": "run subjects, captures, trials or the arm",
     "export": "export the records or read the audit log",
     "accounts": "manage accounts",
+    "report": "read or regenerate the study report",
 }
 
 #: (method, route path) -> action. ``WS`` is a websocket. HEAD is answered as GET.
@@ -140,6 +142,11 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/api/export/{name}.csv"): "export",
     ("GET", "/api/export/trials/{trial_id}/samples.parquet"): "export",
     ("GET", "/api/export/captures/{capture_id}/samples.parquet"): "export",
+    # the study report (app/analysis): the experimenter and the admin read and regenerate it
+    ("GET", "/api/analysis/report"): "report",
+    ("POST", "/api/analysis/report"): "report",
+    ("GET", "/api/analysis/report.html"): "report",
+    ("GET", "/api/analysis/numbers.csv"): "report",
 }
 
 #: Routes whose action depends on one field of the JSON body: (method, path) -> (field, value -> action).
