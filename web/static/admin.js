@@ -1,4 +1,4 @@
-// The admin page: studies and subjects with their progress, the exports, accounts.
+// The admin page: studies and subjects with their progress, the exports, the study report, accounts.
 "use strict";
 (() => {
   const { api, el } = station;
@@ -59,6 +59,43 @@
     } catch (e) { /* shown */ }
   });
 
+  // the study report: its state, the page in a frame, and regenerating it (the server works in a thread)
+  let reportTimer = null;
+  async function report() {
+    clearTimeout(reportTimer);
+    let r;
+    try {
+      r = await api("GET", "/api/analysis/report", undefined, { quiet: true });
+    } catch (e) {
+      $("report-status").textContent = e.status === 404 ? "No study yet: the report is made from a study's records." : e.message;
+      $("report-regenerate").disabled = e.status === 404;
+      return;
+    }
+    const words = {
+      none: "Not made yet.",
+      running: "Regenerating… (exporting the records and fitting the models)",
+      ready: `Made ${r.generated_at ? new Date(r.generated_at).toLocaleString() : ""} by ${r.requested_by || "?"}: ${r.subjects} subjects, ${r.trials} trials, ${r.numbers} numbers.`,
+      failed: `Regenerating failed: ${r.error}`,
+    };
+    $("report-status").textContent = `${r.study_name}: ${words[r.state]}`;
+    $("report-regenerate").disabled = r.state === "running";
+    for (const [id, href] of [["report-open", r.html], ["report-numbers", r.numbers_csv]]) {
+      $(id).hidden = !href;
+      if (href) $(id).href = href;
+    }
+    const frame = $("report-frame");
+    frame.hidden = !r.html;
+    const src = r.html ? `${r.html}&made=${encodeURIComponent(r.generated_at || "")}` : "";
+    if (src && frame.getAttribute("src") !== src) frame.setAttribute("src", src);
+    if (r.state === "running") reportTimer = setTimeout(report, 1000);
+  }
+  $("report-regenerate").addEventListener("click", async () => {
+    $("report-regenerate").disabled = true;
+    try { await api("POST", "/api/analysis/report"); } catch (e) { /* shown */ }
+    report();
+  });
+
+  report().catch(() => {});
   studies().catch(() => {});
   exports().catch(() => {});
   accounts().catch(() => {});
