@@ -13,10 +13,10 @@ import json
 import logging
 import shutil
 import threading
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
 
+from pydantic import BaseModel
 from sqlalchemy import Engine
 
 from app.db.export import iter_zip
@@ -26,10 +26,12 @@ logger = logging.getLogger(__name__)
 State = Literal["none", "running", "ready", "failed"]
 
 
-@dataclass(frozen=True)
-class ReportStatus:
+class ReportStatus(BaseModel):
+    """Where a study's report stands (also the API's answer, app/api/analysis.py)."""
+
     study_id: int
     state: State
+    """none (never made), running, ready, or failed (``error`` says why; an older report may remain)."""
     generated_at: str | None = None
     requested_by: str | None = None
     error: str | None = None
@@ -60,7 +62,7 @@ class ReportJobs:
             return failed
         meta = self.folder(study_id) / "status.json"
         if meta.is_file():
-            return ReportStatus(**json.loads(meta.read_text(encoding="utf-8")))
+            return ReportStatus.model_validate(json.loads(meta.read_text(encoding="utf-8")))
         return ReportStatus(study_id=study_id, state="none")
 
     def start(self, study_id: int, *, who: str) -> tuple[ReportStatus, bool]:
@@ -99,7 +101,7 @@ class ReportJobs:
                                   requested_by=who, numbers=len(numbers.rows),
                                   subjects=int(numbers.get("study", "subjects")),
                                   trials=int(numbers.get("study", "trials (all)")))
-            (staging / "status.json").write_text(json.dumps(asdict(status)), encoding="utf-8")
+            (staging / "status.json").write_text(status.model_dump_json(), encoding="utf-8")
             # the old report stays readable until the new one is complete
             old = folder.with_name(folder.name + ".old")
             shutil.rmtree(old, ignore_errors=True)

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
+from scipy import stats as sps
 
 from app.analysis.measures import COMMAND_COLUMNS, MEASURE_COLUMNS, POSE_COLUMNS, trial_measures
 from app.analysis.stats import fit_power_law, mixed_model, paired_comparison, pooled_learning_rate, welch
@@ -223,6 +224,21 @@ def compute(export: Export, *, seed: int = 0) -> tuple[Numbers, pd.DataFrame, di
             for name in ("b", "se", "ci_low", "ci_high", "n_points", "n_curves"):
                 out.add("learning pooled", name, getattr(rate, name), measure="completion_time_s", task=task,
                         interface=interface)
+    # b per subject (one intercept per interface x task curve of theirs), then over subjects: the CI of
+    # the mean b then includes how much subjects differ in learning, which the pooled fit's does not
+    per_subject = []
+    for subject, d in frame.groupby("subject"):
+        rate = pooled_learning_rate(d.assign(curve=d["interface"] + "/" + d["task"]), value="completion_time_s",
+                                    n="trial", curve="curve")
+        if rate is not None:
+            per_subject.append(rate.b)
+            out.add("learning per subject", "b", rate.b, measure="completion_time_s", subject=subject)
+    if len(per_subject) >= 2:
+        b = np.asarray(per_subject)
+        half = float(sps.t.ppf(0.975, len(b) - 1)) * b.std(ddof=1) / math.sqrt(len(b))
+        for name, value in (("mean b", b.mean()), ("sd", b.std(ddof=1)), ("ci_low", b.mean() - half),
+                            ("ci_high", b.mean() + half), ("n", len(b))):
+            out.add("learning across subjects", name, value, measure="completion_time_s")
     # the interface comparison per task and phase: paired over subjects
     for task in TASKS:
         for phase in PHASES:
@@ -439,6 +455,8 @@ def _table(rows: Iterable[dict[str, Any]], columns: list[str]) -> str:
 SECTION_TITLES = {
     "study": "The study", "descriptives": "Measures per task, phase and interface",
     "learning": "Learning curves: T = a·N^-b per subject", "learning pooled": "Learning rate b pooled over subjects",
+    "learning per subject": "Learning rate b per subject (their curves pooled)",
+    "learning across subjects": "Learning rate b over subjects (mean of the per-subject b, t-based 95 % CI)",
     "comparison": "Interface comparison (pedal - buttons, paired over subjects)",
     "mixed model": "Mixed model: measure ~ interface × trial + order + (1 | subject)",
     "order": "Order effect of the counterbalancing", "questionnaire": "Questionnaire (A3.6)",

@@ -409,7 +409,8 @@ class Recovery:
 
 
 LEARNING_RATE_TOLERANCE = 0.1
-"""|b estimated - b true| allowed: the pooled fit's standard error at N = 8 on tiny.json is about 0.03."""
+"""|b estimated - b true| allowed: with tiny.json's 4 trials a curve, the mean of the per-subject b has a
+standard error of about 0.03 at 6-8 subjects (0.04 between subjects, 0.1 log-time noise); 0.1 is 3 of them."""
 
 
 def recovery(numbers: Any, truth: Truth) -> Recovery:
@@ -420,9 +421,9 @@ def recovery(numbers: Any, truth: Truth) -> Recovery:
             ratios[f"{task}/{phase}"] = (numbers.get("comparison", "time ratio pedal/buttons", **keys),
                                          numbers.get("comparison", "ratio ci_low", **keys),
                                          numbers.get("comparison", "ratio ci_high", **keys))
-    b = numbers.get("learning pooled", "b", measure="completion_time_s", task="all", interface="both")
-    lo = numbers.get("learning pooled", "ci_low", measure="completion_time_s", task="all", interface="both")
-    hi = numbers.get("learning pooled", "ci_high", measure="completion_time_s", task="all", interface="both")
+    b = numbers.get("learning across subjects", "mean b", measure="completion_time_s")
+    lo = numbers.get("learning across subjects", "ci_low", measure="completion_time_s")
+    hi = numbers.get("learning across subjects", "ci_high", measure="completion_time_s")
     return Recovery(true_ratio=truth.config.pedal_time_ratio, ratios=ratios,
                     true_learning_rate=truth.config.learning_rate, learning_rate=b, learning_rate_ci=(lo, hi),
                     learning_rate_tolerance=LEARNING_RATE_TOLERANCE)

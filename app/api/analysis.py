@@ -13,10 +13,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import FileResponse
-from pydantic import BaseModel
 from sqlalchemy import func, select
 
-from app.analysis.jobs import ReportJobs, State
+from app.analysis.jobs import ReportJobs, ReportStatus
 from app.api.deps import EngineDep, SessionDep, WhoDep
 from app.auth.deps import Authorized
 from app.db.models import Study
@@ -27,17 +26,8 @@ router = APIRouter(prefix="/api/analysis", tags=["analysis"], dependencies=[Auth
 _jobs_lock = threading.Lock()
 
 
-class ReportStatusOut(BaseModel):
-    study_id: int
+class ReportStatusOut(ReportStatus):
     study_name: str
-    state: State
-    """none (never made), running, ready, or failed (``error`` says why; an older report may remain)."""
-    generated_at: str | None = None
-    requested_by: str | None = None
-    error: str | None = None
-    numbers: int | None = None
-    subjects: int | None = None
-    trials: int | None = None
     html: str | None = None
     numbers_csv: str | None = None
 
@@ -69,7 +59,7 @@ def _study(db: SessionDep, study_id: int | None) -> Study:
 def _out(jobs: ReportJobs, study: Study) -> ReportStatusOut:
     status = jobs.status(study.id)
     made = (jobs.folder(study.id) / "report.html").is_file()
-    return ReportStatusOut(**{**status.__dict__, "study_name": study.name},
+    return ReportStatusOut(**status.model_dump(), study_name=study.name,
                            html=f"/api/analysis/report.html?study_id={study.id}" if made else None,
                            numbers_csv=f"/api/analysis/numbers.csv?study_id={study.id}" if made else None)
 

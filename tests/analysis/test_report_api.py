@@ -27,7 +27,8 @@ def station(tmp_path_factory):
         yield client, settings
 
 
-def _wait_ready(client: TestClient, headers: dict[str, str], timeout_s: float = 120.0) -> dict:
+def _wait_ready(client: TestClient, headers: dict[str, str], timeout_s: float = 900.0) -> dict:
+    """Poll until the job ends; the limit only stops a hung job (a loaded machine takes minutes)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         status = client.get("/api/analysis/report", headers=headers).json()

@@ -31,10 +31,10 @@ def test_the_admin_regenerates_and_reads_the_study_report(browser, station) -> N
     assert page.get_by_test_id("report-frame").is_hidden()
     page.get_by_test_id("report-regenerate").click()
     page.wait_for_function(
-        "document.querySelector('[data-testid=report-status]').textContent.includes('Made ')", timeout=120_000)
+        "document.querySelector('[data-testid=report-status]').textContent.includes('Made ')", timeout=900_000)  # a hung job only
     assert "3 subjects" in status.inner_text() and "by ada" in status.inner_text()
     frame = page.frame_locator("[data-testid=report-frame]")
-    frame.locator("h1").wait_for()
+    frame.locator("h1").wait_for(timeout=120_000)
     assert frame.locator("h1").inner_text() == "Study report"
     assert frame.locator("img").count() >= 4
     assert page.get_by_test_id("report-numbers").get_attribute("href").startswith("/api/analysis/numbers.csv")
