@@ -376,7 +376,8 @@ def _figures(frame: pd.DataFrame, curves: dict[str, Any], numbers: Numbers, expo
         ax.set_title(f"{task}: completion time per completed trial")
         ax.set_xlabel("trial N (task then test phase)")
         ax.set_ylabel("completion time (s)")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:  # nothing completed yet: no curve to name
+            ax.legend(fontsize=7)
     save(fig, "learning_curves", "Learning curves with the power law of practice")
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 7))
