@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import select
 
+from app.control.buttons import BACKWARD, DOWN, FORWARD, LEFT, RIGHT, UP
 from app.db import records
 from app.db.export import iter_zip
 from app.db.migrate import upgrade_to_head
@@ -252,8 +253,6 @@ def _record_trial(sessions: Any, recorder: Recorder, *, subject: Subject, sessio
 
 def _mask(command: np.ndarray) -> int:
     """The buttons held for a command (SPEC §5 bits via app.control.buttons), 0 at rest."""
-    from app.control.buttons import BACKWARD, DOWN, FORWARD, LEFT, RIGHT, UP
-
     mask = 0
     for value, (plus, minus) in zip(command[:3], ((RIGHT, LEFT), (FORWARD, BACKWARD), (UP, DOWN)), strict=True):
         if value > 0:
