@@ -28,10 +28,10 @@ import pandas as pd
 import pyarrow.parquet as pq
 from scipy import stats as sps
 
-from app.analysis.measures import COMMAND_COLUMNS, MEASURE_COLUMNS, POSE_COLUMNS, trial_measures
 from app.analysis.stats import fit_power_law, mixed_model, paired_comparison, pooled_learning_rate, welch
 from app.mapping.directions import DIAGONAL_DIRECTIONS, SINGLE_DIRECTIONS
 from app.mapping.report import REPORT_NUMBERS
+from app.measures import COMMAND_COLUMNS, MEASURE_COLUMNS, POSE_COLUMNS, trial_measures
 
 logger = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """A simulated study: virtual subjects with known skill, learning and interface effect, recorded through the
 station's records and recorder, exported as all.zip and analysed; the analysis must recover the truth.
 
-Why simulate performance instead of running the closed-loop demo operator (app/tasks/demo.py) trial by
+Why simulate performance instead of running the closed-loop demo operator (app/demo.py, `python -m app demo`) trial by
 trial: that operator drives the real-time station (device processes, 1 kHz loop, pybullet) and a trial
 takes its real length, 10-60 s; a study of tiny.json is 16 trials a subject, minutes each subject, and the
 demo operator has no notion of skill or learning. So each trial here is generated from the subject's

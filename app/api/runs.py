@@ -13,7 +13,7 @@ import logging
 from typing import Literal
 
 import numpy as np
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, Request
 from pydantic import Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -33,20 +33,16 @@ from app.db.models import (
     Trial,
     audit,
 )
-from app.db.records import get_or_404
+from app.db.records import ConflictError, InvalidError, get_or_404, run_measures
 from app.mapping.evaluation import EVALUATION_KINDS, REPORT_RATE_HZ, evaluate_subject
 from app.mapping.fit import FitConfig
-from app.mapping.model import FittedMapping
+from app.mapping.model import METHODS, FittedMapping, method_name
 from app.mapping.recordings import Recording
 from app.mapping.zero import ZeroRegionConfig
 from app.teleop import MappingChoice, RunSpec, TeleopError
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api", route_class=RecordErrorRoute, dependencies=[Authorized])
-
-METHOD_NAMES = {"global_ica": "ica-global", "local_ica": "ica-local", "knn_cells": "knn-cells",
-                "knn_forces": "knn-forces", "statics": "statics", "ica-global": "ica-global",
-                "ica-local": "ica-local", "knn-cells": "knn-cells", "knn-forces": "knn-forces"}
 
 
 class RunTrialIn(StrictIn):
@@ -64,7 +60,7 @@ def active_mapping(db: Session, subject_id: int) -> MappingChoice:
         model = FittedMapping.from_dict(row.model)
         zero = ZeroRegion.from_bands(model.zero)
     except (ValueError, KeyError, TypeError) as exc:
-        raise HTTPException(422, f"stored mapping model {row.id} is unreadable ({exc}); fit a new one") from None
+        raise InvalidError(f"stored mapping model {row.id} is unreadable ({exc}); fit a new one") from None
     return (model.apply_one, f"{model.method} (model {row.id})", zero)
 
 
@@ -77,7 +73,7 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
     and the task's own scoring ends it: completed or failed with its summary, or interrupted."""
     trial = get_or_404(db, Trial, trial_id)
     if trial.status != "running":
-        raise HTTPException(409, f"trial {trial_id} is {trial.status}; start a new trial to run one")
+        raise ConflictError(f"trial {trial_id} is {trial.status}; start a new trial to run one")
     choice = active_mapping(db, trial.subject_id) if trial.interface == "pedal" else None
     peg = definition.tasks.peg
     practice_s = practice_duration(definition, trial.task) if trial.phase == "practice" else None
@@ -89,8 +85,8 @@ def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: Defin
                    duration_s=practice_s)
     try:
         started = teleop.start_run(spec, mapping=choice)
-    except (TeleopError, ValueError) as exc:
-        raise HTTPException(409 if isinstance(exc, TeleopError) else 422, str(exc)) from None
+    except ValueError as exc:  # the loop's check of the run; a TeleopError is answered 409 app-wide
+        raise InvalidError(str(exc)) from None
     records.record_layout(db, trial, arrangement_index=started.get("arrangement"),
                           wire_path=started.get("wire_path"), start_plate=started.get("start_plate"),
                           finish_plate=started.get("finish_plate"), tool=started.get("tool"))
@@ -136,7 +132,7 @@ def capture_recording(db: Session, subject: Subject) -> Recording:
                                rep=np.full(n, cap.repetition, dtype=int),
                                t=(samples["t_ns"] - samples["t_ns"][0]) / 1e9, forces=forces))
     if not parts:
-        raise HTTPException(409, f"subject {subject.code} has no completed pedal captures with samples yet")
+        raise ConflictError(f"subject {subject.code} has no completed pedal captures with samples yet")
     return Recording.concat(parts)
 
 
@@ -148,9 +144,9 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
     held out (leave-one-repetition-out) and, when diagonals were captured, the diagonal test; the score on
     the training data is stored too, labelled `training` (app/mapping/evaluation.py)."""
     subject = get_or_404(db, Subject, subject_id)
-    method = METHOD_NAMES.get(body.method)
+    method = method_name(body.method)  # the old hyphenated spelling is still taken
     if method is None:
-        raise HTTPException(422, f"unknown method {body.method!r}; one of {', '.join(sorted(METHOD_NAMES))}")
+        raise InvalidError(f"unknown method {body.method!r}; one of {', '.join(METHODS)}")
     rec = capture_recording(db, subject)
     cfg = FitConfig(seed=body.seed, zero=ZeroRegionConfig(source=body.zero_source or "noise",
                                                           measure=body.zero_measure, margin=body.zero_margin))
@@ -161,7 +157,7 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
     try:
         ev = evaluate_subject(rec, method, config=cfg, rate_hz=rate_hz)  # type: ignore[arg-type]
     except ValueError as exc:
-        raise HTTPException(422, f"cannot fit {method}: {exc}") from None
+        raise InvalidError(f"cannot fit {method}: {exc}") from None
     row = MappingModel(subject_id=subject.id, method=method, model=ev.model.to_dict(), active=False,
                        rate_hz=ev.rate_hz)
     row.accuracy = []
@@ -200,3 +196,20 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
             "undefined_directions": undefined,
             "accuracy": [{"evaluation": a.evaluation, "direction": a.direction, "n_correct": a.n_correct,
                           "n_samples": a.n_samples, "accuracy": a.accuracy} for a in row.accuracy]}
+
+
+def stop_run_of_trial(request: Request, trial_id: int, reason: str, *,
+                      who: str = "experimenter") -> records.RunMeasures | None:
+    """When the study API ends a trial that the loop is running, the run stops with it and its measures
+    come back (``RunMeasures``, or None when no run was going): the route writes them into the trial
+    with its own outcome, so nothing the run measured is lost (the run's on_finish writes nothing)."""
+    station = getattr(request.app.state, "station", None)
+    teleop = getattr(station, "teleop", None)
+    if teleop is None:
+        return None
+    try:
+        result = teleop.stop_run(reason, trial_id=trial_id, detach=True, by=who)  # None unless its run
+    except Exception as exc:  # the loop refused or is gone: the record is ended all the same
+        log.warning("could not stop the run of trial %s: %s", trial_id, exc)
+        return None
+    return None if result is None else run_measures(result)

@@ -33,7 +33,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from sqlalchemy import Engine, Table, select
 
-from app.analysis.measures import MEASURE_CODEBOOK, MEASURE_COLUMNS, trial_measures
 from app.db.blocks import (
     INT_COLUMNS,
     SAMPLE_FIELDS,
@@ -64,6 +63,7 @@ from app.db.models import (
     Subject,
     Trial,
 )
+from app.measures import MEASURE_CODEBOOK, MEASURE_COLUMNS, trial_measures
 
 logger = logging.getLogger(__name__)
 
@@ -388,11 +388,11 @@ def iter_csv(engine: Engine, name: str, *, config: ExportConfig | None = None) -
     yield buffer.getvalue()
 
 
-MEASURES = "measures"  # measures.csv: app/analysis/measures.py on every trial, in the zip after the tables
+MEASURES = "measures"  # measures.csv: app/measures.py on every trial, in the zip after the tables
 
 
 def iter_measures_csv(engine: Engine) -> Iterator[str]:
-    """One row of measures per trial (id order), computed by app.analysis.measures from the trial's row and
+    """One row of measures per trial (id order), computed by app.measures from the trial's row and
     its samples, one trial in memory at a time: the report computes the same from the zip."""
     table = Trial.__table__
     with engine.connect() as connection:

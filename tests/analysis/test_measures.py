@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from app.analysis.measures import (
+from app.measures import (
     SmoothnessConfig,
     idle_time,
     ldlj,
