@@ -33,7 +33,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from sqlalchemy import Engine, Select, Table, select
 
-from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, iter_all_blocks, iter_blocks, sample_groups
+from app.db.blocks import (
+    INT_COLUMNS,
+    SAMPLE_FIELDS,
+    iter_all_blocks,
+    iter_blocks,
+    read_samples,
+    sample_groups,
+)
 from app.db.models import (
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,
@@ -56,6 +63,7 @@ from app.db.models import (
     Subject,
     Trial,
 )
+from app.measures import MEASURE_CODEBOOK, MEASURE_COLUMNS, trial_measures
 
 logger = logging.getLogger(__name__)
 
@@ -416,6 +424,32 @@ def iter_csv(engine: Engine, name: str, *, config: ExportConfig | None = None,
     yield buffer.getvalue()
 
 
+MEASURES = "measures"  # measures.csv: app/measures.py on every trial, in the zip after the tables
+
+
+def iter_measures_csv(engine: Engine, *, site: str | None = None) -> Iterator[str]:
+    """One row of measures per trial (id order), computed by app.measures from the trial's row and
+    its samples, one trial in memory at a time: the report computes the same from the zip. ``site``: only
+    that site's trials, like the trials file of a per-site export."""
+    table = Trial.__table__
+    query = select(table.c.id).order_by(table.c.id)
+    if site is not None:
+        query = query.where(table.c.site == site)
+    with engine.connect() as connection:
+        ids = connection.execute(query).scalars().all()
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\r\n")
+        writer.writerow(MEASURE_COLUMNS)
+        for trial_id in ids:
+            row = connection.execute(select(table).where(table.c.id == trial_id)).mappings().one()
+            measures = trial_measures(row, read_samples(connection, trial_id=trial_id)).row()
+            writer.writerow([format_cell(measures[c]) for c in MEASURE_COLUMNS])
+            yield buffer.getvalue()
+            buffer.seek(0)
+            buffer.truncate()
+    yield buffer.getvalue()
+
+
 def iter_codebook() -> Iterator[str]:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\r\n")
@@ -428,6 +462,9 @@ def iter_codebook() -> Iterator[str]:
             if name == "events" and column == "payload":
                 for type_, keys in EVENT_PAYLOADS.items():
                     writer.writerow(["events.csv", f"payload[{type_}]", "JSON", safe_text(keys)])
+    for column in MEASURE_COLUMNS:
+        unit, meaning = MEASURE_CODEBOOK[column]
+        writer.writerow([f"{MEASURES}.csv", column, unit, safe_text(meaning)])
     for column in SAMPLE_COLUMNS:  # the Parquet files hold the samples' columns, the same units
         unit, meaning = _SAMPLE_ENTRIES[column]
         writer.writerow([PARQUET_CODEBOOK_FILE, column, unit, safe_text(meaning)])
@@ -595,9 +632,13 @@ def iter_zip(engine: Engine, *, config: ExportConfig | None = None, site: str | 
     files, e.g. studies, whole); the samples stay every site's (their trial_id / capture_id say whose)."""
     sink = _Sink()
     with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as archive:  # type: ignore[arg-type]
-        for name in ("codebook", *TABLE_NAMES):
-            chunks = iter_codebook() if name == "codebook" else iter_csv(
-                engine, name, config=config, site=site if has_site(name) else None)
+        for name in ("codebook", *TABLE_NAMES, MEASURES):
+            if name == "codebook":
+                chunks = iter_codebook()
+            elif name == MEASURES:
+                chunks = iter_measures_csv(engine, site=site)
+            else:
+                chunks = iter_csv(engine, name, config=config, site=site if has_site(name) else None)
             with archive.open(f"{name}.csv", "w", force_zip64=True) as member:
                 for chunk in chunks:
                     member.write(chunk.encode("utf-8"))
