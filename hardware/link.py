@@ -87,6 +87,7 @@ class SerialLink:
         self.desired_rate_hz = desired_rate_hz
         self.name = name
         self.read_timeout_s = read_timeout_s
+        self.write_timeout_s = 0.2
         self.latest: TimedMessage | None = None
         self.device: protocol.Info | None = None
         self._lock = threading.Lock()
@@ -218,7 +219,7 @@ class SerialLink:
     def _open(self) -> bool:
         try:
             ser = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=self.read_timeout_s,
-                                        write_timeout=0.2, do_not_open=True)
+                                        write_timeout=self.write_timeout_s, do_not_open=True)
             ser.open()
         except (serial.SerialException, OSError, ValueError) as exc:
             self._last_error = f"open {self.url}: {exc}"
@@ -279,34 +280,45 @@ class SerialLink:
             now = time.monotonic_ns()
             if not chunk:
                 if self.device is None:
-                    t = time.monotonic()
-                    if t - opened > self.info_timeout_s:
-                        raise serial.SerialException(f"no INFO from {self.url} within {self.info_timeout_s} s")
-                    if t - asked > 0.5:
-                        self.send(protocol.RequestInfo())
-                        asked = t
+                    asked = self._ask_info(opened, asked, time.monotonic())
                 continue
-            for msg in dec.feed(chunk):
-                if isinstance(msg, protocol.Info):
-                    self._on_info(msg)
-                    continue
-                if self.device is None or not isinstance(msg, data_type):
-                    continue  # samples before INFO are not trusted (the Mega may still be booting)
-                tm = TimedMessage(msg, now)
-                self.latest = tm
-                self._arrivals.append(now)
-                for fn in self._listeners:
-                    try:
-                        fn(tm)
-                    except Exception:  # a consumer's bug must not disconnect the device
-                        self._listener_errors += 1
-                        if self._listener_errors == 1:
-                            log.exception("%s link listener failed (logged once)", self.name)
-                for q in self._subs:
-                    try:
-                        q.put_nowait(tm)
-                    except queue.Full:
-                        self._sub_drops += 1
+            self._accept(dec, chunk, now, data_type)
+
+    def _accept(self, dec: protocol.FrameDecoder, chunk: bytes, now: int, data_type: type) -> None:
+        """Decode a chunk that arrived at `now` and publish its data frames."""
+        for msg in dec.feed(chunk):
+            if isinstance(msg, protocol.Info):
+                self._on_info(msg)
+                continue
+            if self.device is None or not isinstance(msg, data_type):
+                continue  # samples before INFO are not trusted (the Mega may still be booting)
+            self._publish(TimedMessage(msg, now))
+
+    def _publish(self, tm: TimedMessage) -> None:
+        """The frame is the newest; listeners and subscribers get it (a full subscriber drops it)."""
+        self.latest = tm
+        self._arrivals.append(tm.t_ns)
+        for fn in self._listeners:
+            try:
+                fn(tm)
+            except Exception:  # a consumer's bug must not disconnect the device
+                self._listener_errors += 1
+                if self._listener_errors == 1:
+                    log.exception("%s link listener failed (logged once)", self.name)
+        for q in self._subs:
+            try:
+                q.put_nowait(tm)
+            except queue.Full:
+                self._sub_drops += 1
+
+    def _ask_info(self, opened: float, asked: float, t: float) -> float:
+        """No INFO yet: ask again every 0.5 s, give up after `info_timeout_s`; returns when last asked."""
+        if t - opened > self.info_timeout_s:
+            raise serial.SerialException(f"no INFO from {self.url} within {self.info_timeout_s} s")
+        if t - asked > 0.5:
+            self.send(protocol.RequestInfo())
+            return t
+        return asked
 
     def _on_info(self, info: protocol.Info) -> None:
         if info.kind != self.kind:

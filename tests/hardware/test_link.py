@@ -1,4 +1,7 @@
-"""The serial link against real device processes behind real ptys (and a TCP URL)."""
+"""The serial link against real device processes behind real ptys (and a TCP URL).
+
+Each test runs for both links: `SerialLink` (a reader thread, the thread loop's) and `PolledLink` (read
+on readiness by a poller, the control process's), which must behave alike."""
 
 from __future__ import annotations
 
@@ -10,16 +13,19 @@ import threading
 import time
 import tty
 
+import pytest
 import serial
 
 from hardware import protocol
 from hardware.link import SerialLink
+from hardware.polled import PolledLink
 from tests.hardware import spec_reference as spec
 from tests.hardware.conftest import wait_for
 
 
-def test_buttons_device_connects_and_reports_its_info(buttons_device):
-    with SerialLink(buttons_device.url, kind=protocol.KIND_BUTTONS, name="buttons") as link:
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_buttons_device_connects_and_reports_its_info(buttons_device, link_cls):
+    with link_cls(buttons_device.url, kind=protocol.KIND_BUTTONS, name="buttons") as link:
         wait_for(lambda: link.connected, 5)
         st = link.status()
         assert st.device == {"protocol": 1, "kind": 2, "rate_hz": 500, "channels": 6,
@@ -28,8 +34,9 @@ def test_buttons_device_connects_and_reports_its_info(buttons_device):
         wait_for(lambda: link.latest is not None and link.latest.msg.mask == 0b010100, 2)
 
 
-def test_pedal_at_1khz_for_5s_loses_no_frame(pedal_device):
-    with SerialLink(pedal_device.url, kind=protocol.KIND_PEDAL) as link:
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_pedal_at_1khz_for_5s_loses_no_frame(pedal_device, link_cls):
+    with link_cls(pedal_device.url, kind=protocol.KIND_PEDAL) as link:
         wait_for(lambda: link.connected, 10)
         q = link.subscribe()
         time.sleep(5.0)
@@ -47,8 +54,9 @@ def test_pedal_at_1khz_for_5s_loses_no_frame(pedal_device):
     assert stamps == sorted(stamps), "arrival stamps are monotonic"
 
 
-def test_unplug_is_reported_within_200ms_and_samples_flow_after_replug(pedal_device):
-    with SerialLink(pedal_device.url, kind=protocol.KIND_PEDAL, retry_s=0.5) as link:
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_unplug_is_reported_within_200ms_and_samples_flow_after_replug(pedal_device, link_cls):
+    with link_cls(pedal_device.url, kind=protocol.KIND_PEDAL, retry_s=0.5) as link:
         wait_for(lambda: link.connected, 10)
         pedal_device.command(action="unplug")
         took = wait_for(lambda: not link.connected, 1.0, step=0.001)
@@ -65,8 +73,9 @@ def test_unplug_is_reported_within_200ms_and_samples_flow_after_replug(pedal_dev
         assert st.lost == 0
 
 
-def test_unplug_by_signal_on_the_stable_link_path(buttons_device):
-    with SerialLink(buttons_device.url, kind=protocol.KIND_BUTTONS, retry_s=0.2) as link:
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_unplug_by_signal_on_the_stable_link_path(buttons_device, link_cls):
+    with link_cls(buttons_device.url, kind=protocol.KIND_BUTTONS, retry_s=0.2) as link:
         wait_for(lambda: link.connected, 5)
         os.kill(buttons_device.proc.pid, signal.SIGUSR1)
         wait_for(lambda: not link.connected, 1.0)
@@ -75,8 +84,9 @@ def test_unplug_by_signal_on_the_stable_link_path(buttons_device):
         wait_for(lambda: link.connected, 3.0)
 
 
-def test_stale_input_when_the_device_stops_sending(pedal_device):
-    with SerialLink(pedal_device.url, kind=protocol.KIND_PEDAL, stale_after_s=0.1) as link:
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_stale_input_when_the_device_stops_sending(pedal_device, link_cls):
+    with link_cls(pedal_device.url, kind=protocol.KIND_PEDAL, stale_after_s=0.1) as link:
         wait_for(lambda: link.connected and link.is_fresh(), 10)
         os.kill(pedal_device.proc.pid, signal.SIGSTOP)
         try:
@@ -88,8 +98,9 @@ def test_stale_input_when_the_device_stops_sending(pedal_device):
         wait_for(lambda: link.is_fresh(), 2.0)
 
 
-def test_injected_corruption_gives_exact_counters(buttons_device):
-    with SerialLink(buttons_device.url, kind=protocol.KIND_BUTTONS) as link:
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_injected_corruption_gives_exact_counters(buttons_device, link_cls):
+    with link_cls(buttons_device.url, kind=protocol.KIND_BUTTONS) as link:
         wait_for(lambda: link.connected, 5)
         time.sleep(0.2)
         before = link.status()
@@ -138,7 +149,8 @@ class _SpecDevice:
         self.done.set()
 
 
-def test_station_reports_exact_counters_for_any_spec_conformant_device():
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_station_reports_exact_counters_for_any_spec_conformant_device(link_cls):
     frames = []
     expected_lost = 0
     seq = 0
@@ -162,7 +174,7 @@ def test_station_reports_exact_counters_for_any_spec_conformant_device():
         seq += 1
     dev = _SpecDevice(b"".join(frames), answer_info=spec.encode_info(1, 1000, 8, "spec-ref"))
     t = threading.Thread(target=dev.serve, daemon=True)
-    with SerialLink(dev.path, kind=protocol.KIND_PEDAL, stale_after_s=0.5) as link:
+    with link_cls(dev.path, kind=protocol.KIND_PEDAL, stale_after_s=0.5) as link:
         t.start()
         assert dev.done.wait(10)
         time.sleep(0.2)
@@ -192,7 +204,8 @@ def test_a_spec_only_decoder_reads_the_virtual_pedal_at_1khz(pedal_device):
     assert all(len(f["adc"]) == 8 and all(0 <= a <= 1023 for a in f["adc"]) for f in samples)
 
 
-def test_device_urls_work_too_a_tcp_serial_bridge():
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_device_urls_work_too_a_tcp_serial_bridge(link_cls):
     """serial_for_url: a socket:// URL (a ser2net-style bridge) is read like a device path."""
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
@@ -210,7 +223,7 @@ def test_device_urls_work_too_a_tcp_serial_bridge():
             time.sleep(0.5)
 
     threading.Thread(target=bridge, daemon=True).start()
-    with SerialLink(f"socket://127.0.0.1:{port}", kind=protocol.KIND_BUTTONS, name="buttons") as link:
+    with link_cls(f"socket://127.0.0.1:{port}", kind=protocol.KIND_BUTTONS, name="buttons") as link:
         q = link.subscribe()
         wait_for(lambda: link.connected, 5)
         wait_for(lambda: link.status().frames >= 50, 5)
@@ -221,14 +234,16 @@ def test_device_urls_work_too_a_tcp_serial_bridge():
     assert masks[:6] == [1, 2, 4, 8, 16, 32]
 
 
-def test_a_device_of_the_wrong_kind_is_refused(buttons_device):
-    with SerialLink(buttons_device.url, kind=protocol.KIND_PEDAL, retry_s=0.2) as link:
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_a_device_of_the_wrong_kind_is_refused(buttons_device, link_cls):
+    with link_cls(buttons_device.url, kind=protocol.KIND_PEDAL, retry_s=0.2) as link:
         wait_for(lambda: link.status().last_error is not None and "kind" in link.status().last_error, 3)
         assert not link.connected
 
 
-def test_a_missing_port_retries_without_hanging(tmp_path):
-    link = SerialLink(str(tmp_path / "nothing"), kind=protocol.KIND_PEDAL, retry_s=0.1).start()
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+def test_a_missing_port_retries_without_hanging(tmp_path, link_cls):
+    link = link_cls(str(tmp_path / "nothing"), kind=protocol.KIND_PEDAL, retry_s=0.1).start()
     try:
         wait_for(lambda: link.status().last_error is not None, 2)
         assert not link.connected
