@@ -1,26 +1,36 @@
 """The control loop in a process of its own, so the 1 kHz tick never waits for the web server's GIL.
 
-pybullet holds the GIL during its calls, and a Python thread beside busy threads (uvicorn, the link
-readers, the recorder, the viewer feeder) misses most 1 kHz deadlines; in a child process it misses few
-(see `tests/benchmarks/bench_sim.py`). So the station keeps its links, recorder and routes, and this
-module runs `app.teleop.Teleop` in a spawned child:
+pybullet holds the GIL during its calls, and a Python thread beside busy threads (uvicorn, the
+recorder, the viewer feeder) misses most 1 kHz deadlines; in a child process it misses few (see
+`tests/benchmarks/bench_loop.py`). So this module runs `app.teleop.Teleop` in a spawned child that
+owns everything on the tick's path:
 
-- frames: the links' reader threads put each new frame (and each connect/disconnect) on a queue that
-  never blocks them; the child's main thread drains it into `LinkView`s that look like `SerialLink` to
-  the loop (`latest`, `connected`), with the arrival times stamped by the parent (CLOCK_MONOTONIC is
-  shared by the processes);
-- requests: `TeleopProcess` has Teleop's public methods; each is sent over a pipe, performed by the child
-  on its loop, and answered (errors come back as `TeleopError` / `ValueError`); e-stop goes on the frame
-  queue so that no slow request can hold it up;
-- results: snapshots (100 Hz), events, finished runs and batched samples come back on one queue and a
-  pump thread here hands them to the station's callbacks (the recorder).
+- ports: the child opens the pedal and button serial ports itself (`hardware.polled.PolledLink`) and,
+  between ticks, waits on their descriptors until the next deadline: a frame is stamped when it
+  arrives and mapped on the next tick, with no hop through the web process. Its one busy thread runs
+  the links, the loop, the requests and the hand-over (the lifeline thread only waits);
+- the web process holds a `hardware.polled.LinkMirror` for each port, fed every frame and the link's
+  counters by the child, so link state, reconnects, tare, `/ws/live` and full-rate captures work as
+  they did; it never opens a port and never touches pybullet;
+- requests: `TeleopProcess` has Teleop's public methods; each is sent over a pipe, performed by the
+  child on its loop, and answered (errors come back as `TeleopError` / `ValueError`); e-stop, hold and
+  tare go on a control queue the child drains first thing in every tick;
+- results: frames, snapshots (100 Hz), figures, events, finished runs and batched samples go back on
+  one non-blocking pipe (`Outbox`): the child never waits for the web process. When the pipe is full
+  the child keeps records and frames in memory, in order, until it drains, and keeps only the newest
+  snapshot (snapshots may drop, records never do). A pump thread here hands them to the station.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import logging
 import multiprocessing as mp
+import os
+import pickle
 import queue
+import struct
 import threading
 import time
 from collections import deque
@@ -30,42 +40,131 @@ from typing import Any
 
 from app.control.watchdog import FigureWindow
 from app.teleop import MappingChoice, RunResult, RunSpec, TeleopConfig, TeleopError
-from hardware import lifeline
-from hardware.link import SerialLink, TimedMessage
+from hardware import lifeline, protocol
+from hardware.link import TimedMessage
 from hardware.pedal.calibration import Calibration, Tare
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
 from hardware.pedal.tare import TareCollector
+from hardware.polled import LinkMirror, LinkPoller, PolledLink
 
 log = logging.getLogger(__name__)
 
 SAMPLE_BATCH = 20  # samples per message back to the parent: 50 messages/s at 1 kHz
+STATUS_EVERY_S = 0.1  # link counters to the web process this often (and at once on connect/disconnect)
+PIPE_BYTES = 1 << 20  # the hand-over pipe's kernel buffer: about 1 s of everything at 1 kHz
+_LEN = struct.Struct("<I")
 
 
 @dataclass(frozen=True, slots=True)
-class _Frame:
-    """What the child needs of a frame (small to pickle)."""
+class LinkSpec:
+    """What the child needs to open a port as the station would."""
 
-    seq: int
-    adc: tuple[int, ...] | None = None
-    mask: int | None = None
+    name: str
+    url: str
+    kind: int
+    baudrate: int
+    desired_rate_hz: int | None
+    stale_after_s: float
+    retry_s: float
+
+    @classmethod
+    def of(cls, link: LinkMirror) -> LinkSpec:
+        return cls(name=link.name, url=link.url, kind=link.kind, baudrate=link.baudrate,
+                   desired_rate_hz=link.desired_rate_hz, stale_after_s=link.stale_after_ns / 1e9,
+                   retry_s=link.retry_s)
 
 
 class LinkView:
-    """The child's stand-in for a SerialLink: the newest frame and the connection state (a FrameSource)."""
+    """A bare FrameSource (the newest frame and the connection state), for loops fed by hand (tests)."""
 
     def __init__(self) -> None:
         self.latest: TimedMessage | None = None
         self.connected = False
 
 
+class Outbox:
+    """Length-prefixed pickles on a non-blocking pipe: `put` never blocks and never drops.
+
+    What the pipe cannot take now waits here, in order, for the next `flush`; a snapshot waits only
+    while nothing else does and is replaced by a newer one (the oldest snapshot is the one dropped)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        os.set_blocking(fd, False)
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(fd, 1031, PIPE_BYTES)  # F_SETPIPE_SZ: room for a slow reader's second
+        self._buf = bytearray()
+        self._snap: Any = None
+        self.snapshots_dropped = 0
+        self.peak_backlog = 0  # bytes that had to wait here at most (the web process was slow)
+
+    def put(self, msg: Any) -> None:
+        data = pickle.dumps(msg, pickle.HIGHEST_PROTOCOL)
+        self._buf += _LEN.pack(len(data))
+        self._buf += data
+
+    def put_snapshot(self, msg: Any) -> None:
+        if self._snap is not None:
+            self.snapshots_dropped += 1
+        self._snap = msg
+
+    def flush(self) -> None:
+        if self._snap is not None and not self._buf:
+            self.put(self._snap)
+            self._snap = None
+        while self._buf:
+            try:
+                n = os.write(self.fd, self._buf)
+            except BlockingIOError:
+                self.peak_backlog = max(self.peak_backlog, len(self._buf))
+                return
+            del self._buf[:n]
+
+    def close(self) -> None:
+        """Everything still waiting goes out (blocking), then the pipe closes: the reader sees its end."""
+        if self._snap is not None:
+            self.put(self._snap)
+            self._snap = None
+        os.set_blocking(self.fd, True)
+        with contextlib.suppress(OSError):
+            view = memoryview(self._buf)
+            while view:
+                view = view[os.write(self.fd, view):]
+        os.close(self.fd)
+
+
+def read_messages(fd: int, handle: Callable[[Any], None]) -> None:
+    """Read an `Outbox` pipe to its end, calling `handle` with each message in order."""
+    buf = bytearray()
+    while True:
+        try:
+            chunk = os.read(fd, 1 << 16)
+        except InterruptedError:
+            continue
+        if not chunk:
+            return
+        buf += chunk
+        start = 0
+        while len(buf) - start >= _LEN.size:
+            (n,) = _LEN.unpack_from(buf, start)
+            if len(buf) - start - _LEN.size < n:
+                break
+            handle(pickle.loads(buf[start + _LEN.size:start + _LEN.size + n]))
+            start += _LEN.size + n
+        del buf[:start]
+
+
 class TeleopProcess:
-    """The ControlLoop contract (`app/loop.py`), with the loop itself in a child process."""
+    """The ControlLoop contract (`app/loop.py`), with the loop and the serial ports in a child process.
+
+    `pedal` and `buttons` are the web process's mirrors of the ports the child opens (None: no such
+    device); they are fed every frame and the links' counters."""
 
     def __init__(
         self,
         *,
-        pedal: SerialLink | None,
-        buttons: SerialLink | None,
+        pedal: LinkMirror | None,
+        buttons: LinkMirror | None,
         config: TeleopConfig,
         calibration: Calibration | None = None,
         geometry: PedalGeometry = DEFAULT_GEOMETRY,
@@ -77,16 +176,20 @@ class TeleopProcess:
 
         self.config = config
         self.pedal, self.buttons = pedal, buttons
+        self._mirrors = {link.name: link for link in (pedal, buttons) if link is not None}
+        self._kinds = {"pedal": pedal, "buttons": buttons}
         self._on_sample, self._on_event, self._on_finish = on_sample, on_event, on_finish
         self.peg_spec = load_peg_board()
         self.wire_boards = load_wire_boards()
         ctx = mp.get_context("spawn")
-        self._frames = ctx.Queue()
-        self._out = ctx.Queue()
+        self._ctl = ctx.Queue()
+        self._out_r, out_w = ctx.Pipe(duplex=False)
+        self._out_w = out_w
         self._req, child_req = ctx.Pipe()
+        specs = {role: LinkSpec.of(link) if link is not None else None for role, link in self._kinds.items()}
         self._proc = ctx.Process(target=_child_main, name="control",
-                                 args=(config, calibration or Calibration.default(), geometry, pedal is not None,
-                                       buttons is not None, self._frames, child_req, self._out), daemon=True)
+                                 args=(config, calibration or Calibration.default(), geometry, specs,
+                                       self._ctl, child_req, out_w), daemon=True)
         self._req_lock = threading.Lock()
         self._snapshot: dict[str, Any] = {}
         self._events: deque[dict] = deque(maxlen=200)
@@ -99,14 +202,9 @@ class TeleopProcess:
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self, timeout: float = 30.0) -> TeleopProcess:
         self._proc.start()
+        self._out_w.close()  # the child holds the write end now: its exit is the pipe's end here
         self._pump = threading.Thread(target=self._pump_run, name="control-pump", daemon=True)
         self._pump.start()
-        for name, link in (("pedal", self.pedal), ("buttons", self.buttons)):
-            if link is None:
-                continue
-            link.add_listener(lambda tm, name=name: self._forward(name, tm))
-            link.add_state_listener(lambda up, name=name: self._frames.put(("link", name, up)))
-            self._frames.put(("link", name, link.connected))
         self._call("ping", timeout=timeout)  # the child has built its arm and answers
         return self
 
@@ -124,15 +222,9 @@ class TeleopProcess:
             self._pump.join(5)
         self._stop.set()
 
-    # --- forwarding (reader threads) -------------------------------------------------------------
-    def _forward(self, name: str, tm: TimedMessage) -> None:
-        m = tm.msg
-        frame = _Frame(m.seq, adc=m.adc) if name == "pedal" else _Frame(m.seq, mask=m.mask)
-        self._frames.put(("frame", name, frame, tm.t_ns))  # mp.Queue.put never blocks the reader
-
     def set_tare(self, tare: Tare | None) -> None:
-        """The pedal's tare, for the child's tared newtons (it does not see the station's frames' tare)."""
-        self._frames.put(("tare", tare))
+        """The pedal's tare, for the child's tared newtons (the station's tare collector takes it)."""
+        self._ctl.put(("tare", tare))
 
     # --- requests --------------------------------------------------------------------------------
     def _call(self, method: str, *args: Any, timeout: float = 5.0, **kwargs: Any) -> Any:
@@ -156,13 +248,13 @@ class TeleopProcess:
         return self._call("stop_run", reason, trial_id=trial_id, detach=detach, by=by)
 
     def estop(self, source: str = "experimenter") -> None:
-        self._frames.put(("estop", source))  # the frame queue: nothing waits in front of it
+        self._ctl.put(("estop", source))  # the control queue: nothing waits in front of it
 
     def reset_estop(self, source: str = "experimenter") -> None:
         self._call("reset_estop", source)
 
     def hold(self, reason: str) -> None:
-        self._frames.put(("hold", reason))
+        self._ctl.put(("hold", reason))
 
     def reset_arm(self) -> dict:
         return self._call("reset_arm")
@@ -197,27 +289,37 @@ class TeleopProcess:
 
     # --- results (pump thread) -------------------------------------------------------------------
     def _pump_run(self) -> None:
-        # runs until the child has ended and everything it sent is handed on (a run's last samples
+        # reads until the child has ended and everything it sent is handed on (a run's last samples
         # and its result come after the shutdown request)
-        while True:
-            try:
-                msg = self._out.get(timeout=0.2)
-            except queue.Empty:
-                if not self._proc.is_alive():
-                    if self._proc.exitcode not in (0, None):
-                        log.error("the control process died (exit code %s)", self._proc.exitcode)
-                    return
-                if self._stop.is_set():
-                    return
-                continue
-            try:
-                self._dispatch(msg)
-            except Exception:
-                log.exception("handling a control message failed")
+        try:
+            read_messages(self._out_r.fileno(), self._handle)
+        finally:
+            self._out_r.close()
+            self._proc.join(10)
+            if self._proc.exitcode not in (0, None):
+                log.error("the control process died (exit code %s)", self._proc.exitcode)
+            for mirror in self._mirrors.values():
+                mirror.set_state({**mirror.status().as_dict(), "connected": False,
+                                  "last_error": "the control process has ended"})
+
+    def _handle(self, msg: tuple) -> None:
+        try:
+            self._dispatch(msg)
+        except Exception:
+            log.exception("handling a control message failed")
 
     def _dispatch(self, msg: tuple) -> None:
         kind = msg[0]
-        if kind == "snap":
+        if kind == "frames":
+            mirror = self._mirrors.get(msg[1])
+            if mirror is not None:
+                make = protocol.Sample if mirror.kind == protocol.KIND_PEDAL else protocol.Buttons
+                mirror.feed([TimedMessage(make(seq, t_us, data), t_ns) for seq, t_us, data, t_ns in msg[2]])
+        elif kind == "link":
+            mirror = self._mirrors.get(msg[1])
+            if mirror is not None:
+                mirror.set_state(msg[2])
+        elif kind == "snap":
             self._snapshot = msg[1]
         elif kind == "fig":
             self._window.add(msg[1])
@@ -236,78 +338,119 @@ class TeleopProcess:
 
 
 # ------------------------------------------------------------------------------------ the child
-def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalGeometry, has_pedal: bool,
-                has_buttons: bool, frames: Any, req: Any, out: Any) -> None:
-    """The control process: a Teleop fed from the frame queue, answering requests from the pipe."""
+def _open_links(specs: dict[str, LinkSpec | None]) -> dict[str, PolledLink | None]:
+    return {role: None if spec is None else PolledLink(
+        spec.url, kind=spec.kind, baudrate=spec.baudrate, desired_rate_hz=spec.desired_rate_hz, name=spec.name,
+        stale_after_s=spec.stale_after_s, retry_s=spec.retry_s) for role, spec in specs.items()}
+
+
+class _Handover:
+    """The child's side of the hand-over: frames, link counters and samples batched into the outbox."""
+
+    def __init__(self, out: Outbox, links: dict[str, PolledLink | None]) -> None:
+        self.out = out
+        self.links = [link for link in links.values() if link is not None]
+        self.frames: dict[str, list[tuple]] = {link.name: [] for link in self.links}
+        self.samples: list[dict] = []
+        self._status_at = 0.0
+        self._flushed_at = time.monotonic()
+        self._status_now = False
+        for link in self.links:
+            pedal = link.kind == protocol.KIND_PEDAL
+            frames = self.frames[link.name]
+            link.add_listener(lambda tm, frames=frames, pedal=pedal: frames.append(
+                (tm.msg.seq, tm.msg.t_us, tm.msg.adc if pedal else tm.msg.mask, tm.t_ns)))
+            link.add_state_listener(lambda _up: setattr(self, "_status_now", True))
+
+    def sample(self, row: dict) -> None:
+        self.samples.append(row)
+        if len(self.samples) >= SAMPLE_BATCH:
+            self.flush_samples()
+
+    def flush_samples(self) -> None:
+        if self.samples:
+            self.out.put(("samples", self.samples))
+            self.samples = []
+
+    def tick(self) -> None:
+        """Hand over what the last wait read, and the links' counters when due; never blocks."""
+        t = time.monotonic()
+        if self._status_now or t - self._status_at >= STATUS_EVERY_S:
+            self.status()
+            self._status_at, self._status_now = t, False
+        for name, frames in self.frames.items():
+            if frames:
+                self.out.put(("frames", name, frames.copy()))
+                frames.clear()
+        if t - self._flushed_at > 0.05:  # samples at most 50 ms late at any rate
+            self.flush_samples()
+            self._flushed_at = t
+        self.out.flush()
+
+    def status(self) -> None:
+        for link in self.links:
+            # no rate_hz: the web process measures it from the frames it gets (a scan of 4096 stamps here)
+            device = link.device
+            self.out.put(("link", link.name, {
+                **link._counts(), "connected": link.connected, "reconnects": link._reconnects,
+                "last_error": link._last_error, "dropped_by_subscribers": link._sub_drops,
+                "device": None if device is None else {f: getattr(device, f) for f in device.__dataclass_fields__}}))
+
+
+def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalGeometry,
+                specs: dict[str, LinkSpec | None], ctl: Any, req: Any, out_conn: Any) -> None:
+    """The control process: its ports, a Teleop reading them between ticks, answering requests."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     lifeline.watch_parent()  # the station's death ends the loop, however the station dies
     from app.teleop import Teleop
 
-    links = {"pedal": LinkView() if has_pedal else None, "buttons": LinkView() if has_buttons else None}
+    out = Outbox(os.dup(out_conn.fileno()))
+    out_conn.close()
+    links = _open_links(specs)
+    poller = LinkPoller([link for link in links.values() if link is not None])
+    handover = _Handover(out, links)
     tares = TareCollector(calibration, geometry)  # fed the station's tare; it collects none itself
-    pending: list[dict] = []
-    lock = threading.Lock()
-
-    def on_sample(row: dict) -> None:
-        with lock:
-            pending.append(row)
-            if len(pending) >= SAMPLE_BATCH:
-                out.put(("samples", pending.copy()))
-                pending.clear()
-
-    def flush_samples() -> None:
-        with lock:
-            if pending:
-                out.put(("samples", pending.copy()))
-                pending.clear()
-
-    def on_finish(result: RunResult) -> None:
-        flush_samples()  # the result follows its samples
-        out.put(("finish", result))
-
     done = threading.Event()
 
+    def on_finish(result: RunResult) -> None:
+        handover.flush_samples()  # the result follows its samples
+        out.put(("finish", result))
+
     def pre_tick() -> None:  # on the control thread, first thing in every tick
-        _drain_frames(frames, links, tares, teleop)
+        _drain_control(ctl, tares, teleop)
         while req.poll():
             method, args, kwargs = req.recv()
             teleop.served_request()
             if not _answer(teleop, req, method, args, kwargs):
                 done.set()
-        if time.monotonic() - flushed[0] > 0.05:  # samples at most 50 ms late at any rate
-            flush_samples()
-            flushed[0] = time.monotonic()
+        handover.tick()
 
-    flushed = [time.monotonic()]
     teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], tared=tares.tared, config=config,
-                    on_sample=on_sample, on_event=lambda k, ev: out.put(("event", k, ev)), on_finish=on_finish,
-                    on_snapshot=lambda snap: out.put(("snap", snap)), pre_tick=pre_tick,
-                    on_figures=lambda bucket: out.put(("fig", bucket)))
+                    on_sample=handover.sample, on_event=lambda k, ev: out.put(("event", k, ev)),
+                    on_finish=on_finish, on_snapshot=lambda snap: out.put_snapshot(("snap", snap)),
+                    pre_tick=pre_tick, on_figures=lambda bucket: out.put(("fig", bucket)),
+                    wait_until=poller.wait_until)
     teleop.start()
     done.wait()  # this thread sleeps: the control thread is the only busy one in this process
-    teleop.stop()  # interrupts a run still going; its result is flushed before we leave
-    flush_samples()
+    teleop.stop()  # interrupts a run still going; its result is handed over before we leave
+    for link in links.values():
+        if link is not None:
+            link.stop()
+    handover.tick()
+    handover.flush_samples()
+    handover.status()
+    poller.close()
     out.close()
-    out.join_thread()
 
 
-def _drain_frames(frames: Any, links: dict[str, LinkView | None], tares: TareCollector, teleop: Any) -> None:
+def _drain_control(ctl: Any, tares: TareCollector, teleop: Any) -> None:
     while True:
         try:
-            msg = frames.get_nowait()
+            msg = ctl.get_nowait()
         except queue.Empty:
             return
         kind = msg[0]
-        if kind == "frame":
-            _, name, frame, t_ns = msg
-            view = links.get(name)
-            if view is not None:
-                view.latest = TimedMessage(frame, t_ns)  # type: ignore[arg-type]
-        elif kind == "link":
-            view = links.get(msg[1])
-            if view is not None:
-                view.connected = bool(msg[2])
-        elif kind == "tare":
+        if kind == "tare":
             tares.use(msg[1])
         elif kind == "estop":
             teleop.estop(msg[1])

@@ -29,6 +29,7 @@ from hardware.pedal.calibration import Calibration, Tare
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
 from hardware.pedal.statics import command_matrix
 from hardware.pedal.tare import TareCollector
+from hardware.polled import LinkMirror
 from hardware.virtual.launcher import VirtualProcess
 
 log = logging.getLogger(__name__)
@@ -84,14 +85,16 @@ class Station:
         except Exception:
             self.stop()
             raise
+        # with the loop in its own process that process opens the ports; this one holds mirrors it feeds
+        link_cls = LinkMirror if s.control_process else SerialLink
         if pedal_url:
-            self.pedal = SerialLink(pedal_url, kind=protocol.KIND_PEDAL, baudrate=s.baudrate,
-                                    desired_rate_hz=s.pedal_rate_hz, name="pedal")
+            self.pedal = link_cls(pedal_url, kind=protocol.KIND_PEDAL, baudrate=s.baudrate,
+                                  desired_rate_hz=s.pedal_rate_hz, name="pedal")
             self.pedal.add_listener(self._on_pedal_frame)
             self.pedal.start()
         if buttons_url:
-            self.buttons = SerialLink(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
-                                      desired_rate_hz=s.buttons_rate_hz, name="buttons")
+            self.buttons = link_cls(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
+                                    desired_rate_hz=s.buttons_rate_hz, name="buttons")
             self.buttons.start()
         # the reader threads and the web server share the GIL with the control thread: switch often
         # enough that a 1 kHz tick is not kept waiting for the default 5 ms
@@ -101,7 +104,8 @@ class Station:
         if s.control_process:
             from app.control_process import TeleopProcess
 
-            self.teleop = TeleopProcess(pedal=self.pedal, buttons=self.buttons, config=config,
+            self.teleop = TeleopProcess(pedal=self.pedal, buttons=self.buttons,  # type: ignore[arg-type]
+                                        config=config,
                                         calibration=self.calibration, geometry=self.geometry,
                                         on_sample=self._on_sample, on_event=self._on_event,
                                         on_finish=self._on_finish)

@@ -124,6 +124,7 @@ class Teleop:
         pre_tick: Callable[[], None] | None = None,
         on_figures: Callable[[Bucket], None] | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
+        wait_until: Callable[[int], None] | None = None,
     ) -> None:
         self.config = config or TeleopConfig()
         self.pedal = pedal
@@ -138,6 +139,8 @@ class Teleop:
         # feeds its frames and requests from here, so that thread is the only one busy)
         self._arm: ArmSim | None = None
         self._clock = clock
+        # between ticks: sleep to the next deadline, or (the control process) read the serial ports until it
+        self._wait_until = wait_until or _sleep_until
         self._requests: deque[tuple[Callable[[ArmSim], Any], concurrent.futures.Future]] = deque()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -413,7 +416,7 @@ class Teleop:
                     elif after - deadline > 20 * period:  # a long stall: resync instead of bursting
                         due, deadline = deadline, after
                     continue
-                time.sleep((deadline - after) / 1e9)
+                self._wait_until(deadline)
         finally:
             try:
                 if self._run is not None:
@@ -724,3 +727,6 @@ class Teleop:
         if self._on_snapshot is not None:
             self._on_snapshot(snap)
 
+
+def _sleep_until(deadline_ns: int) -> None:
+    time.sleep(max(deadline_ns - time.monotonic_ns(), 0) / 1e9)
