@@ -190,6 +190,7 @@ class Teleop:
         self._frames_new = 0  # input frames that reached the loop this tick (by seq), for the figures
         self._recorded = False
         self._latency_now: int | None = None
+        self._late_ns: int | None = None  # how long after its deadline this tick started (the watchdog's input)
         self._served = False  # this tick performed requests
         self._last_late: dict[str, Any] | None = None  # the watchdog's last stop
         self._geom = DEFAULT_GEOMETRY
@@ -390,10 +391,12 @@ class Teleop:
                 due = None
                 deadline += period
                 now = self._clock()
+                self._late_ns = now - scheduled
                 if excused:  # the last tick served a request (a board load): its own time, not a stall
                     excused = False
+                    self._late_ns = None
                 else:
-                    late = self.watchdog.observe(now - scheduled, period)
+                    late = self.watchdog.observe(self._late_ns, period)
                     if late is not None:
                         self._late_stop(now, late)
                 dt = min(max((now - last) / 1e9, 0.2 / self.config.rate_hz), 3.0 / self.config.rate_hz)
@@ -442,8 +445,10 @@ class Teleop:
 
     def _count_figures(self, now: int, tick_us: float, missed: bool) -> None:
         lat = self._latency_now
+        late = self._late_ns
         closed = self._tick_figures.tick(now, tick_us=tick_us, missed=missed,
                                          latency_us=None if lat is None else lat / 1e3,
+                                         late_us=None if late is None else late / 1e3,
                                          frames=self._frames_new, recorded=self._recorded)
         self._frames_new, self._recorded, self._latency_now = 0, False, None
         if closed is not None:
@@ -710,7 +715,8 @@ class Teleop:
             "safety": {"stopped": self.gate.stopped, "estop": self.gate.estopped,
                        "reasons": sorted(self.gate.reasons)},
             # the console's line on the loop's own timing: how often it stopped the arm, and the last why
-            "watchdog": {"stops": self.watchdog.trips, "last": self._last_late},
+            "watchdog": {"stops": self.watchdog.trips, "last": self._last_late,
+                         "bound_ms": self.config.watchdog.late_after_ms, "late_run": self.config.watchdog.late_run},
             "run": None,
         }
         if self._run is not None and self._scoring is not None:

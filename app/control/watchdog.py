@@ -8,8 +8,8 @@ loop made 620). dVRK's habit is a watchdog on the loop's own timing; here:
   row that each start more than a period after theirs, trips it once; the loop then holds the arm through the
   safety gate (it moves again only from neutral input) and records a `watchdog` event. It re-arms on the
   first tick on time.
-- `TickFigures`: per-tick counters in one-second buckets (ticks, missed deadlines, tick time and
-  frame -> arm latency as log-spaced histograms, frames received, ticks recorded). Percentiles of the
+- `TickFigures`: per-tick counters in one-second buckets (ticks, missed deadlines, tick time,
+  frame -> arm latency and the tick's lateness (start after its deadline) as log-spaced histograms, frames received, ticks recorded). Percentiles of the
   last minute come from summing 60 buckets' histograms, so nothing on the tick sorts anything, and a
   closed bucket is a small picklable value the control process can hand to the web process.
 
@@ -105,6 +105,8 @@ class Bucket:
     late_stops: int = 0
     tick_hist: list[int] = field(default_factory=lambda: [0] * N_BINS)
     lat_hist: list[int] = field(default_factory=lambda: [0] * N_BINS)
+    # how long after its deadline each tick started: what the watchdog's bound is chosen from
+    late_hist: list[int] = field(default_factory=lambda: [0] * N_BINS)
 
 
 class TickFigures:
@@ -114,7 +116,7 @@ class TickFigures:
         self._open = Bucket(now_ns)
 
     def tick(self, now_ns: int, *, tick_us: float, missed: bool, latency_us: float | None, frames: int,
-             recorded: bool) -> Bucket | None:
+             recorded: bool, late_us: float | None = None) -> Bucket | None:
         b = self._open
         b.ticks += 1
         b.missed += missed
@@ -123,6 +125,8 @@ class TickFigures:
         b.tick_hist[bin_of(tick_us)] += 1
         if latency_us is not None:
             b.lat_hist[bin_of(latency_us)] += 1
+        if late_us is not None:
+            b.late_hist[bin_of(late_us)] += 1
         if now_ns - b.start_ns < SECOND_NS:
             return None
         b.end_ns = now_ns
@@ -141,6 +145,11 @@ def _percentile(hist: np.ndarray, q: float) -> float | None:
     return bin_value(int(np.searchsorted(np.cumsum(hist), max(rank, 1))))
 
 
+def _max(hist: np.ndarray) -> float | None:
+    nonzero = np.flatnonzero(hist)
+    return bin_value(int(nonzero[-1])) if len(nonzero) else None
+
+
 def summarise(buckets: list[Bucket]) -> dict[str, Any]:
     """The figures of consecutive closed buckets (an empty window gives zeros and None percentiles)."""
     span_s = sum(b.end_ns - b.start_ns for b in buckets) / 1e9
@@ -149,6 +158,10 @@ def summarise(buckets: list[Bucket]) -> dict[str, Any]:
     tick_h = np.sum([b.tick_hist for b in buckets], axis=0) if buckets else np.zeros(N_BINS)
     lat_h = np.sum([b.lat_hist for b in buckets], axis=0) if buckets else np.zeros(N_BINS)
     lat50, lat99 = _percentile(lat_h, 50), _percentile(lat_h, 99)
+    late_h = np.sum([b.late_hist for b in buckets], axis=0) if buckets else np.zeros(N_BINS)
+    late = {f"late_ms_{name}": None if v is None else v / 1e3
+            for name, v in (("p50", _percentile(late_h, 50)), ("p99", _percentile(late_h, 99)),
+                            ("p999", _percentile(late_h, 99.9)), ("max", _max(late_h)))}
     return {
         "span_s": span_s, "ticks": ticks, "ticks_per_s": ticks / span_s if span_s else 0.0,
         "missed_deadlines": missed, "missed_fraction": missed / ticks if ticks else 0.0,
@@ -156,7 +169,7 @@ def summarise(buckets: list[Bucket]) -> dict[str, Any]:
         "latency_ms_p50": None if lat50 is None else lat50 / 1e3,
         "latency_ms_p99": None if lat99 is None else lat99 / 1e3,
         "frames_received": sum(b.frames for b in buckets), "ticks_recorded": sum(b.recorded for b in buckets),
-        "late_stops": sum(b.late_stops for b in buckets),
+        "late_stops": sum(b.late_stops for b in buckets), **late,
     }
 
 
@@ -172,7 +185,8 @@ class FigureWindow:
         t = self._total
         if t is None:
             self._total = Bucket(bucket.start_ns, bucket.end_ns, bucket.ticks, bucket.missed, bucket.frames,
-                                 bucket.recorded, bucket.late_stops, list(bucket.tick_hist), list(bucket.lat_hist))
+                                 bucket.recorded, bucket.late_stops, list(bucket.tick_hist), list(bucket.lat_hist),
+                                 list(bucket.late_hist))
             return
         t.end_ns = bucket.end_ns
         t.ticks += bucket.ticks
@@ -182,6 +196,7 @@ class FigureWindow:
         t.late_stops += bucket.late_stops
         t.tick_hist = [a + b for a, b in zip(t.tick_hist, bucket.tick_hist, strict=True)]
         t.lat_hist = [a + b for a, b in zip(t.lat_hist, bucket.lat_hist, strict=True)]
+        t.late_hist = [a + b for a, b in zip(t.late_hist, bucket.late_hist, strict=True)]
 
     def reset(self) -> None:
         self._minute.clear()

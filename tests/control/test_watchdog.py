@@ -15,6 +15,7 @@ from app.control.watchdog import (
     WatchdogConfig,
     bin_of,
     bin_value,
+    summarise,
 )
 
 PERIOD = 1_000_000  # 1 kHz
@@ -91,3 +92,21 @@ def test_an_empty_window_says_so() -> None:
     f = FigureWindow().figures()
     assert f["last_s"]["ticks"] == 0 and f["last_s"]["tick_us_p99"] is None
     assert f["last_min"]["ticks_per_s"] == 0.0
+
+
+def test_the_figures_give_how_late_the_ticks_started() -> None:
+    # 1001 ticks of one second: 981 start 0.1 ms after their deadline, 19 at 3 ms, one at 12 ms
+    figures = TickFigures(0)
+    lates = [100.0] * 980 + [3000.0] * 19 + [12000.0]
+    closed = None
+    for i, late in enumerate(lates):
+        closed = figures.tick(i * 1_000_000, tick_us=50.0, missed=False, latency_us=None, frames=1,
+                              recorded=False, late_us=late) or closed
+    closed = figures.tick(SECOND_NS, tick_us=50.0, missed=False, latency_us=None, frames=1, recorded=False,
+                          late_us=100.0) or closed
+    assert closed is not None
+    got = summarise([closed])
+    width = 2 ** (1 / 16)  # one histogram bin
+    assert 0.1 / width <= got["late_ms_p50"] <= 0.1 * width
+    assert 3.0 / width <= got["late_ms_p99"] <= 3.0 * width  # the 991st tick of 1001 is a 3 ms one
+    assert 12.0 / width <= got["late_ms_max"] <= 12.0 * width
