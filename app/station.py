@@ -73,6 +73,9 @@ class Station:
         self.pedal: SerialLink | None = None
         self.buttons: SerialLink | None = None
         self.teleop: ControlLoop | None = None  # Teleop, or TeleopProcess: the same contract
+        # the recorded pedal trial running now: every pedal frame the link receives is kept for it, beside
+        # the loop's ticks (a late loop maps only the newest frame; the record keeps them all)
+        self._frames_trial: int | None = None
         self.viewer = None
 
     # --- lifecycle -------------------------------------------------------------------------------
@@ -162,6 +165,11 @@ class Station:
         return self.tares.tare
 
     def _on_pedal_frame(self, tm: Any) -> None:
+        trial_id = self._frames_trial
+        if trial_id is not None and self.recorder is not None:
+            self.recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, counts=tm.msg.adc,
+                                                    newtons=self.tared(tm.msg.adc), trial_id=trial_id,
+                                                    kind="frame"))
         if self.tares.add(tm.msg.adc) is not None and self.teleop is not None:
             self._send_tare()
             self.teleop.hold("pedal tared")
@@ -192,6 +200,11 @@ class Station:
 
     def _on_event(self, kind: str, event: dict) -> None:
         log.info("control event %s: %s", kind, {k: v for k, v in event.items() if k != "kind"})
+        # the process loop's events come in order with its frames (one pipe), the thread loop's as they happen
+        if kind == "run_started":
+            self._frames_trial = event.get("trial_id") if event.get("interface") == "pedal" else None
+        elif kind == "run_finished":
+            self._frames_trial = None
         if self.recorder is None or kind in ("run_started", "run_finished"):
             return  # runs are recorded as trials; their start and end are the trial's own fields
         payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id", "task_clock_s")}

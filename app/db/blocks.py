@@ -49,6 +49,8 @@ from app.db.models import (
 logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
+# What a block's rows are (SampleBlock.kind): control ticks, or device frames as the link received them.
+SampleKind = Literal["tick", "frame"]
 # Columns whose values are integers (never fractional), in block order after t_ns and seq.
 INT_COLUMNS: tuple[str, ...] = (*SAMPLE_BUTTON_COLUMNS, *SAMPLE_COUNT_COLUMNS)
 FLOAT_COLUMNS: tuple[str, ...] = (
@@ -302,19 +304,29 @@ def columns_from_rows(
 
 def block_row(
     columns: dict[str, np.ndarray], *, trial_id: int | None, capture_id: int | None, float_width: FloatWidth = 4,
+    kind: SampleKind | None = None,
 ) -> dict[str, Any]:
-    """The values of one ``sample_blocks`` row for these samples (of one trial or capture, or neither)."""
+    """The values of one ``sample_blocks`` row for these samples (of one trial or capture, or neither).
+
+    ``kind`` None leaves the column out (a migration writing a table from before it)."""
     t_ns = columns["t_ns"]
-    return {
+    row = {
         "trial_id": trial_id, "capture_id": capture_id, "t0_ns": int(t_ns.min()), "t1_ns": int(t_ns.max()),
         "n": len(t_ns), "data": encode_block(columns, float_width=float_width),
     }
+    if kind is not None:
+        row["kind"] = kind
+    return row
 
 
-def _where(*, trial_id: int | None, capture_id: int | None) -> Any:
+def _where(*, trial_id: int | None, capture_id: int | None, kind: SampleKind | None = None) -> Any:
+    """One trial's or capture's blocks of one kind (None: the group's own, ticks of a trial, frames of a
+    capture; a pedal trial's frames are read with kind="frame")."""
     if (trial_id is None) == (capture_id is None):
         raise ValueError("give exactly one of trial_id and capture_id")
-    return SampleBlock.trial_id == trial_id if trial_id is not None else SampleBlock.capture_id == capture_id
+    kind = kind or ("tick" if trial_id is not None else "frame")
+    group = SampleBlock.trial_id == trial_id if trial_id is not None else SampleBlock.capture_id == capture_id
+    return group & (SampleBlock.kind == kind)
 
 
 def _group(trial_id: int | None, capture_id: int | None) -> list[Any]:
@@ -325,11 +337,15 @@ def _group(trial_id: int | None, capture_id: int | None) -> list[Any]:
 
 def iter_blocks(
     db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None,
-    unassigned: bool = False, blocks_per_fetch: int = 50,
+    unassigned: bool = False, blocks_per_fetch: int = 50, kind: SampleKind | None = None,
 ) -> Iterator[np.ndarray]:
     """A trial's or capture's samples (``unassigned``: those of neither) block by block, blocks in the
-    order of their first tick, samples in the order written. Memory: ``blocks_per_fetch`` blocks."""
-    where = _group(None, None) if unassigned else [_where(trial_id=trial_id, capture_id=capture_id)]
+    order of their first tick, samples in the order written. Memory: ``blocks_per_fetch`` blocks.
+    ``kind``: ticks or frames (None: the group's own, see `_where`)."""
+    if unassigned:
+        where = [*_group(None, None), *([SampleBlock.kind == kind] if kind else [])]
+    else:
+        where = [_where(trial_id=trial_id, capture_id=capture_id, kind=kind)]
     query = select(SampleBlock.data).where(*where).order_by(SampleBlock.t0_ns, SampleBlock.id)
     for (payload,) in db.execute(query.execution_options(yield_per=blocks_per_fetch)):
         yield decode_block(payload)
@@ -337,35 +353,41 @@ def iter_blocks(
 
 def iter_all_blocks(
     db: Session | Connection, *, blocks_per_fetch: int = 50,
-) -> Iterator[tuple[int | None, int | None, np.ndarray]]:
-    """Every block as (trial_id, capture_id, samples), in the order the blocks were written."""
-    query = select(SampleBlock.trial_id, SampleBlock.capture_id, SampleBlock.data).order_by(SampleBlock.id)
-    for trial_id, capture_id, payload in db.execute(query.execution_options(yield_per=blocks_per_fetch)):
-        yield trial_id, capture_id, decode_block(payload)
+) -> Iterator[tuple[int | None, int | None, SampleKind, np.ndarray]]:
+    """Every block as (trial_id, capture_id, kind, samples), in the order the blocks were written."""
+    query = select(SampleBlock.trial_id, SampleBlock.capture_id, SampleBlock.kind,
+                   SampleBlock.data).order_by(SampleBlock.id)
+    for trial_id, capture_id, kind, payload in db.execute(query.execution_options(yield_per=blocks_per_fetch)):
+        yield trial_id, capture_id, kind, decode_block(payload)
 
 
-def sample_groups(db: Session | Connection) -> list[tuple[int | None, int | None]]:
-    """The (trial_id, capture_id) pairs that hold samples: trials first, then captures, then neither."""
-    pairs = db.execute(select(SampleBlock.trial_id, SampleBlock.capture_id).distinct()).all()
-    return sorted(((t, c) for t, c in pairs), key=lambda p: (p[0] is None, p[0] or 0, p[1] is None, p[1] or 0))
+def sample_groups(db: Session | Connection) -> list[tuple[int | None, int | None, SampleKind]]:
+    """The (trial_id, capture_id, kind) that hold samples: trials first (ticks, then frames), then
+    captures, then neither."""
+    rows = db.execute(select(SampleBlock.trial_id, SampleBlock.capture_id, SampleBlock.kind).distinct()).all()
+    return sorted(((t, c, k) for t, c, k in rows),
+                  key=lambda p: (p[0] is None, p[0] or 0, p[1] is None, p[1] or 0, p[2] != "tick"))
 
 
 def read_samples(
     db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None,
+    kind: SampleKind | None = None,
 ) -> np.ndarray:
     """Every sample of one trial or capture, SAMPLE_DTYPE, in time order (ties: frame order).
 
+    A trial's ticks by default; ``kind="frame"``: every pedal frame the link received during it.
     The mapping fit, the replay, the analysis and the exports read samples through this function.
     """
-    blocks = list(iter_blocks(db, trial_id=trial_id, capture_id=capture_id))
+    blocks = list(iter_blocks(db, trial_id=trial_id, capture_id=capture_id, kind=kind))
     if not blocks:
         return np.empty(0, SAMPLE_DTYPE)
     samples = np.concatenate(blocks)
     return samples[np.lexsort((samples["seq"], samples["t_ns"]))]  # stable: blocks may overlap in time
 
 
-def count_samples(db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None) -> int:
-    """How many samples a trial or capture holds, without decoding them."""
+def count_samples(db: Session | Connection, *, trial_id: int | None = None, capture_id: int | None = None,
+                  kind: SampleKind | None = None) -> int:
+    """How many samples (ticks of a trial by default) a trial or capture holds, without decoding them."""
     query = select(func.coalesce(func.sum(SampleBlock.n), 0)).where(
-        _where(trial_id=trial_id, capture_id=capture_id))
+        _where(trial_id=trial_id, capture_id=capture_id, kind=kind))
     return int(db.execute(query).scalar_one())

@@ -6,7 +6,8 @@ written incrementally into a sink that the generator empties after every chunk.
 
 Why Parquet for samples: an A3 subject records millions of samples; as CSV they are a file of gigabytes
 no analyst wants to open. One Parquet file per trial and per capture (``samples/trial_<id>.parquet``,
-``samples/capture_<id>.parquet``; ``samples/unassigned.parquet`` for samples of neither) opens in
+``samples/capture_<id>.parquet``; ``samples/unassigned.parquet`` for samples of neither; a pedal
+trial's every received frame, kept beside its ticks, in ``samples/trial_<id>_frames.parquet``) opens in
 pandas (``pd.read_parquet``) or R (``arrow::read_parquet``) in seconds, typed, with each column's unit
 and meaning in the schema metadata (the codebook's). The all-samples CSV stays available by route.
 
@@ -33,7 +34,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from sqlalchemy import Engine, Table, select
 
-from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, iter_all_blocks, iter_blocks, sample_groups
+from app.db.blocks import INT_COLUMNS, SAMPLE_FIELDS, SampleKind, iter_all_blocks, iter_blocks, sample_groups
 from app.db.models import (
     SAMPLE_COMMAND_COLUMNS,
     SAMPLE_COUNT_COLUMNS,
@@ -94,7 +95,11 @@ def _ns(meaning: str) -> tuple[str, str]:
 _SAMPLE_ENTRIES: dict[str, tuple[str, str]] = {
     "trial_id": ("", "trials.id the sample belongs to (empty for calibration samples)"),
     "capture_id": ("", "calibration_captures.id the sample belongs to (empty for trial samples)"),
-    "t_ns": _ns("the control tick (trial samples) or the frame's arrival (capture samples)"),
+    "kind": ("tick | frame", "tick: one control tick (what drove the arm, the gated command, where the arm "
+             "went); frame: one device frame as the link received it: a capture's samples, and every pedal "
+             "frame of a recorded pedal trial kept beside its ticks (counts and tared newtons only; a late "
+             "loop maps only the newest frame, the frames show what it skipped)"),
+    "t_ns": _ns("the control tick (tick rows) or the frame's arrival at the station (frame rows)"),
     "seq": ("", "sequence number of the device frame in use: the pedal's for pedal samples, the button "
                 "box's for button samples (-1 before the first frame)"),
     "buttons_mask": ("bit mask 0-255", "button trials and button-round captures: the buttons held "
@@ -279,7 +284,7 @@ EVENT_PAYLOADS: dict[str, str] = {
 }
 TABLE_NAMES = tuple(EXPORTS)
 # The all-samples CSV: one row per sample, trial and capture first (no row id: samples are stored in blocks).
-SAMPLE_COLUMNS: tuple[str, ...] = ("trial_id", "capture_id", *SAMPLE_FIELDS)
+SAMPLE_COLUMNS: tuple[str, ...] = ("trial_id", "capture_id", "kind", *SAMPLE_FIELDS)
 assert tuple(_SAMPLE_ENTRIES) == SAMPLE_COLUMNS
 SAMPLES = "samples"
 # Every CSV there is: the tables (in the zip), then the all-samples CSV (by route; the zip has Parquet).
@@ -319,8 +324,9 @@ def _entries(name: str) -> dict[str, tuple[str, str]]:
     return _SAMPLE_ENTRIES if name == SAMPLES else EXPORTS[name][1]
 
 
-def _sample_cells(trial_id: int | None, capture_id: int | None, samples: np.ndarray) -> Iterator[list[str]]:
-    head = [format_cell(trial_id), format_cell(capture_id)]
+def _sample_cells(trial_id: int | None, capture_id: int | None, kind: str,
+                  samples: np.ndarray) -> Iterator[list[str]]:
+    head = [format_cell(trial_id), format_cell(capture_id), kind]
     columns = [samples[name].tolist() for name in SAMPLE_FIELDS]
     ints = [name in INT_COLUMNS for name in SAMPLE_FIELDS]
     for values in zip(*columns, strict=True):
@@ -341,8 +347,9 @@ def iter_samples_csv(engine: Engine, *, config: ExportConfig | None = None) -> I
     writer.writerow(SAMPLE_COLUMNS)
     with engine.connect() as connection:
         n = 0
-        for trial_id, capture_id, samples in iter_all_blocks(connection, blocks_per_fetch=config.blocks_per_fetch):
-            for cells in _sample_cells(trial_id, capture_id, samples):
+        for trial_id, capture_id, kind, samples in iter_all_blocks(connection,
+                                                                   blocks_per_fetch=config.blocks_per_fetch):
+            for cells in _sample_cells(trial_id, capture_id, kind, samples):
                 writer.writerow(cells)
                 n += 1
                 if n % config.rows_per_chunk == 0:
@@ -447,12 +454,18 @@ class _Counted:
 
 
 def _parquet_type(name: str) -> pa.DataType:
+    if name == "kind":
+        return pa.string()
     if name in ("trial_id", "capture_id", "t_ns", "seq"):
         return pa.int64()
     return pa.int32() if name in INT_COLUMNS else pa.float64()
 
 
-def parquet_schema(*, trial_id: int | None, capture_id: int | None) -> pa.Schema:
+def _kind(trial_id: int | None, capture_id: int | None, kind: SampleKind | None) -> SampleKind:
+    return kind or ("frame" if capture_id is not None else "tick")
+
+
+def parquet_schema(*, trial_id: int | None, capture_id: int | None, kind: SampleKind | None = None) -> pa.Schema:
     """The samples' Parquet schema: typed columns, each with its codebook unit and meaning as metadata.
 
     Floats are float64: the value stored (float32 for the recorder's blocks, widened exactly). Empty
@@ -466,14 +479,14 @@ def parquet_schema(*, trial_id: int | None, capture_id: int | None) -> pa.Schema
     codebook = {name: {"unit": unit, "meaning": meaning} for name, (unit, meaning) in _SAMPLE_ENTRIES.items()}
     metadata = {"codebook": json.dumps(codebook, ensure_ascii=False),
                 "trial_id": format_cell(trial_id), "capture_id": format_cell(capture_id),
-                "order": "time (t_ns, then seq)"}
+                "kind": _kind(trial_id, capture_id, kind), "order": "time (t_ns, then seq)"}
     return pa.schema(fields, metadata=metadata)
 
 
 def samples_table(samples: np.ndarray, *, trial_id: int | None, capture_id: int | None,
-                  schema: pa.Schema | None = None) -> pa.Table:
+                  schema: pa.Schema | None = None, kind: SampleKind | None = None) -> pa.Table:
     """Samples (app/db/blocks.py SAMPLE_DTYPE) as an Arrow table of ``parquet_schema``."""
-    schema = schema or parquet_schema(trial_id=trial_id, capture_id=capture_id)
+    schema = schema or parquet_schema(trial_id=trial_id, capture_id=capture_id, kind=kind)
     n = len(samples)
     arrays = []
     for field in schema:
@@ -481,6 +494,8 @@ def samples_table(samples: np.ndarray, *, trial_id: int | None, capture_id: int 
         if name in ("trial_id", "capture_id"):
             value = trial_id if name == "trial_id" else capture_id
             arrays.append(pa.nulls(n, pa.int64()) if value is None else pa.array(np.full(n, value, np.int64)))
+        elif name == "kind":
+            arrays.append(pa.array([_kind(trial_id, capture_id, kind)] * n, pa.string()))
         elif name in ("t_ns", "seq"):
             arrays.append(pa.array(samples[name]))
         else:
@@ -494,7 +509,7 @@ def samples_table(samples: np.ndarray, *, trial_id: int | None, capture_id: int 
 
 def write_samples_parquet(
     out: Any, engine: Engine, *, trial_id: int | None, capture_id: int | None,
-    config: ExportConfig | None = None,
+    config: ExportConfig | None = None, kind: SampleKind | None = None,
 ) -> Iterator[int]:
     """Write one trial's or capture's samples as Parquet to ``out``, a row group at a time.
 
@@ -503,7 +518,7 @@ def write_samples_parquet(
     within each row group sorted by (t_ns, seq).
     """
     config = config or ExportConfig()
-    schema = parquet_schema(trial_id=trial_id, capture_id=capture_id)
+    schema = parquet_schema(trial_id=trial_id, capture_id=capture_id, kind=kind)
     writer = pq.ParquetWriter(out, schema, compression="zstd")
     pending: list[np.ndarray] = []
     size = 0
@@ -511,7 +526,8 @@ def write_samples_parquet(
     def write() -> int:
         samples = np.concatenate(pending)
         samples = samples[np.lexsort((samples["seq"], samples["t_ns"]))]
-        writer.write_table(samples_table(samples, trial_id=trial_id, capture_id=capture_id, schema=schema))
+        writer.write_table(samples_table(samples, trial_id=trial_id, capture_id=capture_id, schema=schema,
+                                         kind=kind))
         pending.clear()
         return len(samples)
 
@@ -519,7 +535,7 @@ def write_samples_parquet(
         with engine.connect() as connection:
             for block in iter_blocks(connection, trial_id=trial_id, capture_id=capture_id,
                                      unassigned=trial_id is None and capture_id is None,
-                                     blocks_per_fetch=config.blocks_per_fetch):
+                                     blocks_per_fetch=config.blocks_per_fetch, kind=kind):
                 pending.append(block)
                 size += len(block)
                 if size >= config.samples_per_row_group:
@@ -532,12 +548,12 @@ def write_samples_parquet(
     yield 0
 
 
-def parquet_name(trial_id: int | None, capture_id: int | None) -> str:
+def parquet_name(trial_id: int | None, capture_id: int | None, kind: SampleKind | None = None) -> str:
     if trial_id is not None:
-        return f"samples/trial_{trial_id}.parquet"
+        return f"samples/trial_{trial_id}{'_frames' if kind == 'frame' else ''}.parquet"
     if capture_id is not None:
         return f"samples/capture_{capture_id}.parquet"
-    return "samples/unassigned.parquet"
+    return f"samples/unassigned{'_frames' if kind == 'frame' else ''}.parquet"
 
 
 def iter_parquet(
@@ -571,13 +587,13 @@ def iter_zip(engine: Engine, *, config: ExportConfig | None = None) -> Iterator[
                 yield data
         with engine.connect() as connection:
             groups = sample_groups(connection)
-        for trial_id, capture_id in groups:
+        for trial_id, capture_id, kind in groups:
             # Parquet is compressed already (zstd): stored, not deflated again
-            info = zipfile.ZipInfo(parquet_name(trial_id, capture_id))
+            info = zipfile.ZipInfo(parquet_name(trial_id, capture_id, kind))
             info.compress_type = zipfile.ZIP_STORED
             with archive.open(info, "w", force_zip64=True) as member:
                 for _ in write_samples_parquet(_Counted(member), engine, trial_id=trial_id,
-                                               capture_id=capture_id, config=config):
+                                               capture_id=capture_id, config=config, kind=kind):
                     data = sink.take()
                     if data:
                         yield data

@@ -387,8 +387,8 @@ class SampleBlock(Base):
 
     Per sample: what drove the arm (pedal counts and tared newtons, or the button mask and speed level),
     the mapped signal, the gated velocity command, the tool pose and joints, t_ns and seq: every column
-    of app/db/blocks.py SAMPLE_FIELDS. ``data`` is their compressed arrays (app/db/blocks.py
-    encode_block); ``t0_ns``/``t1_ns`` the first and last t_ns, ``n`` the count, so a range or a count is
+    of app/db/blocks.py SAMPLE_FIELDS; ``kind`` says whether they are ticks or frames. ``data`` is their
+    compressed arrays (app/db/blocks.py encode_block); ``t0_ns``/``t1_ns`` the first and last t_ns, ``n`` the count, so a range or a count is
     found without decoding. A block belongs to a trial or to a capture (or neither, e.g. free practice).
     Read samples with app/db/blocks.py read_samples, never from this table directly.
     """
@@ -398,6 +398,7 @@ class SampleBlock(Base):
         Index("ix_sample_blocks_trial_id_t0_ns", "trial_id", "t0_ns"),
         Index("ix_sample_blocks_capture_id_t0_ns", "capture_id", "t0_ns"),
         CheckConstraint("n > 0 AND t1_ns >= t0_ns", name="span"),
+        CheckConstraint("kind IN ('tick', 'frame')", name="sample_kind"),
     )
 
     id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
@@ -407,6 +408,10 @@ class SampleBlock(Base):
     t1_ns: Mapped[int] = mapped_column(BigInteger)
     n: Mapped[int] = mapped_column(Integer)
     data: Mapped[bytes] = mapped_column(LargeBinary)
+    # tick: one row per control tick (what drove the arm, where it went); frame: one row per device frame
+    # as the link received it (a capture's samples, and every pedal frame of a recorded pedal run, kept
+    # beside its ticks: a late loop maps only the newest frame, the record keeps them all)
+    kind: Mapped[str] = mapped_column(String(5), default="tick", server_default="tick")
 
 
 class QuestionnaireAnswer(Base):

@@ -26,7 +26,7 @@ from typing import Any, TypeVar
 from sqlalchemy import Engine, insert
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.db.blocks import SAMPLE_FIELDS, FloatWidth, block_row, columns_from_rows
+from app.db.blocks import SAMPLE_FIELDS, FloatWidth, SampleKind, block_row, columns_from_rows
 from app.db.models import (
     SAMPLE_BUTTON_COLUMNS,
     SAMPLE_COMMAND_COLUMNS,
@@ -68,6 +68,9 @@ class SampleRecord:
     joints: Sequence[float] | None = None
     trial_id: int | None = None
     capture_id: int | None = None
+    # tick: a control tick; frame: a device frame as the link received it (None: frame for a capture,
+    # else tick; app/db/models.py SampleBlock.kind)
+    kind: SampleKind | None = None
 
 
 @dataclass(frozen=True)
@@ -110,8 +113,8 @@ class _Command:
         self.future: Future[Any] = Future()
 
 
-# The tuple layout of one buffered sample: its trial and capture, then every field of a block.
-SAMPLE_COLUMNS: tuple[str, ...] = ("trial_id", "capture_id", *SAMPLE_FIELDS)
+# The tuple layout of one buffered sample: its trial, capture and kind, then every field of a block.
+SAMPLE_COLUMNS: tuple[str, ...] = ("trial_id", "capture_id", "kind", *SAMPLE_FIELDS)
 _GROUPS = (
     (SAMPLE_BUTTON_COLUMNS, "buttons"),
     (SAMPLE_COUNT_COLUMNS, "counts"),
@@ -121,7 +124,8 @@ _GROUPS = (
     (SAMPLE_POSE_COLUMNS, "pose"),
     (SAMPLE_JOINT_COLUMNS, "joints"),
 )
-assert SAMPLE_COLUMNS == ("trial_id", "capture_id", "t_ns", "seq", *(c for names, _ in _GROUPS for c in names))
+assert SAMPLE_COLUMNS == ("trial_id", "capture_id", "kind", "t_ns", "seq",
+                          *(c for names, _ in _GROUPS for c in names))
 
 
 def sample_to_tuple(sample: SampleRecord | Mapping[str, Any]) -> tuple[Any, ...]:
@@ -131,7 +135,7 @@ def sample_to_tuple(sample: SampleRecord | Mapping[str, Any]) -> tuple[Any, ...]
         if unknown:
             raise ValueError(f"unknown sample columns {sorted(unknown)}")
         return tuple(sample.get(c) for c in SAMPLE_COLUMNS)
-    values: list[Any] = [sample.trial_id, sample.capture_id, int(sample.t_ns), int(sample.seq)]
+    values: list[Any] = [sample.trial_id, sample.capture_id, sample.kind, int(sample.t_ns), int(sample.seq)]
     for names, attribute in _GROUPS:
         group = getattr(sample, attribute)
         if group is None:
@@ -153,16 +157,18 @@ def sample_to_row(sample: SampleRecord | Mapping[str, Any]) -> dict[str, Any]:
 def blocks_from_tuples(
     rows: Sequence[tuple[Any, ...]], *, block_samples: int, float_width: FloatWidth = 4,
 ) -> list[dict[str, Any]]:
-    """``sample_blocks`` rows for buffered samples (SAMPLE_COLUMNS tuples): grouped by trial and capture
+    """``sample_blocks`` rows for buffered samples (SAMPLE_COLUMNS tuples): grouped by trial, capture and kind
     in arrival order, at most ``block_samples`` each."""
-    groups: dict[tuple[Any, Any], list[tuple[Any, ...]]] = {}
+    groups: dict[tuple[Any, Any, Any], list[tuple[Any, ...]]] = {}
     for row in rows:
-        groups.setdefault((row[0], row[1]), []).append(row[2:])
+        kind = row[2] or ("frame" if row[1] is not None else "tick")
+        groups.setdefault((row[0], row[1], kind), []).append(row[3:])
     blocks = []
-    for (trial_id, capture_id), values in groups.items():
+    for (trial_id, capture_id, kind), values in groups.items():
         for start in range(0, len(values), block_samples):
             columns = columns_from_rows(values[start:start + block_samples])
-            blocks.append(block_row(columns, trial_id=trial_id, capture_id=capture_id, float_width=float_width))
+            blocks.append(block_row(columns, trial_id=trial_id, capture_id=capture_id, float_width=float_width,
+                                    kind=kind))
     return blocks
 
 

@@ -54,7 +54,9 @@ def _sleeper(seconds: float, out: mp.Queue) -> None:
     late.sort()
     n = len(late) or 1
     out.put({"missed_fraction": missed / max(missed + len(late), 1), "wake_us_p50": late[n // 2] / 1e3 if late else 0,
-             "wake_us_p99": late[min(n - 1, int(n * 0.99))] / 1e3 if late else 0})
+             "wake_us_p99": late[min(n - 1, int(n * 0.99))] / 1e3 if late else 0,
+             "wake_us_p999": late[min(n - 1, int(n * 0.999))] / 1e3 if late else 0,
+             "wake_us_max": late[-1] / 1e3 if late else 0})
 
 
 async def _ws_client(url: str, counts: list[int], i: int, stop: float) -> None:
@@ -214,6 +216,23 @@ def main() -> None:
     for name, f in rows.items():
         mine, plain = f.get("missed_fraction", 0.0), f.get("sleeper_missed_fraction", 0.0)
         print(f"  {name}: missed {100 * mine:.2f}% vs a plain 1 kHz sleeper's {100 * plain:.2f}% in the same seconds")
+    print("\nhow late the ticks started (the watchdog's input) against a plain sleeper's wake-up lateness:")
+    print(f"{'condition':16s} {'late p50':>9s} {'p99':>7s} {'p99.9':>7s} {'max':>7s} {'wdog':>5s} | "
+          f"{'sleeper p99':>11s} {'p99.9':>7s} {'max':>7s}")
+    for name, f in rows.items():
+        def ms(key: str, f: dict = f) -> str:
+            x = f.get(key)
+            return "      -" if x is None else f"{x:7.2f}"
+        def us(key: str, f: dict = f) -> str:
+            x = f.get(key)
+            return "      -" if x is None else f"{x / 1e3:7.2f}"
+        print(f"{name:16s} {ms('late_ms_p50')}ms {ms('late_ms_p99')} {ms('late_ms_p999')} {ms('late_ms_max')} "
+              f"{f.get('late_stops', 0):5.0f} |     {us('sleeper_wake_us_p99')} {us('sleeper_wake_us_p999')} "
+              f"{us('sleeper_wake_us_max')}  (ms)")
+    from app.control.ratelaw import DEFAULT_MAX_SPEED
+    v = float(sum(c * c for c in DEFAULT_MAX_SPEED[:3]) ** 0.5)
+    print(f"at the rate law's top speed ({v:.1f} mm/s, all three axes at once) the arm travels "
+          + ", ".join(f"{v * b / 1e3:.2f} mm in {b} ms" for b in (5, 10, 20, 50, 100)))
     print("\nwhere the tick's time goes (thread loop, cProfile, tottime):")
     print(profile_tick())
 
