@@ -46,7 +46,9 @@ def test_a_pedal_trial_keeps_every_frame_beside_its_ticks_and_the_export_says_wh
         frames = read_samples(s, trial_id=tid, kind="frame")
         assert count_samples(s, trial_id=tid) == len(ticks)
         assert count_samples(s, trial_id=tid, kind="frame") == len(frames)
-    assert len(ticks) > 500 and len(frames) > 500
+    # how many depends on this machine's load (1.5 s of 1 kHz at best); what matters is that none is lost
+    assert len(ticks) > 100 and len(frames) > 100
+    assert len(frames) >= len(set(ticks["seq"][ticks["seq"] >= 0])) - 1, "at least every frame a tick mapped"
     # every frame the link received during the run, none skipped, whatever the loop mapped
     assert np.all(np.diff(frames["seq"]) == 1), "consecutive pedal frames"
     assert set(ticks["seq"][ticks["seq"] >= 0]) <= set(frames["seq"]) | {frames["seq"][0] - 1}, \

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import httpx
 
-from tests.app.station_process import free_port, station_process
+from tests.app.station_process import auth, free_port, station_process
 
 WINDOW_S = 10.0
 WS_CLIENTS = 20  # of each kind
@@ -59,10 +59,10 @@ def _sleeper(seconds: float, out: mp.Queue) -> None:
              "wake_us_max": late[-1] / 1e3 if late else 0})
 
 
-async def _ws_client(url: str, counts: list[int], i: int, stop: float) -> None:
+async def _ws_client(url: str, counts: list[int], i: int, stop: float, headers: dict[str, str]) -> None:
     import websockets
 
-    async with websockets.connect(url, max_size=None) as ws:
+    async with websockets.connect(url, max_size=None, additional_headers=headers) as ws:
         while time.monotonic() < stop:
             try:
                 await asyncio.wait_for(ws.recv(), timeout=1.0)
@@ -71,8 +71,8 @@ async def _ws_client(url: str, counts: list[int], i: int, stop: float) -> None:
             counts[i] += 1
 
 
-async def _getter(base: str, lat: list[float], stop: float) -> None:
-    async with httpx.AsyncClient(base_url=base, timeout=10) as c:
+async def _getter(base: str, lat: list[float], stop: float, headers: dict[str, str]) -> None:
+    async with httpx.AsyncClient(base_url=base, timeout=10, headers=headers) as c:
         t_next = time.monotonic()
         pending: set[asyncio.Task] = set()
 
@@ -89,7 +89,7 @@ async def _getter(base: str, lat: list[float], stop: float) -> None:
         await asyncio.gather(*pending, return_exceptions=True)
 
 
-def _load(base: str, seconds: float, out: mp.Queue) -> None:
+def _load(base: str, seconds: float, out: mp.Queue, headers: dict[str, str]) -> None:
     """The clients, in a process of their own: websockets on both routes and the GET stream."""
     ws = base.replace("http", "ws")
     state = [0] * WS_CLIENTS
@@ -98,9 +98,9 @@ def _load(base: str, seconds: float, out: mp.Queue) -> None:
 
     async def main() -> None:
         stop = time.monotonic() + seconds
-        tasks = [_ws_client(f"{ws}/ws/state", state, i, stop) for i in range(WS_CLIENTS)]
-        tasks += [_ws_client(f"{ws}/ws/live", live, i, stop) for i in range(WS_CLIENTS)]
-        tasks.append(_getter(base, lat, stop))
+        tasks = [_ws_client(f"{ws}/ws/state", state, i, stop, headers) for i in range(WS_CLIENTS)]
+        tasks += [_ws_client(f"{ws}/ws/live", live, i, stop, headers) for i in range(WS_CLIENTS)]
+        tasks.append(_getter(base, lat, stop, headers))
         await asyncio.gather(*tasks, return_exceptions=True)
 
     asyncio.run(main())
@@ -122,8 +122,9 @@ def measure(*, process: bool, loaded: bool) -> dict:
     ctx = mp.get_context("spawn")
     viser_port = free_port() if loaded else 0
     env = {"STATION_CONTROL_PROCESS": str(process).lower(), "STATION_VISER_PORT": str(viser_port)}
-    with tempfile.TemporaryDirectory() as tmp, station_process(Path(tmp), extra_env=env) as (_, base):
-        http = httpx.Client(base_url=base, timeout=10)
+    # a shared machine under load may take minutes to start pybullet and the devices
+    with tempfile.TemporaryDirectory() as tmp, station_process(Path(tmp), extra_env=env, start_timeout_s=300) as (_, base):
+        http = httpx.Client(base_url=base, timeout=10, headers=auth(base))  # every route needs a sign-in
         stop_view = threading.Event()
         if loaded:
             threading.Thread(target=_viser_client, args=(viser_port, stop_view), daemon=True).start()
@@ -131,7 +132,7 @@ def measure(*, process: bool, loaded: bool) -> dict:
         q: mp.Queue = ctx.Queue()
         procs = [ctx.Process(target=_sleeper, args=(WINDOW_S + 1, q))]
         if loaded:
-            procs.append(ctx.Process(target=_load, args=(base, WINDOW_S + 1, q)))
+            procs.append(ctx.Process(target=_load, args=(base, WINDOW_S + 1, q, auth(base))))
         for p in procs:
             p.start()
         t_end = time.monotonic() + WINDOW_S + 1.5
