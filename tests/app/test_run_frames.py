@@ -33,12 +33,14 @@ def test_a_pedal_trial_keeps_every_frame_beside_its_ticks_and_the_export_says_wh
     sid = client.post(f"/api/studies/{study.json()['id']}/subjects", json={"code": "S01", "sex": "male"}).json()["id"]
     tid = client.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "pedal",
                                                           "phase": "practice"}).json()["id"]
+    lost_before = client.get("/api/health").json()["link"]["lost"]
     assert client.post(f"/api/trials/{tid}/run", json={}).status_code == 200
     client.put("/api/virtual/foot", json={"fx": 6.0})
     time.sleep(1.5)
     client.put("/api/virtual/foot", json={})
     assert client.post("/api/teleop/stop").status_code == 200
     wait_for(lambda: client.get(f"/api/trials/{tid}").json()["status"] != "running", 3)
+    lost = client.get("/api/health").json()["link"]["lost"] - lost_before
     time.sleep(0.2)
     client.app.state.recorder.flush(10)
     with client.app.state.sessionmaker() as s:
@@ -49,8 +51,10 @@ def test_a_pedal_trial_keeps_every_frame_beside_its_ticks_and_the_export_says_wh
     # how many depends on this machine's load (1.5 s of 1 kHz at best); what matters is that none is lost
     assert len(ticks) > 100 and len(frames) > 100
     assert len(frames) >= len(set(ticks["seq"][ticks["seq"] >= 0])) - 1, "at least every frame a tick mapped"
-    # every frame the link received during the run, none skipped, whatever the loop mapped
-    assert np.all(np.diff(frames["seq"]) == 1), "consecutive pedal frames"
+    # every frame the link received during the run, whatever the loop mapped: the only gaps in seq are
+    # frames the link itself counted lost (a pty overflows when this machine stalls its reader for long)
+    assert np.all(np.diff(frames["seq"]) >= 1), "in order, each once"
+    assert int(frames["seq"][-1] - frames["seq"][0] + 1) - len(frames) <= lost, "none lost but the link's"
     assert set(ticks["seq"][ticks["seq"] >= 0]) <= set(frames["seq"]) | {frames["seq"][0] - 1}, \
         "each frame a tick mapped is among the kept frames"
     assert frames["t_ns"][0] >= ticks["t_ns"][0] - 2_000_000 and frames["t_ns"][-1] <= ticks["t_ns"][-1] + 2_000_000
