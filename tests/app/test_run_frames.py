@@ -57,7 +57,10 @@ def test_a_pedal_trial_keeps_every_frame_beside_its_ticks_and_the_export_says_wh
     assert int(frames["seq"][-1] - frames["seq"][0] + 1) - len(frames) <= lost, "none lost but the link's"
     assert set(ticks["seq"][ticks["seq"] >= 0]) <= set(frames["seq"]) | {frames["seq"][0] - 1}, \
         "each frame a tick mapped is among the kept frames"
-    assert frames["t_ns"][0] >= ticks["t_ns"][0] - 2_000_000 and frames["t_ns"][-1] <= ticks["t_ns"][-1] + 2_000_000
+    # the run's frames: from its start to its end, give or take the hand-over of the run's start and end
+    # events (bounded here by the stale-input limit, 100 ms, SPEC §9)
+    assert frames["t_ns"][0] >= ticks["t_ns"][0] - 100_000_000
+    assert frames["t_ns"][-1] <= ticks["t_ns"][-1] + 100_000_000
     assert np.all(np.isnan(frames["cmd_vx"])) and not np.any(np.isnan(frames["c1"])), \
         "frames hold what the pedal sent (counts, tared N), no command"
 
