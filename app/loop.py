@@ -5,7 +5,7 @@ Two loops keep it: `app.teleop.Teleop` (a thread of the station process) and
 `ControlLoop`, never one of them by name, so every caller is checked against this one list and both
 variants are tested through it (lerobot's `robots/robot.py` is the habit: one small contract, several
 devices behind it). `FrameSource` (defined beside the frames in `hardware.link`, re-exported here) is
-what the loop reads of a link: the real `SerialLink` and the control process's `LinkView` both provide it.
+what the loop reads of a link: `SerialLink` (the thread loop's) and `hardware.polled.PolledLink` (the control process's) both provide it.
 """
 
 from __future__ import annotations
