@@ -26,6 +26,7 @@ from hardware.pedal.calibration import Calibration, Tare
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
 from hardware.pedal.reading import PedalReading, convert_reading
 from hardware.pedal.tare import TareCollector
+from hardware.polled import LinkMirror
 from hardware.virtual.launcher import VirtualProcess
 
 log = logging.getLogger(__name__)
@@ -51,6 +52,9 @@ class Station:
         self.pedal: SerialLink | None = None
         self.buttons: SerialLink | None = None
         self.teleop: ControlLoop | None = None  # Teleop, or TeleopProcess: the same contract
+        # the recorded pedal trial running now: every pedal frame the link receives is kept for it, beside
+        # the loop's ticks (a late loop maps only the newest frame; the record keeps them all)
+        self._frames_trial: int | None = None
         self.viewer = None
 
     # --- lifecycle -------------------------------------------------------------------------------
@@ -63,21 +67,24 @@ class Station:
         except Exception:
             self.stop()
             raise
+        # with the loop in its own process that process opens the ports; this one holds mirrors it feeds
+        link_cls = LinkMirror if s.control_process else SerialLink
         if pedal_url:
-            self.pedal = SerialLink(pedal_url, kind=protocol.KIND_PEDAL, baudrate=s.baudrate,
-                                    desired_rate_hz=s.pedal_rate_hz, name="pedal")
+            self.pedal = link_cls(pedal_url, kind=protocol.KIND_PEDAL, baudrate=s.baudrate,
+                                  desired_rate_hz=s.pedal_rate_hz, name="pedal")
             self.pedal.add_listener(self._on_pedal_frame)
             self.pedal.start()
         if buttons_url:
-            self.buttons = SerialLink(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
-                                      desired_rate_hz=s.buttons_rate_hz, name="buttons")
+            self.buttons = link_cls(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
+                                    desired_rate_hz=s.buttons_rate_hz, name="buttons")
             self.buttons.start()
         config = TeleopConfig(rate_hz=s.control_rate_hz, watchdog=WatchdogConfig(
             late_after_ms=s.control_late_ms, late_run=s.control_late_run))
         if s.control_process:
             from app.control_process import TeleopProcess
 
-            self.teleop = TeleopProcess(pedal=self.pedal, buttons=self.buttons, config=config,
+            self.teleop = TeleopProcess(pedal=self.pedal, buttons=self.buttons,  # type: ignore[arg-type]
+                                        config=config,
                                         calibration=self.calibration, geometry=self.geometry,
                                         on_sample=self._on_sample, on_event=self._on_event,
                                         on_finish=self._on_finish)
@@ -140,6 +147,11 @@ class Station:
         return self.tares.tare
 
     def _on_pedal_frame(self, tm: Any) -> None:
+        trial_id = self._frames_trial
+        if trial_id is not None and self.recorder is not None:
+            self.recorder.record_sample(SampleRecord(t_ns=tm.t_ns, seq=tm.msg.seq, counts=tm.msg.adc,
+                                                    newtons=self.tared(tm.msg.adc), trial_id=trial_id,
+                                                    kind="frame"))
         if self.tares.add(tm.msg.adc) is not None and self.teleop is not None:
             self._send_tare()
             self.teleop.hold("pedal tared")
@@ -170,6 +182,11 @@ class Station:
 
     def _on_event(self, kind: str, event: dict) -> None:
         log.info("control event %s: %s", kind, {k: v for k, v in event.items() if k != "kind"})
+        # the process loop's events come in order with its frames (one pipe), the thread loop's as they happen
+        if kind == "run_started":
+            self._frames_trial = event.get("trial_id") if event.get("interface") == "pedal" else None
+        elif kind == "run_finished":
+            self._frames_trial = None
         if self.recorder is None or kind in ("run_started", "run_finished"):
             return  # runs are recorded as trials; their start and end are the trial's own fields
         payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id", "task_clock_s")}

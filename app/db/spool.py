@@ -28,7 +28,8 @@ from app.db.models import SampleBlock
 logger = logging.getLogger(__name__)
 
 SUFFIX = ".block"
-_HEADER_KEYS = ("trial_id", "capture_id", "t0_ns", "t1_ns", "n")
+# kind: a pedal trial keeps its frames beside its ticks (0008); a spooled block must come back as the same
+_HEADER_KEYS = ("trial_id", "capture_id", "kind", "t0_ns", "t1_ns", "n")
 
 
 class Spool:
@@ -58,7 +59,7 @@ class Spool:
                 self._counter += 1
                 # nanoseconds then a counter: names sort in writing order, also across restarts
                 name = f"{time.time_ns():020d}-{self._counter:08d}{SUFFIX}"
-                header = json.dumps({k: block[k] for k in _HEADER_KEYS}).encode()
+                header = json.dumps({k: block.get(k) for k in _HEADER_KEYS}).encode()
                 tmp = self.folder / f".{name}.tmp"
                 with tmp.open("wb") as f:
                     f.write(header + b"\n" + bytes(block["data"]))
@@ -71,7 +72,10 @@ class Spool:
     def read(path: Path) -> dict[str, Any]:
         raw = path.read_bytes()
         header, _, data = raw.partition(b"\n")
-        return {**json.loads(header), "data": data}
+        block = {**json.loads(header), "data": data}
+        if block.get("kind") is None:  # a block spooled before kinds, or left unsaid: the group's own kind
+            block["kind"] = "frame" if block.get("capture_id") is not None else "tick"
+        return block
 
     def replay(self, factory: sessionmaker[Session]) -> int:
         """Write every spooled block to the database, oldest first; returns how many were written.
@@ -87,7 +91,7 @@ class Spool:
                     SampleBlock.capture_id.is_(None) if block["capture_id"] is None
                     else SampleBlock.capture_id == block["capture_id"],
                     SampleBlock.t0_ns == block["t0_ns"], SampleBlock.t1_ns == block["t1_ns"],
-                    SampleBlock.n == block["n"]).limit(1))
+                    SampleBlock.kind == block["kind"], SampleBlock.n == block["n"]).limit(1))
                 if seen is None:
                     session.execute(insert(SampleBlock.__table__), [block])
                     session.commit()

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import httpx
 
-from tests.app.station_process import free_port, station_process
+from tests.app.station_process import auth, free_port, station_process
 
 WINDOW_S = 10.0
 WS_CLIENTS = 20  # of each kind
@@ -54,13 +54,15 @@ def _sleeper(seconds: float, out: mp.Queue) -> None:
     late.sort()
     n = len(late) or 1
     out.put({"missed_fraction": missed / max(missed + len(late), 1), "wake_us_p50": late[n // 2] / 1e3 if late else 0,
-             "wake_us_p99": late[min(n - 1, int(n * 0.99))] / 1e3 if late else 0})
+             "wake_us_p99": late[min(n - 1, int(n * 0.99))] / 1e3 if late else 0,
+             "wake_us_p999": late[min(n - 1, int(n * 0.999))] / 1e3 if late else 0,
+             "wake_us_max": late[-1] / 1e3 if late else 0})
 
 
-async def _ws_client(url: str, counts: list[int], i: int, stop: float) -> None:
+async def _ws_client(url: str, counts: list[int], i: int, stop: float, headers: dict[str, str]) -> None:
     import websockets
 
-    async with websockets.connect(url, max_size=None) as ws:
+    async with websockets.connect(url, max_size=None, additional_headers=headers) as ws:
         while time.monotonic() < stop:
             try:
                 await asyncio.wait_for(ws.recv(), timeout=1.0)
@@ -69,8 +71,8 @@ async def _ws_client(url: str, counts: list[int], i: int, stop: float) -> None:
             counts[i] += 1
 
 
-async def _getter(base: str, lat: list[float], stop: float) -> None:
-    async with httpx.AsyncClient(base_url=base, timeout=10) as c:
+async def _getter(base: str, lat: list[float], stop: float, headers: dict[str, str]) -> None:
+    async with httpx.AsyncClient(base_url=base, timeout=10, headers=headers) as c:
         t_next = time.monotonic()
         pending: set[asyncio.Task] = set()
 
@@ -87,7 +89,7 @@ async def _getter(base: str, lat: list[float], stop: float) -> None:
         await asyncio.gather(*pending, return_exceptions=True)
 
 
-def _load(base: str, seconds: float, out: mp.Queue) -> None:
+def _load(base: str, seconds: float, out: mp.Queue, headers: dict[str, str]) -> None:
     """The clients, in a process of their own: websockets on both routes and the GET stream."""
     ws = base.replace("http", "ws")
     state = [0] * WS_CLIENTS
@@ -96,9 +98,9 @@ def _load(base: str, seconds: float, out: mp.Queue) -> None:
 
     async def main() -> None:
         stop = time.monotonic() + seconds
-        tasks = [_ws_client(f"{ws}/ws/state", state, i, stop) for i in range(WS_CLIENTS)]
-        tasks += [_ws_client(f"{ws}/ws/live", live, i, stop) for i in range(WS_CLIENTS)]
-        tasks.append(_getter(base, lat, stop))
+        tasks = [_ws_client(f"{ws}/ws/state", state, i, stop, headers) for i in range(WS_CLIENTS)]
+        tasks += [_ws_client(f"{ws}/ws/live", live, i, stop, headers) for i in range(WS_CLIENTS)]
+        tasks.append(_getter(base, lat, stop, headers))
         await asyncio.gather(*tasks, return_exceptions=True)
 
     asyncio.run(main())
@@ -120,8 +122,9 @@ def measure(*, process: bool, loaded: bool) -> dict:
     ctx = mp.get_context("spawn")
     viser_port = free_port() if loaded else 0
     env = {"STATION_CONTROL_PROCESS": str(process).lower(), "STATION_VISER_PORT": str(viser_port)}
-    with tempfile.TemporaryDirectory() as tmp, station_process(Path(tmp), extra_env=env) as (_, base):
-        http = httpx.Client(base_url=base, timeout=10)
+    # a shared machine under load may take minutes to start pybullet and the devices
+    with tempfile.TemporaryDirectory() as tmp, station_process(Path(tmp), extra_env=env, start_timeout_s=300) as (_, base):
+        http = httpx.Client(base_url=base, timeout=10, headers=auth(base))  # every route needs a sign-in
         stop_view = threading.Event()
         if loaded:
             threading.Thread(target=_viser_client, args=(viser_port, stop_view), daemon=True).start()
@@ -129,7 +132,7 @@ def measure(*, process: bool, loaded: bool) -> dict:
         q: mp.Queue = ctx.Queue()
         procs = [ctx.Process(target=_sleeper, args=(WINDOW_S + 1, q))]
         if loaded:
-            procs.append(ctx.Process(target=_load, args=(base, WINDOW_S + 1, q)))
+            procs.append(ctx.Process(target=_load, args=(base, WINDOW_S + 1, q, auth(base))))
         for p in procs:
             p.start()
         t_end = time.monotonic() + WINDOW_S + 1.5
@@ -214,6 +217,23 @@ def main() -> None:
     for name, f in rows.items():
         mine, plain = f.get("missed_fraction", 0.0), f.get("sleeper_missed_fraction", 0.0)
         print(f"  {name}: missed {100 * mine:.2f}% vs a plain 1 kHz sleeper's {100 * plain:.2f}% in the same seconds")
+    print("\nhow late the ticks started (the watchdog's input) against a plain sleeper's wake-up lateness:")
+    print(f"{'condition':16s} {'late p50':>9s} {'p99':>7s} {'p99.9':>7s} {'max':>7s} {'wdog':>5s} | "
+          f"{'sleeper p99':>11s} {'p99.9':>7s} {'max':>7s}")
+    for name, f in rows.items():
+        def ms(key: str, f: dict = f) -> str:
+            x = f.get(key)
+            return "      -" if x is None else f"{x:7.2f}"
+        def us(key: str, f: dict = f) -> str:
+            x = f.get(key)
+            return "      -" if x is None else f"{x / 1e3:7.2f}"
+        print(f"{name:16s} {ms('late_ms_p50')}ms {ms('late_ms_p99')} {ms('late_ms_p999')} {ms('late_ms_max')} "
+              f"{f.get('late_stops', 0):5.0f} |     {us('sleeper_wake_us_p99')} {us('sleeper_wake_us_p999')} "
+              f"{us('sleeper_wake_us_max')}  (ms)")
+    from app.control.ratelaw import DEFAULT_MAX_SPEED
+    v = float(sum(c * c for c in DEFAULT_MAX_SPEED[:3]) ** 0.5)
+    print(f"at the rate law's top speed ({v:.1f} mm/s, all three axes at once) the arm travels "
+          + ", ".join(f"{v * b / 1e3:.2f} mm in {b} ms" for b in (5, 10, 20, 50, 100)))
     print("\nwhere the tick's time goes (thread loop, cProfile, tottime):")
     print(profile_tick())
 

@@ -175,3 +175,31 @@ def test_a_station_that_loses_its_database_interrupts_the_run_and_keeps_its_samp
             assert count_samples(s, trial_id=tid) == len(t_ns) > 0
         # the ticks between the server's stop and the run's stop were spooled, and are in the database now
         assert int(t_ns.max()) > paused_ns
+
+
+def test_a_pedal_trials_frames_come_back_from_the_spool_as_frames(server, tmp_path: Path) -> None:
+    """A recorded pedal trial keeps every frame beside its ticks (kind, 0008): a spooled frame block is
+    replayed as a frame block, and a tick block with the same span is not taken for it."""
+    url = server.url
+    upgrade_to_head(url)
+    engine = make_engine(url)
+    factory = make_sessionmaker(engine, site="A")
+    from app.db.recorder import blocks_from_tuples, sample_to_tuple
+
+    with factory() as s:
+        study = Study(name="kinds", definition_name="a3", definition={}, seed=3)
+        s.add(study)
+        s.commit()
+        subject = records.enrol_subject(s, study_id=study.id, code="K1", sex="male", age=None,
+                                        interfaces=("pedal", "buttons"), who="t")
+        trial_id = records.start_trial(s, subject_id=subject.id, task="peg", interface="pedal", phase="task").id
+    rows = [sample_to_tuple(SampleRecord(t_ns=1_000_000 * (i + 1), seq=i, counts=[1] * 8, trial_id=trial_id,
+                                         kind=kind))
+            for kind in ("tick", "frame") for i in range(20)]
+    spool = Spool(tmp_path / "spool")
+    spool.put(blocks_from_tuples(rows, block_samples=10))
+    assert spool.replay(factory) == 4
+    with factory() as s:
+        for kind in ("tick", "frame"):
+            assert read_samples(s, trial_id=trial_id, kind=kind)["seq"].tolist() == list(range(20)), kind
+    engine.dispose()
