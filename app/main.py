@@ -15,9 +15,11 @@ from app.api import accounts as account_routes
 from app.api import intake
 from app.api import observer as observer_routes
 from app.api import runs as run_routes
+from app.api import screen as screen_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
 from app.api import teleop as teleop_routes
+from app.api import view as view_routes
 from app.api.deps import install_error_handlers
 from app.api.docs import add_offline_docs
 from app.auth import accounts, install
@@ -87,6 +89,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(study_routes.router)
+    app.include_router(view_routes.router)
+    app.include_router(screen_routes.router)
     add_offline_docs(app)
     app.mount("/static", pages.static_files(), name="static")  # after /static/swagger-ui: it must match first
     # the last added is the outermost: a body over the limit is refused before anything reads it

@@ -32,6 +32,10 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="Address the web server binds to.")
     port: int = Field(8000, ge=1, le=65535, description="Port of the web server.")
     viser_port: int = Field(8080, ge=0, le=65535, description="Port of the viser 3D view; 0 disables it.")
+    viser_host: str = Field(
+        "127.0.0.1", description="Address the viser 3D view binds to. Loopback by default: viser has no "
+        "sign-in, so pages reach it only through the station's /view/ (signed in, any role); another "
+        "address lets other hosts watch without signing in.")
     data_dir: Path = Field(Path("data"), description="Folder for the SQLite database and exports.")
     database_url: str | None = Field(
         None, description="SQLAlchemy URL; default sqlite:///<data_dir>/station.db."

@@ -121,7 +121,7 @@ class Station:
 
             self.viewer = Viewer(loop=self.teleop, pedal_reading=self.pedal_reading,
                                  rest_forces_n=self.geometry.rest_forces_n,
-                                 base_yaw_rad=self.teleop.config.arm.base_yaw_rad, host=s.host,
+                                 base_yaw_rad=self.teleop.config.arm.base_yaw_rad, host=s.viser_host,
                                  port=s.viser_port).start()
 
     def _device_url(self, kind: str, port: str, rate: int) -> str | None:

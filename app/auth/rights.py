@@ -62,6 +62,10 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/admin"): "accounts",
     ("GET", "/fragments/trials/{subject_id}"): "read",
     ("GET", "/fragments/audit"): "export",
+    # the 3D view (viser on loopback), relayed: any signed-in role may watch
+    ("GET", "/view"): "observe",
+    ("GET", "/view/{path:path}"): "observe",
+    ("WS", "/view"): "observe",
     # the API's own documentation
     ("GET", "/openapi.json"): "read",
     ("GET", "/docs"): "read",
@@ -105,6 +109,7 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("PATCH", "/api/subjects/{subject_id}"): "run",
     ("GET", "/api/subjects/{subject_id}/schedule"): "read",
     ("GET", "/api/subjects/{subject_id}/next-action"): "read",
+    ("GET", "/api/subjects/{subject_id}/running"): "read",
     ("POST", "/api/subjects/{subject_id}/sessions"): "run",
     ("POST", "/api/sessions/{session_id}/end"): "run",
     ("GET", "/api/subjects/{subject_id}/sessions"): "read",

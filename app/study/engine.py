@@ -513,6 +513,7 @@ def next_action(definition: StudyDefinition, facts: SubjectFacts, *, now: dt.dat
             kind="wait_trial_running",
             day=_open_day(facts),
             phase=t.phase,
+            duration_s=_practice_s(definition, _open_day(facts), t) if t.phase == "practice" else None,
             instruction=f"Trial {t.index} ({t.task}, {_iface(definition, t.interface)}, {t.phase}) "
             "is running: "
             "finish it (completed / failed) or stop it (interrupted).",
@@ -633,6 +634,16 @@ def _iface(definition: StudyDefinition, key: str) -> str:
 def _open_day(facts: SubjectFacts) -> int | None:
     open_sessions = [s for s in facts.sessions if s.open]
     return max(s.day for s in open_sessions) if open_sessions else None
+
+
+def _practice_s(definition: StudyDefinition, day: int | None, t: TrialFact) -> float | None:
+    """The length of a running practice (its block's practice_s), so the screens can count it down."""
+    for d in definition.days:
+        for ph in d.phases:
+            if (isinstance(ph, TaskBlockPhase) and ph.task == t.task and ph.practice_s is not None
+                    and (day is None or d.day == day)):
+                return ph.practice_s
+    return None
 
 
 def _count_text(

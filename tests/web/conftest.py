@@ -37,8 +37,7 @@ class LiveStation:
     tokens: dict[str, str] = field(default_factory=dict)
 
     def origins(self) -> tuple[str, ...]:
-        out = (self.base,)
-        return out + ((f"http://127.0.0.1:{self.viser_port}",) if self.viser_port else ())
+        return (self.base,)  # the 3D view too: pages reach viser only through the station's /view/
 
     def headers(self, role: str = "experimenter") -> dict[str, str]:
         return {"Authorization": f"Bearer {self.tokens[role]}"}
@@ -100,7 +99,7 @@ def shot(page, name: str) -> Path:
 
 
 class OffOrigin:
-    """Records every request a page makes that goes to neither the station nor its 3D view."""
+    """Records every request a page makes that does not go to the station (its 3D view included)."""
 
     def __init__(self, station: LiveStation) -> None:
         self.allowed = station.origins()

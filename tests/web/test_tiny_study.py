@@ -1,22 +1,26 @@
 """One subject of experiments/tiny.json from sign-in to `done` in the experimenter's console, in Chromium.
 
-The experimenter's browser performs every step the protocol card shows; the virtual pedal is scripted during
-the captures (the push the card asks for); the virtual operator of app/tasks/demo.py drives the arm through
-the station's own input path (virtual device -> pty -> link -> mapping -> rate law -> arm) so the task's
-scoring ends each trial; an observer in a second browser context posts an eye check in every trial. The
-admin's export then holds every trial and eye check.
+The study is tiny.json with fewer successes per block (see ``browser_study``): every step kind of the
+protocol is still walked - days and their parts with the rest between them, the dominant leg, every
+capture, a button round, the fit, practice, trials of both tasks on both interfaces, a break with a layout
+change, the questionnaire - but the virtual operator drives 6 trials instead of 16 (this is a test of the
+pages, not of the operator: tests/tasks and tests/app run whole blocks).
+The subject screen, open beside the console, shows the countdowns the subject follows.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
+import re
 import threading
 import time
 import zipfile
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
+from typing import get_args
 
 import httpx
 import numpy as np
@@ -25,6 +29,7 @@ import pytest
 from app.api.runs import active_mapping
 from app.control.ratelaw import ForceRateConfig
 from app.settings import Settings
+from app.study.engine import ActionKind
 from app.tasks.demo import ButtonHand, OperatorConfig, PedalHand, PegOperator, WireOperator
 from hardware.virtual.script import DIRECTION_WRENCH
 from tests.web.conftest import serve, shot, sign_in
@@ -33,10 +38,48 @@ REPO = Path(__file__).resolve().parents[2]
 STEP_TIMEOUT_S = 300.0  # one trial on a loaded 2-core machine
 
 
+PART_REST_S = 2.0  # the rest between the two parts of day 3: the console counts it down
+
+
+def browser_study(folder: Path) -> Path:
+    """experiments/tiny.json with the fewest trials that still walk every step kind: one peg success per
+    interface on day 2, two wire successes on day 3 with a break and the path change between them and a
+    rest between its parts; day 4 is the questionnaire (its test blocks are trials like the others). The captures
+    keep A3.3's own timing (rest 5 s, get ready 1 s, hold 1 s) and the first practice and the breaks last a
+    few seconds, so the subject screen's countdowns can be seen. Written next to absolute board paths."""
+    tiny = REPO / "experiments" / "tiny.json"
+    study = json.loads(tiny.read_text(encoding="utf-8"))
+    study["name"] = "tiny-browser"
+    for task in study["tasks"].values():
+        task["board"] = str((tiny.parent / task["board"]).resolve())
+    for day in study["days"]:
+        if day["day"] == 4:
+            day["phases"] = [p for p in day["phases"] if p["kind"] == "questionnaire"]
+            day.pop("parts", None)
+        for phase in day["phases"]:
+            if phase["kind"] == "calibration":
+                phase["rest"]["duration_s"] = 5.0
+                phase["single"]["hold_s"] = phase["diagonal"]["hold_s"] = 1.0
+            if phase["kind"] != "task_block":
+                continue
+            phase["practice_s"] = 3 if day["day"] == 2 else 1
+            if day["day"] == 3:
+                phase.update(successes_required=2, break_after_successes=1, break_s=3,
+                             layout_change_after_successes=1)
+            else:
+                phase.update(successes_required=1, break_after_successes=None,
+                             layout_change_after_successes=None)
+        if day["day"] == 3:
+            day["parts"]["min_rest_s"] = PART_REST_S
+    path = folder / "tiny-browser.json"
+    path.write_text(json.dumps(study, indent=2), encoding="utf-8")
+    return path
+
+
 @pytest.fixture(scope="module")
 def station(tmp_path_factory) -> Iterator[object]:
-    settings = Settings(data_dir=tmp_path_factory.mktemp("tiny") / "data", viser_port=0,
-                        study_file=REPO / "experiments" / "tiny.json", _env_file=None)
+    folder = tmp_path_factory.mktemp("tiny")
+    settings = Settings(data_dir=folder / "data", viser_port=0, study_file=browser_study(folder), _env_file=None)
     yield from serve(settings)
 
 
@@ -150,6 +193,27 @@ def test_one_subject_of_the_tiny_study_from_sign_in_to_done(browser, station) ->
     page.wait_for_url("**/experimenter/subjects/*")
     sid = int(page.url.rsplit("/", 1)[1])
 
+    # the subject's monitor, opened from the console as the experimenter would
+    with page.expect_popup() as popup:
+        page.get_by_test_id("open-subject-screen").click()
+    screen = popup.value
+    screen.wait_for_load_state()
+    assert screen.url.endswith(f"/subject?subject={sid}")
+    screen_errors: list[str] = []
+    screen.on("pageerror", lambda exc: screen_errors.append(str(exc)))
+    seen_on_screen: set[str] = set()
+
+    def on_screen(phase: str, words: str) -> None:
+        """The subject screen counts ``phase`` down with ``words`` in its instruction (once per phase)."""
+        if phase in seen_on_screen:
+            return
+        seen_on_screen.add(phase)
+        screen.wait_for_function("p => document.getElementById('s-count').dataset.phase === p", arg=phase,
+                                 timeout=15000)
+        assert re.fullmatch(r"\d+(\.\d)? s", screen.inner_text("#s-count")), screen.inner_text("#s-count")
+        assert words in screen.inner_text("#s-instruction"), screen.inner_text("#s-instruction")
+        shot(screen, f"subject-{phase}")
+
     primary = page.get_by_test_id("primary-action")
     kinds: list[str] = []
     eye_checks = 0
@@ -179,9 +243,12 @@ def test_one_subject_of_the_tiny_study_from_sign_in_to_done(browser, station) ->
         elif kind == "capture":
             primary.click()
             countdown = page.locator("#pa-countdown")
-            if action["direction"] != "rest":
+            if action["direction"] == "rest":
+                on_screen("rest", "Rest your foot")
+            else:
                 page.wait_for_function("document.getElementById('pa-countdown').dataset.phase === 'ready'")
                 _foot(station, DIRECTION_WRENCH[action["direction"]])  # the subject pushes as asked
+                on_screen("hold", "and hold it")
             page.wait_for_function("document.getElementById('pa-countdown').dataset.phase === 'ended'",
                                    timeout=30000)
             _foot(station, (0, 0, 0, 0))
@@ -192,10 +259,12 @@ def test_one_subject_of_the_tiny_study_from_sign_in_to_done(browser, station) ->
             page.get_by_text("Round done").click()
         elif kind == "break":
             primary.click()
+            on_screen("break", "Break")
             page.wait_for_timeout(int(1000 * float(action["duration_s"] or 0)))
             page.get_by_text("End the break").click()
         elif kind == "practice":
             primary.click()  # the practice runs on the loop for its seconds, then ends itself
+            on_screen("practice", "Practice")
         elif kind == "trial":
             primary.click()
             deadline = time.monotonic() + 30
@@ -222,20 +291,26 @@ def test_one_subject_of_the_tiny_study_from_sign_in_to_done(browser, station) ->
             for item in ("Q1", "Q2", "Q3", "Q4", "Q5", "Q6"):
                 page.locator(f'input[name="{item}"]').first.check()
             primary.click()
-        elif kind == "wait_trial_running":
-            pass  # a practice or trial still running: its own end moves the protocol on
+        elif kind in ("wait_trial_running", "part_rest"):
+            pass  # a practice or trial still running, or the rest between parts: their end moves it on
         else:  # start_day, end_of_day, fit_mapping: one button each
             primary.click()
         action = _wait_change(station, sid, action, timeout=STEP_TIMEOUT_S)
     assert action["kind"] == "done", kinds
-    assert page_errors == [], page_errors
+    assert page_errors == [] and screen_errors == [], (page_errors, screen_errors)
+    assert seen_on_screen == {"rest", "hold", "practice", "break"}
+    screen.wait_for_function("document.getElementById('s-instruction').textContent.includes('complete')")
     page.wait_for_function("document.getElementById('pa-head').textContent === 'Protocol complete'")
     shot(page, "console-done")
-    assert {"start_day", "dominant_leg", "capture", "button_round", "fit_mapping", "practice", "trial", "break",
-            "questionnaire", "end_of_day"} <= set(kinds)
+    # every step kind of the protocol was walked (a running practice may end between two polls)
+    assert set(get_args(ActionKind)) - {"done", "wait_trial_running"} <= set(kinds), kinds
 
     trials = _api(station, "GET", f"/api/subjects/{sid}/trials").json()
     scored = [t for t in trials if t["phase"] != "practice"]
+    assert {t["wire_path"] for t in scored if t["task"] == "wire"} == {"w120x90", "w120x70"}  # the path changed
+    assert {(t["task"], t["interface"], t["phase"]) for t in scored} == {
+        (task, iface, phase) for iface in ("pedal", "buttons")
+        for task, phase in (("peg", "task"), ("wire", "task"))}
     assert all(t["status"] in ("completed", "failed") for t in trials), [t["status"] for t in trials]
     assert sum(t["eye_checks_count"] for t in scored) == eye_checks == len(scored)
 

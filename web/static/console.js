@@ -140,11 +140,8 @@
       const start = () => step(async () => {
         const cap = await post(`/api/subjects/${SID}/captures`, { interface: a.interface, direction: a.direction, repetition: a.rep });
         setControls(el("span", { class: "hint" }, `capture ${cap.id} recording…`));
-        if (a.direction === "rest") await wait(a.duration_s || 5, "Rest, foot relaxed:", "rest");
-        else {
-          await wait(1, "Get ready:", "ready");
-          await wait(a.hold_s || 1, `Push ${WORDS[a.direction] || a.direction} and hold:`, "hold");
-        }
+        const labels = { rest: "Rest, foot relaxed:", ready: "Get ready:", hold: `Push ${WORDS[a.direction] || a.direction} and hold:` };
+        for (const s of station.captureSteps(a)) await wait(s.seconds, labels[s.phase], s.phase);
         $("pa-countdown").dataset.phase = "ended";
         $("pa-countdown").textContent = "Done: keep it or discard it";
         await new Promise(resolve => setControls(
@@ -404,8 +401,6 @@
   });
 
   // ---------------------------------------------------------------- start
-  const frame = $("view-3d");
-  if (frame && frame.tagName === "IFRAME") frame.src = `${location.protocol}//${location.hostname}:${frame.dataset.port}/`;
   makePlots();
   loadZeroBands();
   station.live("/ws/state", snap => { snapshot = snap; pushSignal(snap); trialLive(snap); safety(snap); });

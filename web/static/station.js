@@ -136,6 +136,25 @@ const station = (() => {
     return { cancel() { cancelAnimationFrame(raf); } };
   }
 
+  // A capture's countdown (A3.3): a rest recording, or get ready then push and hold, from its next action.
+  // The console counts these steps down from its start; the subject screen counts the same steps from the
+  // capture's started_at on the station's clock (GET /api/subjects/{id}/running).
+  const READY_S = 1;
+  function captureSteps(a) {
+    return a.direction === "rest" ? [{ phase: "rest", seconds: a.duration_s || 5 }]
+      : [{ phase: "ready", seconds: READY_S }, { phase: "hold", seconds: a.hold_s || 1 }];
+  }
+
+  // Where a countdown of steps stands `elapsed` seconds after its start: the step and its seconds left.
+  function stepAt(steps, elapsed) {
+    let t = elapsed;
+    for (const s of steps) {
+      if (t < s.seconds) return { phase: s.phase, left: s.seconds - t };
+      t -= s.seconds;
+    }
+    return { phase: "ended", left: 0 };
+  }
+
   // the A3.6 questionnaire as a form, from the definition's items (the console and the subject screen)
   function questionnaireForm(q, onsubmit, { submitText = "Submit the answers" } = {}) {
     const form = el("form", { class: "questionnaire", testid: "questionnaire" });
@@ -173,5 +192,6 @@ const station = (() => {
   });
   document.addEventListener("DOMContentLoaded", () => { wireEstop(); wireLogout(); });
 
-  return { api, csrf, el, live, wsUrl, showError, clearErrors, fmt, countdown, questionnaireForm };
+  return { api, csrf, el, live, wsUrl, showError, clearErrors, fmt, countdown, questionnaireForm, captureSteps,
+    stepAt };
 })();
