@@ -12,6 +12,7 @@ subject's screen and the station enters.
 from __future__ import annotations
 
 import datetime as dt
+import logging
 
 from fastapi import APIRouter
 from pydantic import BaseModel
@@ -21,6 +22,8 @@ from app.auth.deps import Authorized
 from app.db import records
 from app.db.models import Subject, utcnow
 from app.db.records import get_or_404
+
+log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/api", tags=["subject screen"], route_class=RecordErrorRoute, dependencies=[Authorized])
 
