@@ -426,3 +426,17 @@ def test_the_afternoon_part_waits_for_the_minimum_rest(a3: StudyDefinition, runn
     assert due.kind in ("practice", "trial") and due.part == "afternoon" and due.interface == "buttons"
     assert due.not_before == morning_end + rest
     assert next_action(a3, facts).kind == due.kind, "without a clock the engine still says what is next"
+
+
+def test_a_running_practice_carries_its_seconds_for_the_screens_countdown(walked: Any, a3: StudyDefinition) -> None:
+    # the subject screen counts a practice down from its length: the action awaiting it carries it
+    offered = [(a, f) for a, f in walked.log if a.kind == "practice"]
+    assert len(offered) == 8
+    for action, facts in offered:
+        practising = dataclasses.replace(facts, trials=facts.trials + (
+            TrialFact(action.task or "", action.interface or "", "practice", 1, "running"),))
+        running = next_action(a3, practising)
+        assert running.kind == "wait_trial_running" and running.phase == "practice"
+        assert running.duration_s == action.duration_s and action.duration_s > 0
+    awaited_trials = [a for a, _ in walked.log if a.kind == "wait_trial_running"]
+    assert awaited_trials and all(a.duration_s is None for a in awaited_trials)

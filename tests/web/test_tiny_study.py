@@ -208,8 +208,8 @@ def test_one_subject_of_the_tiny_study_from_sign_in_to_done(browser, station) ->
         if phase in seen_on_screen:
             return
         seen_on_screen.add(phase)
-        screen.wait_for_function("p => document.getElementById('s-count').dataset.phase === p", arg=phase,
-                                 timeout=15000)
+        screen.wait_for_function("p => { const n = document.getElementById('s-count'); "
+                                 "return n.dataset.phase === p && n.textContent !== ''; }", arg=phase, timeout=15000)
         assert re.fullmatch(r"\d+(\.\d)? s", screen.inner_text("#s-count")), screen.inner_text("#s-count")
         assert words in screen.inner_text("#s-instruction"), screen.inner_text("#s-instruction")
         shot(screen, f"subject-{phase}")

@@ -70,7 +70,8 @@
       const t = running && running.trial;
       const elapsed = clock !== null ? clock : since(t && t.started_at);
       const left = a.duration_s && elapsed !== null ? Math.max(0, a.duration_s - elapsed) : null;
-      return [`Practice: move the robot freely with ${iface}.`, "practice", left === null ? "" : left.toFixed(0) + " s"];
+      const text = `Practice: move the robot freely with ${iface}.`;
+      return left === null ? [text] : [text, "practice", left.toFixed(0) + " s"];
     }
     if (a.kind === "wait_trial_running") {
       const text = a.task === "peg" ? "Press every button on the board with the pin." : "Guide the ring along the wire to the far plate.";
