@@ -39,6 +39,7 @@ STEP_TIMEOUT_S = 300.0  # one trial on a loaded 2-core machine
 
 
 PART_REST_S = 2.0  # the rest between the two parts of day 3: the console counts it down
+PEG_LIMIT_S = 3600.0
 
 
 def browser_study(folder: Path) -> Path:
@@ -46,12 +47,16 @@ def browser_study(folder: Path) -> Path:
     interface on day 2, two wire successes on day 3 with a break and the path change between them and a
     rest between its parts; day 4 is the questionnaire (its test blocks are trials like the others). The captures
     keep A3.3's own timing (rest 5 s, get ready 1 s, hold 1 s) and the first practice and the breaks last a
-    few seconds, so the subject screen's countdowns can be seen. Written next to absolute board paths."""
+    few seconds, so the subject screen's countdowns can be seen. Written with absolute board paths."""
     tiny = REPO / "experiments" / "tiny.json"
     study = json.loads(tiny.read_text(encoding="utf-8"))
     study["name"] = "tiny-browser"
     for task in study["tasks"].values():
         task["board"] = str((tiny.parent / task["board"]).resolve())
+    # A3's 60 s peg limit makes a trial failed, and the block asks for another, forever on a host so loaded
+    # that the arm keeps stopping on stale input; here every trial must succeed, on any host (the limit
+    # itself is scored in tests/tasks)
+    study["tasks"]["peg"]["time_limit_s"] = PEG_LIMIT_S
     for day in study["days"]:
         if day["day"] == 4:
             day["phases"] = [p for p in day["phases"] if p["kind"] == "questionnaire"]
