@@ -97,7 +97,8 @@ async def view_socket(ws: WebSocket) -> None:
         for task in pending:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
-    with contextlib.suppress(RuntimeError):
+    # the browser may be gone already (a closed page): then there is nothing to close (ClientDisconnected)
+    with contextlib.suppress(RuntimeError, OSError, WebSocketDisconnect):
         await ws.close()
 
 
