@@ -14,6 +14,7 @@ from app import pages
 from app.api import accounts as account_routes
 from app.api import intake
 from app.api import observer as observer_routes
+from app.api import replay as replay_routes
 from app.api import runs as run_routes
 from app.api import station as station_routes
 from app.api import study as study_routes
@@ -24,6 +25,7 @@ from app.auth import accounts, install
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
+from app.lsl import start_lsl
 from app.settings import Settings
 from app.station import Station
 from app.study import load_study
@@ -49,6 +51,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         _first_start_link(factory, settings)
         recorder = Recorder(factory)
         station: Station | None = None
+        lsl = None
         try:
             recorder.start()
             app.state.sessionmaker = factory
@@ -57,9 +60,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             station = Station(settings, recorder=recorder, sessionmaker=factory)
             app.state.station = station
             station.start()
+            lsl = start_lsl(settings, station, factory) if settings.lsl else None
             yield
         finally:
             try:
+                if lsl is not None:
+                    lsl.stop()
+                if getattr(app.state, "replay", None) is not None:
+                    app.state.replay.close()  # the replay's view process, made on the first replay
                 if station is not None:
                     station.stop()
             finally:
@@ -86,6 +94,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.router)
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
+    app.include_router(replay_routes.router)
     app.include_router(study_routes.router)
     add_offline_docs(app)
     app.mount("/static", pages.static_files(), name="static")  # after /static/swagger-ui: it must match first

@@ -177,6 +177,24 @@ def trials_fragment(request: Request, subject_id: int, actor: ActorDep, db: Sess
     return _page(request, "_trials.html", actor, trials=trials)
 
 
+@router.get("/fragments/trials")
+def all_trials_fragment(request: Request, actor: ActorDep, db: SessionDep,
+                        limit: Annotated[int, Query(ge=1, le=5000)] = 200) -> Response:
+    """The admin's list: the newest trials of every subject, each with its replay."""
+    trials = db.scalars(select(Trial).order_by(Trial.id.desc()).limit(limit)).all()
+    codes = dict(db.execute(select(Subject.id, Subject.code)).tuples().all())
+    return _page(request, "_trials.html", actor, trials=trials, subject_codes=codes)
+
+
+@router.get("/replay/{trial_id}")
+def replay_page(request: Request, trial_id: int, actor: ActorDep, db: SessionDep) -> Response:
+    trial = db.get(Trial, trial_id)
+    if trial is None:
+        return _page(request, "message.html", actor, status_code=404, message=f"There is no trial {trial_id}.",
+                     back=LANDING[actor.role] if actor else "/login")
+    return _page(request, "replay.html", actor, trial=trial, subject=db.get(Subject, trial.subject_id))
+
+
 @router.get("/fragments/audit")
 def audit_fragment(request: Request, actor: ActorDep, db: SessionDep, table: str | None = None,
                    who: str | None = None, limit: Annotated[int, Query(ge=1, le=5000)] = 200) -> Response:

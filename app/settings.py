@@ -32,6 +32,12 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="Address the web server binds to.")
     port: int = Field(8000, ge=1, le=65535, description="Port of the web server.")
     viser_port: int = Field(8080, ge=0, le=65535, description="Port of the viser 3D view; 0 disables it.")
+    replay_port: int = Field(
+        8081, ge=0, le=65535, description="Port of the trial replay's own viser view (docs/REPLAY_AND_LSL.md), "
+        "started on the first replay; 0 picks a free port.")
+    lsl: bool = Field(
+        False, description="Publish the pedal, the command, the tool pose and the study's markers as Lab "
+        "Streaming Layer outlets (docs/REPLAY_AND_LSL.md).")
     data_dir: Path = Field(Path("data"), description="Folder for the SQLite database and exports.")
     database_url: str | None = Field(
         None, description="SQLAlchemy URL; default sqlite:///<data_dir>/station.db."

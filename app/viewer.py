@@ -102,6 +102,10 @@ class _ViewProxy:
         self._q.close()
 
 
+ViewProcess = _ViewProxy
+"""A SceneView in a spawned process of its own (the trial replay opens a second one, app/replay.py)."""
+
+
 class Viewer:
     """Owns the view process and the thread that feeds it.
 

@@ -62,6 +62,8 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/admin"): "accounts",
     ("GET", "/fragments/trials/{subject_id}"): "read",
     ("GET", "/fragments/audit"): "export",
+    ("GET", "/fragments/trials"): "read",
+    ("GET", "/replay/{trial_id}"): "read",
     # the API's own documentation
     ("GET", "/openapi.json"): "read",
     ("GET", "/docs"): "read",
@@ -95,6 +97,13 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/api/teleop/results"): "read",
     ("GET", "/api/teleop/events"): "read",
     ("WS", "/ws/state"): "read",
+    # the trial replay (docs/REPLAY_AND_LSL.md)
+    ("POST", "/api/replay"): "read",
+    ("GET", "/api/replay"): "read",
+    ("POST", "/api/replay/play"): "read",
+    ("POST", "/api/replay/pause"): "read",
+    ("PUT", "/api/replay/speed"): "read",
+    ("POST", "/api/replay/seek"): "read",
     # the study's records
     ("POST", "/api/studies"): "run",
     ("GET", "/api/studies"): "read",

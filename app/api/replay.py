@@ -1,0 +1,126 @@
+"""Routes of the trial replay (app/replay.py): open a recorded trial, play, pause, speed, seek.
+
+Why routes and not viser's own panel: the replay page (``/replay/{trial_id}``) and any lab script drive
+the same few calls, each answered with the replay's state (the shown sample's recorded tool pose and
+joints included), so a test or a script can check what the view shows.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Annotated, Any, TypeVar
+
+from fastapi import APIRouter, Depends, HTTPException, Request
+from pydantic import BaseModel, Field
+
+from app.api.deps import StrictIn
+from app.auth.deps import Authorized
+from app.db import records
+from app.replay import MAX_SPEED, MIN_SPEED, ReplayError, ReplayPlayer
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="/api/replay", tags=["replay"], dependencies=[Authorized])
+T = TypeVar("T")
+
+
+def get_player(request: Request) -> ReplayPlayer:
+    """The app's one player, made on first use (its view process starts with the first replay)."""
+    state = request.app.state
+    player = getattr(state, "replay", None)
+    if player is None:
+        settings, station = state.settings, state.station
+        teleop = station.teleop
+
+        def loop_running() -> bool:
+            return bool(teleop is not None and (teleop.snapshot() or {}).get("run"))
+
+        kwargs: dict[str, Any] = {} if teleop is None else {"base_yaw_rad": teleop.config.arm.base_yaw_rad}
+        player = ReplayPlayer(state.sessionmaker, host=settings.host if settings.host not in ("0.0.0.0", "::")
+                              else "127.0.0.1", port=settings.replay_port, running=loop_running, **kwargs)
+        state.replay = player
+    return player
+
+
+PlayerDep = Annotated[ReplayPlayer, Depends(get_player)]
+
+
+class ReplaySample(BaseModel):
+    index: int
+    t_ns: int
+    t_s: float
+    """From the trial's first sample."""
+    tool_mm: list[float]
+    tool_yaw_rad: float
+    joints_rad: list[float]
+
+
+class ReplayOut(BaseModel):
+    trial_id: int
+    task: str
+    interface: str
+    url: str
+    """The replay's own 3D view (a separate viser server; the live view is not touched)."""
+    n_samples: int
+    duration_s: float
+    t_s: float
+    playing: bool
+    speed: float
+    paused_reason: str | None
+    sample: ReplaySample
+    """The recorded sample the view shows now."""
+
+
+class OpenIn(StrictIn):
+    trial_id: int = Field(ge=1)
+    at_s: float = Field(0.0, ge=0)
+
+
+class SpeedIn(StrictIn):
+    speed: float = Field(description=f"{MIN_SPEED} (¼×) to {MAX_SPEED} (8×)")
+
+
+class SeekIn(StrictIn):
+    t_s: float = Field(description="Seconds from the trial's first sample")
+
+
+def _answer(fn: Callable[[], T]) -> T:
+    try:
+        return fn()
+    except ReplayError as exc:
+        raise HTTPException(exc.status, str(exc)) from None
+
+
+@router.post("", response_model=ReplayOut, summary="Open a recorded trial in the replay view")
+def open_replay(body: OpenIn, player: PlayerDep, request: Request) -> dict:
+    """Refused (409) while a trial is running; 404 for an unknown trial, 422 for one with no samples."""
+    with request.app.state.sessionmaker() as db:
+        running = records.running_trial(db)
+    if running is not None:
+        raise HTTPException(409, f"trial {running.id} is running: replay after it has ended")
+    return _answer(lambda: player.open(body.trial_id, at_s=body.at_s))
+
+
+@router.get("", response_model=ReplayOut, summary="The replay's state and the sample it shows")
+def replay_state(player: PlayerDep) -> dict:
+    return _answer(player.state)
+
+
+@router.post("/play", response_model=ReplayOut, summary="Play from the current time")
+def replay_play(player: PlayerDep) -> dict:
+    return _answer(player.play)
+
+
+@router.post("/pause", response_model=ReplayOut, summary="Pause")
+def replay_pause(player: PlayerDep) -> dict:
+    return _answer(player.pause)
+
+
+@router.put("/speed", response_model=ReplayOut, summary="Playback speed, ¼× to 8×")
+def replay_speed(body: SpeedIn, player: PlayerDep) -> dict:
+    return _answer(lambda: player.set_speed(body.speed))
+
+
+@router.post("/seek", response_model=ReplayOut, summary="Show the trial at a time (the slider)")
+def replay_seek(body: SeekIn, player: PlayerDep) -> dict:
+    return _answer(lambda: player.seek(body.t_s))

@@ -1,0 +1,41 @@
+// The replay page: opens the trial's replay, drives play / pause / speed / the time slider through
+// /api/replay, and shows the recorded sample the 3D view draws.
+"use strict";
+(() => {
+  const { api } = station;
+  const $ = id => document.getElementById(id);
+  const trialId = Number($("replay").dataset.trial);
+  const slider = $("replay-slider");
+  let dragging = false;
+
+  function show(s) {
+    slider.max = s.duration_s.toFixed(3);
+    if (!dragging) slider.value = s.t_s.toFixed(3);
+    $("replay-time").textContent = `${s.t_s.toFixed(2)} / ${s.duration_s.toFixed(2)} s`;
+    const [x, y, z] = s.sample.tool_mm;
+    $("replay-pose").textContent = `x ${x.toFixed(1)}  y ${y.toFixed(1)}  z ${z.toFixed(1)} mm`;
+    $("replay-pose").dataset.t = s.sample.t_s;
+    $("replay-note").textContent = s.paused_reason ? `(${s.paused_reason})` : "";
+    $("replay-speed").value = String(s.speed);
+  }
+
+  async function open() {
+    const s = await api("POST", "/api/replay", { trial_id: trialId });
+    const frame = $("replay-view");
+    frame.src = `${location.protocol}//${location.hostname}:${new URL(s.url).port}/`;
+    show(s);
+    setInterval(async () => {
+      try { const now = await api("GET", "/api/replay", undefined, { quiet: true }); if (now.trial_id === trialId) show(now); }
+      catch (e) { /* the next poll retries */ }
+    }, 250);
+  }
+
+  $("replay-play").addEventListener("click", async () => show(await api("POST", "/api/replay/play")));
+  $("replay-pause").addEventListener("click", async () => show(await api("POST", "/api/replay/pause")));
+  $("replay-speed").addEventListener("change", async ev => show(await api("PUT", "/api/replay/speed", { speed: Number(ev.target.value) })));
+  slider.addEventListener("input", async () => {
+    dragging = true;
+    try { show(await api("POST", "/api/replay/seek", { t_s: Number(slider.value) })); } finally { dragging = false; }
+  });
+  open().catch(() => {});
+})();
