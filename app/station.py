@@ -73,6 +73,7 @@ class Station:
         self.buttons: SerialLink | None = None
         self.teleop: ControlLoop | None = None  # Teleop, or TeleopProcess: the same contract
         self.viewer = None
+        self.lsl: Any = None  # app.lsl.LslPublisher with STATION_LSL=true: fed every tick of a run
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -179,6 +180,8 @@ class Station:
 
     # --- recording hooks (called on the control thread: enqueue only) ---------------------------
     def _on_sample(self, row: dict) -> None:
+        if self.lsl is not None:
+            self.lsl.tick(row)
         if self.recorder is None or row.get("trial_id") is None:
             return
         self.recorder.record_sample(SampleRecord(
