@@ -14,7 +14,8 @@ markers are taken from what the records commit (a SQLAlchemy ``after_flush`` / `
 the station's sessionmaker): a marker is published for exactly what was recorded, never for a rolled-back
 write.
 
-Streams (``source_id`` = ``<name>@<host>`` so LabRecorder finds them again after a restart):
+Streams (``source_id`` = ``<name>@<host>:<STATION_PORT>``, so LabRecorder finds them again after a restart
+and two stations on one machine stay apart):
 
 - ``station-pedal`` (type ``Force``): F1..F8 N at the pedal rate, each stamped with its frame's arrival;
 - ``station-command`` (type ``Control``): vx, vy, vz mm/s and wz rad/s as sent to the arm, per tick of a
@@ -75,11 +76,11 @@ class LslPublisher:
     :meth:`marker`) never block and may be called from any thread."""
 
     def __init__(self, *, pedal_rate_hz: float, control_rate_hz: float, to_newtons: Any,
-                 host: str | None = None) -> None:
+                 host: str | None = None, tag: str = "") -> None:
         self.pedal_rate_hz = float(pedal_rate_hz)
         self.control_rate_hz = float(control_rate_hz)
         self.to_newtons = to_newtons
-        self.host = host or socket.gethostname()
+        self.host = (host or socket.gethostname()) + tag
         self._pedal: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=MAX_PENDING)
         self._ticks: deque[tuple[int, tuple[float, ...], tuple[float, ...]]] = deque(maxlen=MAX_PENDING)
         self._markers: deque[tuple[int, str]] = deque(maxlen=MAX_PENDING)
@@ -251,6 +252,6 @@ def start_lsl(settings: Settings, station: Station, factory: sessionmaker[Sessio
         log.error("STATION_LSL is set but pylsl cannot load liblsl (%s): no LSL streams", exc)
         return None
     pub = LslPublisher(pedal_rate_hz=settings.pedal_rate_hz, control_rate_hz=settings.control_rate_hz,
-                       to_newtons=station.calibration.to_newtons).start()
+                       to_newtons=station.calibration.to_newtons, tag=f":{settings.port}").start()
     pub.attach(station, factory)
     return pub
