@@ -1,0 +1,114 @@
+"""The replay page in a real Chromium: opened from the trial lists, its controls, the slider moving the pose."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+
+from app.settings import Settings
+from tests.app.conftest import free_port, wait_for
+from tests.web.conftest import serve, shot, sign_in
+
+
+@pytest.fixture(scope="module")
+def station(tmp_path_factory) -> Iterator[object]:
+    settings = Settings(data_dir=tmp_path_factory.mktemp("replay") / "data", viser_port=0,
+                        replay_port=free_port(), _env_file=None)
+    yield from serve(settings)
+
+
+def _api(station, method: str, path: str, role: str = "experimenter", **kw) -> httpx.Response:
+    return httpx.request(method, station.base + path, headers=station.headers(role), timeout=30, **kw)
+
+
+def _recorded_trial(station) -> tuple[int, int]:
+    """(subject id, trial id) of a button trial on the loop that moved the tool 20 mm along +x."""
+    study = _api(station, "POST", "/api/studies", json={"name": f"replay page {time.monotonic_ns()}"}).json()
+    sid = _api(station, "POST", f"/api/studies/{study['id']}/subjects", json={"code": "W01", "sex": "male"}).json()["id"]
+    tid = _api(station, "POST", f"/api/subjects/{sid}/trials",
+               json={"task": "peg", "interface": "buttons", "phase": "practice"}).json()["id"]
+    _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0})
+    assert _api(station, "POST", f"/api/trials/{tid}/run", json={}).status_code == 200
+    x0 = _api(station, "GET", "/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
+    deadline = time.monotonic() + 60
+    while True:
+        snap = _api(station, "GET", "/api/teleop/state").json()["snapshot"]
+        if snap["tcp_mm"][0] - x0 >= 20:
+            break
+        assert time.monotonic() < deadline, "the tool did not move"
+        if snap["safety"]["stopped"]:  # a loaded machine's watchdog: neutral input, then press again
+            _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0})
+            time.sleep(0.2)
+        _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0b1000})
+        time.sleep(0.1)
+    _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0})
+    assert _api(station, "POST", "/api/teleop/stop").status_code == 200
+    wait_for(lambda: _api(station, "GET", f"/api/trials/{tid}").json()["status"] != "running", 5)
+    return sid, tid
+
+
+def test_replay_opens_from_both_trial_lists_and_its_slider_moves_the_pose(browser, station) -> None:
+    sid, tid = _recorded_trial(station)
+
+    # the console's trial list has the trial's replay link
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    sign_in(page, station, "ana", "/experimenter")
+    page.goto(station.base + f"/experimenter/subjects/{sid}")
+    link = page.get_by_test_id(f"replay-{tid}")
+    link.wait_for(timeout=20_000)
+    assert link.get_attribute("href") == f"/replay/{tid}"
+    context.close()
+
+    # the admin's: opened from there
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    sign_in(page, station, "ada", "/admin")
+    link = page.get_by_test_id("admin-trials").get_by_test_id(f"replay-{tid}")
+    link.wait_for(timeout=20_000)
+    with context.expect_page() as opened:
+        link.click()
+    replay = opened.value
+    replay.wait_for_load_state()
+    assert replay.url == station.base + f"/replay/{tid}"
+    for testid in ("replay-view", "replay-play", "replay-pause", "replay-speed", "replay-slider", "replay-time",
+                   "replay-pose"):
+        assert replay.get_by_test_id(testid).is_visible(), testid
+    speeds = replay.get_by_test_id("replay-speed").locator("option").evaluate_all("os => os.map(o => o.value)")
+    assert speeds == ["0.25", "0.5", "1", "2", "4", "8"]
+    slider = replay.get_by_test_id("replay-slider")
+    wait_for(lambda: float(slider.get_attribute("max") or 0) > 0, 30, step=0.1)
+    duration = float(slider.get_attribute("max"))
+    state = _api(station, "GET", "/api/replay").json()
+    assert state["trial_id"] == tid and duration == pytest.approx(state["duration_s"], abs=1e-3)
+    frame = replay.get_by_test_id("replay-view").get_attribute("src")
+    assert frame.endswith(f":{station.app.state.settings.replay_port}/")
+
+    pose = replay.get_by_test_id("replay-pose")
+    x_of = lambda: float(pose.inner_text().split()[1])  # noqa: E731 - "x 12.3  y ... mm"
+    slider.fill("0")
+    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] == 0.0, 10, step=0.1)
+    x_start = x_of()
+    slider.fill(f"{duration:.3f}")
+    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] == pytest.approx(duration, abs=1e-3), 10,
+             step=0.1)
+    wait_for(lambda: x_of() - x_start >= 19, 10, step=0.1)  # the page shows the pose the view now draws
+    state = _api(station, "GET", "/api/replay").json()
+    assert state["sample"]["tool_mm"][0] == pytest.approx(x_of(), abs=0.05)
+    assert state["sample"]["index"] == state["n_samples"] - 1
+
+    replay.get_by_test_id("replay-speed").select_option("8")
+    replay.get_by_test_id("replay-slider").fill("0")
+    wait_for(lambda: _api(station, "GET", "/api/replay").json()["speed"] == 8.0, 10, step=0.1)
+    replay.get_by_test_id("replay-play").click()
+    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] > 0, 10, step=0.05)
+    replay.get_by_test_id("replay-pause").click()
+    wait_for(lambda: not _api(station, "GET", "/api/replay").json()["playing"], 10, step=0.1)
+    shot(replay, "replay-1280x800")
+    assert errors == [], errors
+    context.close()
