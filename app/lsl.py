@@ -22,11 +22,14 @@ and two stations on one machine stay apart):
   run (the ticks the recorder keeps);
 - ``station-tool`` (type ``Position``): x, y, z mm and yaw rad, the same ticks;
 - ``station-markers`` (type ``Markers``): one JSON string per trial start and end and per recorded event
-  (eye checks, wrong movements, wrong hits, collisions, safety stops, watchdog, notes).
+  (eye checks, wrong movements, wrong hits, collisions, safety stops, watchdog, notes), held
+  ``MARKER_HOLD_S`` and pushed in the order of their moments.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import json
 import logging
 import socket
@@ -50,6 +53,9 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 PUSH_PERIOD_S = 0.005
+MARKER_HOLD_S = 0.5
+"""A marker waits this long before it is pushed, so that markers committed out of order (the recorder
+writes the loop's events up to ~100 ms after they happened) go out in the order of their moments."""
 MAX_PENDING = 60_000  # a minute of 1 kHz: past that, a stuck push drops the oldest rather than grow
 PEDAL_CHANNELS = tuple(f"F{i}" for i in range(1, 9))
 COMMAND_CHANNELS = ("vx", "vy", "vz", "wz")
@@ -84,6 +90,8 @@ class LslPublisher:
         self._pedal: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=MAX_PENDING)
         self._ticks: deque[tuple[int, tuple[float, ...], tuple[float, ...]]] = deque(maxlen=MAX_PENDING)
         self._markers: deque[tuple[int, str]] = deque(maxlen=MAX_PENDING)
+        self._held: list[tuple[int, int, str]] = []  # (t_ns, arrival, text): a heap, on the push thread
+        self._arrival = itertools.count()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.outlets: dict[str, Any] = {}
@@ -133,7 +141,7 @@ class LslPublisher:
         if self._thread is not None:
             self._thread.join(3)
             self._thread = None
-        self._push()  # whatever came before the stop
+        self._push(flush=True)  # whatever came before the stop
         self.outlets.clear()
 
     # -- hooks ----------------------------------------------------------------------------------------
@@ -166,7 +174,7 @@ class LslPublisher:
             except IndexError:
                 return out
 
-    def _push(self) -> None:
+    def _push(self, *, flush: bool = False) -> None:
         if not self.outlets:
             return
         off = self.offset_s
@@ -184,6 +192,10 @@ class LslPublisher:
             self.pushed["command"] += len(ticks)
             self.pushed["tool"] += len(ticks)
         for t_ns, text in self._drain(self._markers):
+            heapq.heappush(self._held, (t_ns, next(self._arrival), text))
+        due = time.monotonic_ns() - round(MARKER_HOLD_S * 1e9)
+        while self._held and (flush or self._held[0][0] <= due):
+            t_ns, _, text = heapq.heappop(self._held)
             self.outlets["markers"].push_sample([text], t_ns / 1e9 + off)
             self.pushed["markers"] += 1
 
@@ -212,7 +224,7 @@ class LslPublisher:
                     "marker": "trial_start", "trial_id": obj.id, "subject_id": obj.subject_id, "task": obj.task,
                     "interface": obj.interface, "phase": obj.phase, "index": obj.index}))
             elif isinstance(obj, Event):
-                pending.append((obj.t_ns, _event_marker(obj)))
+                pending.append((_marker_time(obj), _event_marker(obj)))
         for obj in session.dirty:
             if isinstance(obj, Trial):
                 hist = inspect(obj).attrs.status.history
@@ -229,12 +241,21 @@ class LslPublisher:
         session.info.pop("lsl_markers", None)
 
 
+def _marker_time(ev: Event) -> int:
+    """A collision is recorded when it closes: its marker is stamped then (its start is in the marker),
+    so that the stream stays in time order; every other event at its own moment."""
+    end = (ev.payload or {}).get("end_ns") if ev.type == "collision" else None
+    return int(end) if isinstance(end, int) else int(ev.t_ns)
+
+
 def _event_marker(ev: Event) -> dict[str, Any]:
     payload = ev.payload or {}
     out: dict[str, Any] = {"marker": ev.type, "event_id": ev.id, "trial_id": ev.trial_id,
                            "subject_id": ev.subject_id, "source": ev.source}
     if ev.task_clock_s is not None:
         out["task_clock_s"] = ev.task_clock_s
+    if ev.type == "collision":
+        out["start_ns"] = ev.t_ns
     for key in _SMALL_PAYLOAD:  # enough to read the marker; the whole payload is in the records
         if key in payload:
             out[key] = payload[key]

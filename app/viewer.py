@@ -99,6 +99,9 @@ class _ViewProxy:
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(2)
+        # the view is gone: frames still buffered for it have no reader, and waiting to flush them into a
+        # full pipe would hang this process's exit (multiprocessing joins the queue's feeder thread)
+        self._q.cancel_join_thread()
         self._q.close()
 
 

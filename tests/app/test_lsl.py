@@ -104,7 +104,7 @@ def test_every_stream_matches_the_records(client) -> None:
         cap_rows = read_samples(db, capture_id=cap["id"])
         trial_rows = read_samples(db, trial_id=tid)
         trial = client.get(f"/api/trials/{tid}").json()
-        events = db.scalars(select(Event).where(Event.trial_id == tid).order_by(Event.id)).all()
+        events = db.scalars(select(Event).where(Event.trial_id == tid).order_by(Event.t_ns, Event.id)).all()
 
     # pedal: the capture's frames are exactly the stream's samples stamped inside its window
     cap_ns = cap_rows["t_ns"]
@@ -129,18 +129,19 @@ def test_every_stream_matches_the_records(client) -> None:
     assert np.allclose(pose[:, :3], np.column_stack([trial_rows["tool_x"], trial_rows["tool_y"],
                                                      trial_rows["tool_z"]]), atol=1e-3)
 
-    # markers: the trial's start, each of its recorded events in order with its id and time, its end
+    # markers: the trial's start, each of its recorded events in time order with its id and time, its end
     ms = [json.loads(m[0]) for m in markers]
     mine = [(m, t) for m, t in zip(ms, marker_t, strict=True) if m.get("trial_id") == tid]
     names = [m["marker"] for m, _ in mine]
     assert names[0] == "trial_start" and mine[0][0]["subject_id"] == sid
-    assert names[-1] == "trial_end" and mine[-1][0]["status"] == trial["status"] == "interrupted"
+    assert mine[0][1] == pytest.approx(trial["started_ns"] / 1e9, abs=1e-6)
+    ends = [(m, t) for m, t in mine if m["marker"] == "trial_end"]
+    assert len(ends) == 1 and ends[0][0]["status"] == trial["status"] == "interrupted"
+    assert ends[0][1] == pytest.approx(trial["ended_ns"] / 1e9, abs=1e-6)
     event_markers = [(m, t) for m, t in mine if "event_id" in m]
     assert [m["event_id"] for m, _ in event_markers] == [e.id for e in events]
     assert [m["marker"] for m, _ in event_markers] == [e.type for e in events]
     assert np.allclose([t for _, t in event_markers], [e.t_ns / 1e9 for e in events], atol=1e-6)
-    order = [n for n in names if n in ("eye_check_start", "eye_check_stop", "wrong_movement")]
-    assert order == ["eye_check_start", "eye_check_stop", "wrong_movement"]
+    order = [n for n in names if n in ("eye_check_start", "eye_check_stop", "wrong_movement", "trial_end")]
+    assert order == ["eye_check_start", "eye_check_stop", "wrong_movement", "trial_end"]
     assert any(n.startswith("safety_") for n in names), "the gate's hold at the run's start is a marker"
-    assert mine[0][1] == pytest.approx(trial["started_ns"] / 1e9, abs=1e-6)
-    assert mine[-1][1] == pytest.approx(trial["ended_ns"] / 1e9, abs=1e-6)
