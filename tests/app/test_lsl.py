@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 import time
 
 import numpy as np
@@ -40,22 +41,43 @@ def _inlets(port: int) -> dict[str, object]:
     return out
 
 
-def _pull(inlet, *, settle_s: float = 1.0) -> tuple[list, np.ndarray]:
-    """Everything the inlet holds, until it has been quiet for settle_s."""
-    data, stamps = [], []
-    quiet_since = time.monotonic()
-    while time.monotonic() - quiet_since < settle_s:
-        chunk, ts = inlet.pull_chunk(timeout=0.1, max_samples=10_000)
-        if ts:
-            data.extend(chunk)
-            stamps.extend(ts)
-            quiet_since = time.monotonic()
-    return data, np.asarray(stamps, dtype=np.float64)
+class _Collector:
+    """Pulls every inlet on a thread of its own, as LabRecorder does, so no inlet buffer overflows however
+    slowly the test runs on a loaded machine."""
+
+    def __init__(self, inlets: dict[str, object]) -> None:
+        self.inlets = inlets
+        self.data: dict[str, list] = {name: [] for name in inlets}
+        self.stamps: dict[str, list] = {name: [] for name in inlets}
+        self.last_s = time.monotonic()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            for name, inlet in self.inlets.items():
+                chunk, ts = inlet.pull_chunk(timeout=0.0, max_samples=100_000)
+                if ts:
+                    self.data[name].extend(chunk)
+                    self.stamps[name].extend(ts)
+                    if name == "station-markers":
+                        self.last_s = time.monotonic()
+            time.sleep(0.02)
+
+    def finish(self, quiet_s: float = 1.5) -> dict[str, tuple[list, np.ndarray]]:
+        """Everything, once the markers have been quiet for quiet_s (they are held 0.5 s)."""
+        time.sleep(quiet_s)
+        wait_for(lambda: time.monotonic() - self.last_s > quiet_s, 60, step=0.05)
+        self._stop.set()
+        self._thread.join(5)
+        return {n: (self.data[n], np.asarray(self.stamps[n], dtype=np.float64)) for n in self.inlets}
 
 
 def test_every_stream_matches_the_records(client) -> None:
     settings = client.app.state.settings
     inlets = _inlets(settings.port)
+    collector = _Collector(inlets)
     info = inlets["station-pedal"].info()
     assert info.nominal_srate() == settings.pedal_rate_hz and info.channel_count() == 8
     assert inlets["station-command"].info().nominal_srate() == settings.control_rate_hz
@@ -91,10 +113,11 @@ def test_every_stream_matches_the_records(client) -> None:
     client.app.state.recorder.flush(10)
     time.sleep(0.2)  # the push thread's 5 ms, with room for a loaded machine
 
-    pedal, pedal_t = _pull(inlets["station-pedal"])
-    command, command_t = _pull(inlets["station-command"])
-    tool, tool_t = _pull(inlets["station-tool"])
-    markers, marker_t = _pull(inlets["station-markers"])
+    got = collector.finish()
+    pedal, pedal_t = got["station-pedal"]
+    command, command_t = got["station-command"]
+    tool, tool_t = got["station-tool"]
+    markers, marker_t = got["station-markers"]
     for name, t in (("pedal", pedal_t), ("command", command_t), ("tool", tool_t), ("markers", marker_t)):
         assert len(t) > 0, name
         assert np.all(np.diff(t) >= 0), f"{name}: timestamps go back"
