@@ -115,8 +115,13 @@ class LslPublisher:
             "markers": pylsl.StreamOutlet(_info("station-markers", "Markers", ("marker",), ("json",),
                                                 pylsl.IRREGULAR_RATE, pylsl.cf_string, h)),
         }
-        # the same clock on Linux; measured in case a platform's local_clock is another one
-        self.offset_s = pylsl.local_clock() - time.monotonic()
+        # the same clock on Linux; measured in case a platform's local_clock is another one: an offset
+        # no larger than the time the measurement took is the same clock (0, so stamps pass unchanged)
+        a = time.monotonic()
+        lsl_now = pylsl.local_clock()
+        b = time.monotonic()
+        offset = lsl_now - (a + b) / 2
+        self.offset_s = 0.0 if abs(offset) <= (b - a) + 1e-6 else offset
         self._thread = threading.Thread(target=self._run, name="lsl", daemon=True)
         self._thread.start()
         log.info("LSL outlets: station-pedal, station-command, station-tool, station-markers (clock offset %.6f s)",

@@ -44,6 +44,7 @@ from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
 log = logging.getLogger(__name__)
 
 MIN_SPEED, MAX_SPEED = 0.25, 8.0
+SEEK_SLACK_S = 0.001  # a slider's millisecond steps may round its end past the last tick: that is the end
 FRAME_HZ = 30.0  # the subject's screen needs 30 (SPEC §8); a replay is watched on the same screens
 
 
@@ -263,7 +264,7 @@ class ReplayPlayer:
 
     def seek(self, t_s: float) -> dict[str, Any]:
         track = self._need()
-        if not 0.0 <= t_s <= track.duration_s + 1e-9:
+        if not 0.0 <= t_s <= track.duration_s + SEEK_SLACK_S:
             raise ReplayError(422, f"t_s must be from 0 to the trial's {track.duration_s:.3f} s, got {t_s}")
         with self._lock:
             self._pos_s = min(t_s, track.duration_s)

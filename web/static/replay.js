@@ -9,7 +9,7 @@
   let dragging = false;
 
   function show(s) {
-    slider.max = s.duration_s.toFixed(3);
+    slider.max = (Math.floor(s.duration_s * 1000) / 1000).toFixed(3);  // never past the last tick
     if (!dragging) slider.value = s.t_s.toFixed(3);
     $("replay-time").textContent = `${s.t_s.toFixed(2)} / ${s.duration_s.toFixed(2)} s`;
     const [x, y, z] = s.sample.tool_mm;
