@@ -123,6 +123,9 @@ class TeleopProcess:
         if self._pump is not None:
             self._pump.join(5)
         self._stop.set()
+        # the child is gone: frames the links still forward have no reader, and flushing them into a full
+        # pipe would hang this process's exit (multiprocessing joins the queue's feeder thread)
+        self._frames.cancel_join_thread()
 
     # --- forwarding (reader threads) -------------------------------------------------------------
     def _forward(self, name: str, tm: TimedMessage) -> None:
