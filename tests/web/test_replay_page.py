@@ -100,7 +100,9 @@ def test_replay_opens_from_both_trial_lists_and_its_slider_moves_the_pose(browse
     wait_for(lambda: x_of() - x_start >= 19, 10, step=0.1)  # the page shows the pose the view now draws
     state = _api(station, "GET", "/api/replay").json()
     assert state["sample"]["tool_mm"][0] == pytest.approx(x_of(), abs=0.05)
-    assert state["sample"]["index"] == state["n_samples"] - 1
+    # the slider's end (its 1 ms steps, floored) shows the tick within one step and one tick period of the last
+    tick_s = 1.0 / station.app.state.settings.control_rate_hz
+    assert 0 <= state["duration_s"] - state["sample"]["t_s"] <= 0.001 + tick_s + 1e-9
 
     replay.get_by_test_id("replay-speed").select_option("8")
     replay.get_by_test_id("replay-slider").fill("0")
