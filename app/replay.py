@@ -210,7 +210,8 @@ class ReplayPlayer:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}/"
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
+        return f"http://{host}:{self.port}/"
 
     # -- driving --------------------------------------------------------------------------------------
     def open(self, trial_id: int, *, at_s: float = 0.0) -> dict[str, Any]:

@@ -36,8 +36,9 @@ def get_player(request: Request) -> ReplayPlayer:
             return bool(teleop is not None and (teleop.snapshot() or {}).get("run"))
 
         kwargs: dict[str, Any] = {} if teleop is None else {"base_yaw_rad": teleop.config.arm.base_yaw_rad}
-        player = ReplayPlayer(state.sessionmaker, host=settings.host if settings.host not in ("0.0.0.0", "::")
-                              else "127.0.0.1", port=settings.replay_port, running=loop_running, **kwargs)
+        # bound where the live view is (a tablet on the lab network reaches both); pages take the port only
+        player = ReplayPlayer(state.sessionmaker, host=settings.host, port=settings.replay_port,
+                              running=loop_running, **kwargs)
         state.replay = player
     return player
 
