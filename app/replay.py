@@ -38,6 +38,7 @@ from app.db.models import (
     Event,
     Trial,
 )
+from app.db.records import ConflictError, InvalidError, NotFoundError
 from app.viz.scene import SceneSetup, ToolName, VizSnapshot
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
 
@@ -46,14 +47,6 @@ log = logging.getLogger(__name__)
 MIN_SPEED, MAX_SPEED = 0.25, 8.0
 SEEK_SLACK_S = 0.001  # a slider's millisecond steps may round its end past the last tick: that is the end
 FRAME_HZ = 30.0  # the subject's screen needs 30 (SPEC §8); a replay is watched on the same screens
-
-
-class ReplayError(Exception):
-    """A replay that cannot be opened or driven; ``status`` is the HTTP answer (404, 409, 422)."""
-
-    def __init__(self, status: int, message: str) -> None:
-        super().__init__(message)
-        self.status = status
 
 
 @dataclass(frozen=True)
@@ -94,7 +87,7 @@ class ReplayTrack:
 
     def snapshot(self, i: int, *, geometry: PedalGeometry = DEFAULT_GEOMETRY) -> VizSnapshot:
         """What the view shows at sample ``i``: the arm and pedal of that tick, the task state then."""
-        from app.station import pedal_state_from_tared
+        from hardware.pedal.reading import pedal_state_from_tared
 
         t = int(self.t_ns[i])
         pose, mode, forces = (0.0, 0.0, 0.0, 0.0), "elastic", tuple(float(f) for f in geometry.rest_forces_n)
@@ -127,18 +120,18 @@ class ReplayTrack:
 
 
 def load_track(db: Session, trial_id: int) -> ReplayTrack:
-    """A trial's track from the records (``read_samples`` and its events). Raises ReplayError."""
+    """A trial's track from the records (``read_samples`` and its events). Raises NotFoundError or InvalidError."""
     trial = db.get(Trial, trial_id)
     if trial is None:
-        raise ReplayError(404, f"there is no trial {trial_id}")
+        raise NotFoundError(f"there is no trial {trial_id}")
     s = read_samples(db, trial_id=trial_id)
     if len(s) == 0:
-        raise ReplayError(422, f"trial {trial_id} has no recorded samples: it never ran on the control loop")
+        raise InvalidError(f"trial {trial_id} has no recorded samples: it never ran on the control loop")
     joints = np.column_stack([s[c] for c in SAMPLE_JOINT_COLUMNS])
     keep = np.all(np.isfinite(joints), axis=1)  # a tick without joints cannot be drawn (none expected)
     s, joints = s[keep], joints[keep]
     if len(s) == 0:
-        raise ReplayError(422, f"trial {trial_id}'s samples hold no joint angles")
+        raise InvalidError(f"trial {trial_id}'s samples hold no joint angles")
     tared = np.column_stack([s[c] for c in SAMPLE_NEWTON_COLUMNS])
     events = db.scalars(select(Event).where(Event.trial_id == trial_id).order_by(Event.t_ns, Event.id)).all()
     collisions, wrong, stops = [], [], []
@@ -216,7 +209,7 @@ class ReplayPlayer:
     # -- driving --------------------------------------------------------------------------------------
     def open(self, trial_id: int, *, at_s: float = 0.0) -> dict[str, Any]:
         if self.running():
-            raise ReplayError(409, "a trial is running: replay it after the trial has ended")
+            raise ConflictError("a trial is running: replay it after the trial has ended")
         with self.factory() as db:
             track = load_track(db, trial_id)
         with self._lock:
@@ -236,7 +229,7 @@ class ReplayPlayer:
     def play(self) -> dict[str, Any]:
         track = self._need()
         if self.running():
-            raise ReplayError(409, "a trial is running: replay it after the trial has ended")
+            raise ConflictError("a trial is running: replay it after the trial has ended")
         with self._lock:
             if self._position() >= track.duration_s:
                 self._pos_s = 0.0  # play at the end starts again
@@ -255,7 +248,7 @@ class ReplayPlayer:
     def set_speed(self, speed: float) -> dict[str, Any]:
         self._need()
         if not MIN_SPEED <= speed <= MAX_SPEED:
-            raise ReplayError(422, f"speed must be from {MIN_SPEED} to {MAX_SPEED} (¼× to 8×), got {speed}")
+            raise InvalidError(f"speed must be from {MIN_SPEED} to {MAX_SPEED} (¼× to 8×), got {speed}")
         with self._lock:
             self._pos_s = self._position()
             if self._playing:
@@ -266,7 +259,7 @@ class ReplayPlayer:
     def seek(self, t_s: float) -> dict[str, Any]:
         track = self._need()
         if not 0.0 <= t_s <= track.duration_s + SEEK_SLACK_S:
-            raise ReplayError(422, f"t_s must be from 0 to the trial's {track.duration_s:.3f} s, got {t_s}")
+            raise InvalidError(f"t_s must be from 0 to the trial's {track.duration_s:.3f} s, got {t_s}")
         with self._lock:
             self._pos_s = min(t_s, track.duration_s)
             if self._playing:
@@ -298,7 +291,7 @@ class ReplayPlayer:
     # -- internals ------------------------------------------------------------------------------------
     def _need(self) -> ReplayTrack:
         if self.track is None:
-            raise ReplayError(404, "no replay is open: POST /api/replay with a trial_id first")
+            raise NotFoundError("no replay is open: POST /api/replay with a trial_id first")
         return self.track
 
     def _position(self) -> float:

@@ -8,20 +8,19 @@ joints included), so a test or a script can check what the view shows.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel, Field
 
 from app.api.deps import StrictIn
 from app.auth.deps import Authorized
 from app.db import records
-from app.replay import MAX_SPEED, MIN_SPEED, ReplayError, ReplayPlayer
+from app.db.records import ConflictError
+from app.replay import MAX_SPEED, MIN_SPEED, ReplayPlayer
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api/replay", tags=["replay"], dependencies=[Authorized])
-T = TypeVar("T")
 
 
 def get_player(request: Request) -> ReplayPlayer:
@@ -85,43 +84,36 @@ class SeekIn(StrictIn):
     t_s: float = Field(description="Seconds from the trial's first sample")
 
 
-def _answer(fn: Callable[[], T]) -> T:
-    try:
-        return fn()
-    except ReplayError as exc:
-        raise HTTPException(exc.status, str(exc)) from None
-
-
 @router.post("", response_model=ReplayOut, summary="Open a recorded trial in the replay view")
 def open_replay(body: OpenIn, player: PlayerDep, request: Request) -> dict:
     """Refused (409) while a trial is running; 404 for an unknown trial, 422 for one with no samples."""
     with request.app.state.sessionmaker() as db:
         running = records.running_trial(db)
     if running is not None:
-        raise HTTPException(409, f"trial {running.id} is running: replay after it has ended")
-    return _answer(lambda: player.open(body.trial_id, at_s=body.at_s))
+        raise ConflictError(f"trial {running.id} is running: replay after it has ended")
+    return player.open(body.trial_id, at_s=body.at_s)
 
 
 @router.get("", response_model=ReplayOut, summary="The replay's state and the sample it shows")
 def replay_state(player: PlayerDep) -> dict:
-    return _answer(player.state)
+    return player.state()
 
 
 @router.post("/play", response_model=ReplayOut, summary="Play from the current time")
 def replay_play(player: PlayerDep) -> dict:
-    return _answer(player.play)
+    return player.play()
 
 
 @router.post("/pause", response_model=ReplayOut, summary="Pause")
 def replay_pause(player: PlayerDep) -> dict:
-    return _answer(player.pause)
+    return player.pause()
 
 
 @router.put("/speed", response_model=ReplayOut, summary="Playback speed, ¼× to 8×")
 def replay_speed(body: SpeedIn, player: PlayerDep) -> dict:
-    return _answer(lambda: player.set_speed(body.speed))
+    return player.set_speed(body.speed)
 
 
 @router.post("/seek", response_model=ReplayOut, summary="Show the trial at a time (the slider)")
 def replay_seek(body: SeekIn, player: PlayerDep) -> dict:
-    return _answer(lambda: player.seek(body.t_s))
+    return player.seek(body.t_s)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from app.replay import ReplayTrack
-from app.station import pedal_state_from_tared
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
+from hardware.pedal.reading import pedal_state_from_tared
 
 MS = 1_000_000
 
