@@ -182,7 +182,7 @@ def all_trials_fragment(request: Request, actor: ActorDep, db: SessionDep,
                         limit: Annotated[int, Query(ge=1, le=5000)] = 200) -> Response:
     """The admin's list: the newest trials of every subject, each with its replay."""
     trials = db.scalars(select(Trial).order_by(Trial.id.desc()).limit(limit)).all()
-    codes = dict(db.execute(select(Subject.id, Subject.code)).tuples().all())
+    codes = {sid: code for sid, code in db.execute(select(Subject.id, Subject.code))}
     return _page(request, "_trials.html", actor, trials=trials, subject_codes=codes)
 
 
