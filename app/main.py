@@ -16,6 +16,7 @@ from app.api import accounts as account_routes
 from app.api import analysis as analysis_routes
 from app.api import intake
 from app.api import observer as observer_routes
+from app.api import replay as replay_routes
 from app.api import runs as run_routes
 from app.api import screen as screen_routes
 from app.api import station as station_routes
@@ -30,6 +31,7 @@ from app.db.recorder import Recorder
 from app.db.session import make_engine, make_sessionmaker
 from app.db.sites import check_site
 from app.db.spool import Spool
+from app.lsl import start_lsl
 from app.settings import Settings
 from app.station import Station
 from app.study import load_study
@@ -62,6 +64,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         spool = Spool(settings.spool_path) if engine.dialect.name != "sqlite" else None
         recorder = Recorder(factory, spool=spool, on_lost=lambda: _database_lost(app))
         station: Station | None = None
+        lsl = None
         try:
             recorder.start()
             app.state.sessionmaker = factory
@@ -70,9 +73,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             station = Station(settings, recorder=recorder, sessionmaker=factory)
             app.state.station = station
             station.start()
+            lsl = start_lsl(settings, station, factory) if settings.lsl else None
             yield
         finally:
             try:
+                if lsl is not None:
+                    lsl.stop()
+                if getattr(app.state, "replay", None) is not None:
+                    app.state.replay.close()  # the replay's view process, made on the first replay
                 if station is not None:
                     station.stop()
             finally:
@@ -99,6 +107,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.router)
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
+    app.include_router(replay_routes.router)
     app.include_router(study_routes.router)
     app.include_router(analysis_routes.router)
     app.include_router(view_routes.router)

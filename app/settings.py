@@ -41,6 +41,12 @@ class Settings(BaseSettings):
         "127.0.0.1", description="Address the viser 3D view binds to. Loopback by default: viser has no "
         "sign-in, so pages reach it only through the station's /view/ (signed in, any role); another "
         "address lets other hosts watch without signing in.")
+    replay_port: int = Field(
+        8081, ge=0, le=65535, description="Port of the trial replay's own viser view (docs/REPLAY_AND_LSL.md), "
+        "started on the first replay; 0 picks a free port.")
+    lsl: bool = Field(
+        False, description="Publish the pedal, the command, the tool pose and the study's markers as Lab "
+        "Streaming Layer outlets (docs/REPLAY_AND_LSL.md).")
     data_dir: Path = Field(Path("data"), description="Folder for the SQLite database and exports.")
     database_url: str | None = Field(
         None, description="SQLAlchemy URL; default sqlite:///<data_dir>/station.db."

@@ -56,6 +56,7 @@ class Station:
         # the loop's ticks (a late loop maps only the newest frame; the record keeps them all)
         self._frames_trial: int | None = None
         self.viewer = None
+        self.lsl: Any = None  # app.lsl.LslPublisher with STATION_LSL=true: fed every tick of a run
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -173,6 +174,8 @@ class Station:
 
     # --- recording hooks (called on the control thread: enqueue only) ---------------------------
     def _on_sample(self, row: dict) -> None:
+        if self.lsl is not None:
+            self.lsl.tick(row)
         if self.recorder is None or row.get("trial_id") is None:
             return
         self.recorder.record_sample(SampleRecord(

@@ -68,6 +68,8 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/view"): "observe",
     ("GET", "/view/{path:path}"): "observe",
     ("WS", "/view"): "observe",
+    ("GET", "/fragments/trials"): "read",
+    ("GET", "/replay/{trial_id}"): "read",
     # the API's own documentation
     ("GET", "/openapi.json"): "read",
     ("GET", "/docs"): "read",
@@ -101,6 +103,13 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/api/teleop/results"): "read",
     ("GET", "/api/teleop/events"): "read",
     ("WS", "/ws/state"): "read",
+    # the trial replay (docs/REPLAY_AND_LSL.md)
+    ("POST", "/api/replay"): "read",
+    ("GET", "/api/replay"): "read",
+    ("POST", "/api/replay/play"): "read",
+    ("POST", "/api/replay/pause"): "read",
+    ("PUT", "/api/replay/speed"): "read",
+    ("POST", "/api/replay/seek"): "read",
     # the study's records
     ("POST", "/api/studies"): "run",
     ("GET", "/api/studies"): "read",
