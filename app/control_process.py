@@ -221,9 +221,9 @@ class TeleopProcess:
         if self._pump is not None:
             self._pump.join(5)
         self._stop.set()
-        # the child is gone: frames the links still forward have no reader, and flushing them into a full
+        # the child is gone: control messages still queued have no reader, and flushing them into a full
         # pipe would hang this process's exit (multiprocessing joins the queue's feeder thread)
-        self._frames.cancel_join_thread()
+        self._ctl.cancel_join_thread()
 
     def set_tare(self, tare: Tare | None) -> None:
         """The pedal's tare, for the child's tared newtons (the station's tare collector takes it)."""

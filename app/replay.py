@@ -202,6 +202,11 @@ class ReplayPlayer:
         self._thread: threading.Thread | None = None
 
     @property
+    def serving(self) -> bool:
+        """Whether its view process has been started (by the first replay opened)."""
+        return self._view is not None
+
+    @property
     def url(self) -> str:
         host = "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
         return f"http://{host}:{self.port}/"

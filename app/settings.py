@@ -42,7 +42,8 @@ class Settings(BaseSettings):
         "sign-in, so pages reach it only through the station's /view/ (signed in, any role); another "
         "address lets other hosts watch without signing in.")
     replay_port: int = Field(
-        8081, ge=0, le=65535, description="Port of the trial replay's own viser view (docs/REPLAY_AND_LSL.md), "
+        8081, ge=0, le=65535, description="Port of the trial replay's own viser view, bound to viser_host and relayed at "
+        "/replay-view/ behind the sign-in (docs/REPLAY_AND_LSL.md), "
         "started on the first replay; 0 picks a free port.")
     lsl: bool = Field(
         False, description="Publish the pedal, the command, the tool pose and the study's markers as Lab "

@@ -35,8 +35,8 @@ def get_player(request: Request) -> ReplayPlayer:
             return bool(teleop is not None and (teleop.snapshot() or {}).get("run"))
 
         kwargs: dict[str, Any] = {} if teleop is None else {"base_yaw_rad": teleop.config.arm.base_yaw_rad}
-        # bound where the live view is (a tablet on the lab network reaches both); pages take the port only
-        player = ReplayPlayer(state.sessionmaker, host=settings.host, port=settings.replay_port,
+        # bound where the live view is (loopback by default): pages reach it through /replay-view/, signed in
+        player = ReplayPlayer(state.sessionmaker, host=settings.viser_host, port=settings.replay_port,
                               running=loop_running, **kwargs)
         state.replay = player
     return player

@@ -8,7 +8,8 @@ page: any signed-in role may watch (``observe``).
 
 viser's client needs no base path: its page is one self-contained ``index.html`` (scripts and styles
 inlined) and it opens its websocket on the page's own URL (``ws://<station>/view``), so the relay is a GET
-of viser's files and one websocket pumped both ways, binary frames unchanged.
+of viser's files and one websocket pumped both ways, binary frames unchanged. The trial replay's own viser
+server (app/replay.py) is relayed the same way under ``/replay-view/``, also bound to loopback.
 """
 
 from __future__ import annotations
@@ -33,18 +34,30 @@ router = APIRouter(include_in_schema=False, dependencies=[Authorized])
 
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024  # viser's own websocket limit (a scene's meshes come in one message)
 OFF = "the 3D view is off (STATION_VISER_PORT=0)"
+NO_REPLAY = "no replay is open: open one from a trial list (POST /api/replay)"
+
+
+def _address(host: str, port: int, scheme: str) -> str:
+    if host in ("0.0.0.0", "", "::"):
+        host = "127.0.0.1"  # bound everywhere: loopback reaches it
+    elif ":" in host and not host.startswith("["):
+        host = f"[{host}]"
+    return f"{scheme}://{host}:{port}"
 
 
 def upstream(settings: Settings, scheme: str) -> str | None:
     """Where the viser server listens, as seen from the station, or None when the view is off."""
     if not settings.viser_port:
         return None
-    host = settings.viser_host
-    if host in ("0.0.0.0", "", "::"):
-        host = "127.0.0.1"  # bound everywhere: loopback reaches it
-    elif ":" in host and not host.startswith("["):
-        host = f"[{host}]"
-    return f"{scheme}://{host}:{settings.viser_port}"
+    return _address(settings.viser_host, settings.viser_port, scheme)
+
+
+def replay_upstream(state: object, scheme: str) -> str | None:
+    """Where the replay's viser server listens, or None before the first replay opened it."""
+    player = getattr(state, "replay", None)
+    if player is None or not player.serving:
+        return None
+    return _address(player.host, player.port, scheme)
 
 
 @router.get("/view")
@@ -55,9 +68,28 @@ def view_root() -> Response:
 @router.get("/view/{path:path}")
 async def view_file(request: Request, path: str) -> Response:
     """One of viser's files (its index.html for ``/view/``), fetched from the loopback port."""
-    base = upstream(request.app.state.settings, "http")
+    return await _relay_file(request, upstream(request.app.state.settings, "http"), path, OFF)
+
+
+@router.get("/replay-view")
+def replay_view_root() -> Response:
+    return RedirectResponse("/replay-view/", status_code=307)
+
+
+@router.get("/replay-view/{path:path}")
+async def replay_view_file(request: Request, path: str) -> Response:
+    """One of the replay view's files, from its loopback port."""
+    return await _relay_file(request, replay_upstream(request.app.state, "http"), path, NO_REPLAY)
+
+
+@router.websocket("/replay-view")
+async def replay_view_socket(ws: WebSocket) -> None:
+    await _relay_socket(ws, replay_upstream(ws.app.state, "ws"), NO_REPLAY)
+
+
+async def _relay_file(request: Request, base: str | None, path: str, off: str) -> Response:
     if base is None:
-        return PlainTextResponse(OFF, status_code=404)
+        return PlainTextResponse(off, status_code=404)
     url = f"{base}/{path}" + (f"?{request.url.query}" if request.url.query else "")
     try:
         async with httpx.AsyncClient(timeout=10.0) as client:
@@ -73,11 +105,14 @@ async def view_file(request: Request, path: str) -> Response:
 @router.websocket("/view")
 async def view_socket(ws: WebSocket) -> None:
     """viser's websocket, relayed frame by frame; either side closing closes the other."""
-    base = upstream(ws.app.state.settings, "ws")
+    await _relay_socket(ws, upstream(ws.app.state.settings, "ws"), OFF)
+
+
+async def _relay_socket(ws: WebSocket, base: str | None, off: str) -> None:
     offered = [Subprotocol(p) for p in ws.scope.get("subprotocols", [])]
     if base is None:
         await ws.accept()
-        await ws.send_json({"error": OFF})
+        await ws.send_json({"error": off})
         await ws.close(code=1000)
         return
     try:

@@ -70,6 +70,10 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("WS", "/view"): "observe",
     ("GET", "/fragments/trials"): "read",
     ("GET", "/replay/{trial_id}"): "read",
+    # the replay's own viser view, relayed like the live one (loopback only)
+    ("GET", "/replay-view"): "read",
+    ("GET", "/replay-view/{path:path}"): "read",
+    ("WS", "/replay-view"): "read",
     # the API's own documentation
     ("GET", "/openapi.json"): "read",
     ("GET", "/docs"): "read",

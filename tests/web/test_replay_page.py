@@ -11,6 +11,7 @@ import pytest
 from app.settings import Settings
 from tests.app.conftest import free_port, wait_for
 from tests.web.conftest import serve, shot, sign_in
+from tests.web.test_view import _listening
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +87,16 @@ def test_replay_opens_from_both_trial_lists_and_its_slider_moves_the_pose(browse
     duration = float(slider.get_attribute("max"))
     state = _api(station, "GET", "/api/replay").json()
     assert state["trial_id"] == tid and duration == pytest.approx(state["duration_s"], abs=1e-3)
+    # the replay's viser has no sign-in of its own: it listens on loopback, and pages reach it through the
+    # station's relay, behind the sign-in (issue 11: the 3D view is never open without it)
     frame = replay.get_by_test_id("replay-view").get_attribute("src")
-    assert frame.endswith(f":{station.app.state.settings.replay_port}/")
+    assert frame == "/replay-view/"
+    wait_for(lambda: _listening(station.app.state.settings.replay_port), 30, step=0.1)  # its process is up
+    assert _listening(station.app.state.settings.replay_port) == ["0100007F"]
+    assert httpx.get(station.base + "/replay-view/", timeout=10).status_code == 401
+    relayed = _api(station, "GET", "/replay-view/")
+    assert relayed.status_code == 200 and "<title>Viser</title>" in relayed.text
+    assert _api(station, "GET", "/replay-view/", role="observer").status_code == 403
 
     pose = replay.get_by_test_id("replay-pose")
     x_of = lambda: float(pose.inner_text().split()[1])  # noqa: E731 - "x 12.3  y ... mm"

@@ -22,7 +22,7 @@
   async function open() {
     const s = await api("POST", "/api/replay", { trial_id: trialId });
     const frame = $("replay-view");
-    frame.src = `${location.protocol}//${location.hostname}:${new URL(s.url).port}/`;
+    frame.src = "/replay-view/";  // relayed by the station behind the sign-in (app/api/view.py)
     show(s);
     setInterval(async () => {
       try { const now = await api("GET", "/api/replay", undefined, { quiet: true }); if (now.trial_id === trialId) show(now); }
