@@ -31,6 +31,7 @@ from app.mapping.directions import (
 )
 from app.mapping.recordings import Recording
 from hardware.pedal.calibration import ADC_MAX, Calibration, Tare
+from hardware.pedal.foot import DEFAULT_FOOT
 from hardware.pedal.geometry import PedalGeometry
 from hardware.pedal.statics import Equilibrium, EquilibriumError, FootWrench, equilibrium
 
@@ -336,7 +337,7 @@ def _solve(w: tuple[float, float, float, float], geom: PedalGeometry,
         fw = FootWrench(*(v * nudge for v in w))
         for g in ((guess, None) if guess is not None else (None,)):
             try:
-                return equilibrium(fw, geom, guess=g)
+                return equilibrium(fw, geom, guess=g, foot=DEFAULT_FOOT)
             except EquilibriumError:
                 continue
     return None

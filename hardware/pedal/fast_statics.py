@@ -42,6 +42,7 @@ class StaticsFastPath:
         self._k = float(geom.spring_rate_n_per_mm)
         self._solid = float(geom.solid_length_mm)
         self._slack = float(geom.slack_length_mm)
+        self._longest = min(self._slack, float(geom.extension_stop_mm))  # at the stop the length is known
         self.fallbacks = 0
         self._last: list[float] | None = None  # the last sample's pose: the next one starts from it
 
@@ -57,7 +58,8 @@ class StaticsFastPath:
     def _planar(self, t: list[float]) -> tuple[float, float, float] | None:
         l0, f0, k, solid, slack = self._l0, self._f0, self._k, self._solid, self._slack
         forces = [f0 + t[i] for i in range(6)]
-        lengths = [min(max(l0 - t[i] / k, solid), slack) for i in range(6)]
+        longest = self._longest
+        lengths = [min(max(l0 - t[i] / k, solid), longest) for i in range(6)]
         w = [1.0 if length < slack else 0.0 for length in lengths]
         if sum(w) < 3:
             w = [1.0] * 6

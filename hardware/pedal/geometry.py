@@ -60,6 +60,15 @@ class PedalGeometry:
     # Guide length at which the spring reaches its free length: 120 + 28 mm. Longer, the spring is
     # unloaded and the guide slack (force 0); nothing stops the pedal there.
     slack_length_mm: float = 148.0
+    # End stop on every guide's extension (the guide rod's collar, in series with the spring and its
+    # cell): Table 3 gives +-20 mm and +-12.5 degrees and Fig. 22 leaves no room to translate at the
+    # maximum yaw, but with nothing stopping an extending guide the workspace keeps two thin lobes at
+    # |y| ~ 20-35 mm up to 18.4 degrees of yaw. 145 mm is just past the 144.44 mm the diagonal guides
+    # reach at the 12.45 degree pure-yaw limit, so the stop removes the lobes and changes nothing
+    # else: a push within the isometric range at yaw ~ 0 extends no guide past 141.4 mm (the x-y
+    # corner). Because the stop is in the guide, its pull passes through the cell like a solid strut's
+    # push, so the cells still measure the whole foot wrench (3.7.2). math.inf: no stop.
+    extension_stop_mm: float = 145.0
     # Pitch range set by the stop block (3.6, Table 3): +-10 degrees.
     pitch_stop_rad: float = math.radians(10.0)
     # --- Pitch axis: the report and SPEC give no numbers; these are the project's defaults. ---
@@ -99,6 +108,11 @@ class PedalGeometry:
         for name, (given, derived) in checks.items():
             if abs(given - derived) > tol:
                 raise ValueError(f"inconsistent pedal geometry: {name} is {given}, the springs give {derived}")
+        if not self.extension_stop_mm > self.home_length_mm:
+            raise ValueError(
+                f"extension stop {self.extension_stop_mm} mm must be longer than the home length "
+                f"{self.home_length_mm} mm"
+            )
         if not 0 < self.home_deflection_mm < self.spring_max_deflection_mm < self.spring_free_length_mm:
             raise ValueError("need 0 < home deflection < max deflection < spring free length")
         home = np.linalg.norm(self.b_mm - self.a_mm, axis=1)

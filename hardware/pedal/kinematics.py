@@ -260,20 +260,27 @@ def _forward_single(
 
 
 def in_workspace(pose: np.ndarray, geom: PedalGeometry = DEFAULT_GEOMETRY, *, tol_mm: float = 0.0) -> np.ndarray:
-    """True where no guide is shorter than its solid length (the pedal could sit there)."""
-    return np.all(guide_lengths(pose, geom) >= geom.solid_length_mm - tol_mm, axis=-1)
+    """True where no guide is shorter than its solid length or longer than its extension stop."""
+    lengths = guide_lengths(pose, geom)
+    return np.all(
+        (lengths >= geom.solid_length_mm - tol_mm) & (lengths <= geom.extension_stop_mm + tol_mm), axis=-1
+    )
 
 
 def _boundary(
     point: np.ndarray, direction: np.ndarray, geom: PedalGeometry, *, step: float, limit: float, tol: float
 ) -> float:
-    """Distance along `direction` from `point` (inside) to the first pose where a guide goes solid."""
+    """Distance along `direction` from `point` (inside) to the first pose where a guide goes solid or
+    reaches its extension stop."""
 
     def margin(t: float) -> float:
-        return float(np.min(guide_lengths(point + t * direction, geom)) - geom.solid_length_mm)
+        lengths = guide_lengths(point + t * direction, geom)
+        return float(min(np.min(lengths) - geom.solid_length_mm, geom.extension_stop_mm - np.max(lengths)))
 
     if margin(0.0) < 0:
-        raise ValueError(f"pose {point.tolist()} is outside the workspace (a guide is shorter than solid)")
+        raise ValueError(
+            f"pose {point.tolist()} is outside the workspace (a guide is shorter than solid or past its stop)"
+        )
     lo, t = 0.0, step
     while margin(t) >= 0:
         lo, t = t, t + step

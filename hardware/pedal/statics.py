@@ -17,7 +17,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -31,6 +31,9 @@ from .kinematics import (
     guide_jacobian,
     pose_state,
 )
+
+if TYPE_CHECKING:
+    from .foot import StrappedFoot
 
 logger = logging.getLogger(__name__)
 
@@ -68,12 +71,13 @@ def implied_lengths(forces6: np.ndarray, geom: PedalGeometry = DEFAULT_GEOMETRY)
     """Guide lengths (mm) implied by cell forces through Hooke's law, clamped to [solid, slack].
 
     l_i = l0 - (F_i - F0) / k: a harder-pressed spring is shorter. (Report Eq. 3 has + here; SPEC §4.)
-    A reading above the solid force means a solid guide (its length is the solid length); a reading of
-    0 or less means a slack guide whose length is only known to be at least the slack length.
+    A reading above the solid force means a solid guide (its length is the solid length); one below the
+    spring's force at the extension stop means the stop pulls (the length is the stop's); without a stop,
+    a reading of 0 or less means a slack guide whose length is only known to be at least the slack length.
     """
     forces6 = np.asarray(forces6, dtype=float)
     length = geom.home_length_mm - (forces6 - geom.preload_n) / geom.spring_rate_n_per_mm
-    return np.clip(length, geom.solid_length_mm, geom.slack_length_mm)
+    return np.clip(length, geom.solid_length_mm, min(geom.slack_length_mm, geom.extension_stop_mm))
 
 
 def resultant(pose: np.ndarray, forces6: np.ndarray, geom: PedalGeometry = DEFAULT_GEOMETRY) -> np.ndarray:
@@ -202,8 +206,14 @@ class Equilibrium:
     mode: Mode  # "isometric" when a guide is solid or the pitch is at its stop
     solid: np.ndarray  # (6,) bool, guides at solid length carrying strut force
     pitch_at_stop: bool
-    strut_n: np.ndarray = field(default_factory=lambda: np.zeros(6))  # force above the spring's, N
+    # Force in the guide above the spring's, N: > 0 a solid strut's push, < 0 an extension stop's pull.
+    strut_n: np.ndarray = field(default_factory=lambda: np.zeros(6))
     iterations: int = 0  # Newton iterations used (diagnostics)
+    # (6,) bool, guides held at their extension stop (`PedalGeometry.extension_stop_mm`)
+    at_stop: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=bool))
+    # The wrench the foot actually applies at this pose, which is what the cells measure: the given one,
+    # except Fx and M of a strapped foot (`StrappedFoot`), which holds x and yaw about its commanded pose.
+    applied: FootWrench | None = None
 
 
 class EquilibriumError(RuntimeError):
@@ -217,6 +227,7 @@ def equilibrium(
     guess: Equilibrium | np.ndarray | None = None,
     tol_n: float = 1e-9,
     max_iter: int = 80,
+    foot: StrappedFoot | None = None,
 ) -> Equilibrium:
     """Rest pose and cell readings under the foot wrench (elastic or isometric).
 
@@ -236,17 +247,24 @@ def equilibrium(
     pedal's history, as in the real device) and usually needs one or two iterations. A warm start that
     does not converge (a far-away guess, or one left on the unstable side of a loaded strut) is solved
     again from home (with `_COLD_ITER_FACTOR` times the iterations), so a guess can cost time but never
-    the answer. The loop works on Python floats:
+    the answer.
+
+    `foot` (a `StrappedFoot`) adds the foot's own stiffness in x and yaw about the pose its wrench
+    commands: the foot then applies Fx - kx (x - x_cmd) and M - k_yaw (yaw - yaw_cmd) (returned as
+    `applied`, what the cells measure). Without it the wrench does not turn with the pedal and a solid
+    front or back guide buckles sideways and into yaw above ~13 N (docs/PEDAL.md). The loop works on Python floats:
     with six guides, numpy's per-call overhead would cost more than the arithmetic.
     """
     if guess is not None:
         try:
-            return _equilibrium_from(wrench, geom, guess=guess, tol_n=tol_n, max_iter=max_iter)
+            return _equilibrium_from(wrench, geom, guess=guess, tol_n=tol_n, max_iter=max_iter, foot=foot)
         except EquilibriumError:
             logger.debug("warm start did not converge for %s; solving from home", wrench)
     # From home a wrench far past the travel walks the 4 mm trust region through several active sets
     # (up to ~100 iterations for 100 N with 10 N*m), so the cold solve gets a larger budget.
-    return _equilibrium_from(wrench, geom, guess=None, tol_n=tol_n, max_iter=_COLD_ITER_FACTOR * max_iter)
+    return _equilibrium_from(
+        wrench, geom, guess=None, tol_n=tol_n, max_iter=_COLD_ITER_FACTOR * max_iter, foot=foot
+    )
 
 
 def _equilibrium_from(
@@ -256,34 +274,49 @@ def _equilibrium_from(
     guess: Equilibrium | np.ndarray | None,
     tol_n: float,
     max_iter: int,
+    foot: StrappedFoot | None = None,
 ) -> Equilibrium:
-    """One active-set SQP solve of `equilibrium` from `guess` (None: from home)."""
+    """One active-set SQP solve of `equilibrium` from `guess` (None: from home).
+
+    Contacts: side[i] = +1 when guide i is solid (l_i >= l_solid binds, strut pushes), -1 when it is at
+    its extension stop (l_i <= l_stop binds, the stop pulls), 0 when free. lam[i] is the signed force the
+    contact adds in the guide (so in its cell): >= 0 for a strut, <= 0 for a stop; side * lam >= 0.
+    """
     fx, fy, mz = float(wrench.fx_n), float(wrench.fy_n), float(wrench.m_nm) * MM_PER_M
     if not all(math.isfinite(v) for v in (fx, fy, mz, float(wrench.pitch_nm))):
         raise ValueError(f"foot wrench must be finite, got {wrench}")
     pts = _guide_table(geom)
     solid_len, slack_len = geom.solid_length_mm, geom.slack_length_mm
+    stop_len = geom.extension_stop_mm
     k = geom.spring_rate_n_per_mm
+    # The strapped foot: springs in x (N/mm) and yaw (N*mm/rad) about the pose its wrench commands.
+    kx_foot = foot.lateral_stiffness_n_per_mm if foot is not None else 0.0
+    k_foot = foot.yaw_stiffness_nm_per_rad * MM_PER_M if foot is not None else 0.0
+    x_cmd, yaw_cmd = foot.commanded_pose(wrench, geom) if foot is not None else (0.0, 0.0)
     q = [0.0, 0.0, 0.0]
-    active = [False] * 6
+    side = [0] * 6
     lam = [0.0] * 6
     if isinstance(guess, Equilibrium):
         q = [float(v) for v in guess.pose]
-        active = [bool(v) for v in guess.solid]
-        lam = [float(f) if a else 0.0 for f, a in zip(guess.strut_n, active, strict=True)]
+        side = [1 if s else (-1 if e else 0) for s, e in zip(guess.solid, guess.at_stop, strict=True)]
+        lam = [float(f) if a else 0.0 for f, a in zip(guess.strut_n, side, strict=True)]
     elif guess is not None:
         q = [float(v) for v in np.asarray(guess, dtype=float).reshape(3)]
     st = _state(q, pts)
-    if min(g[0] for g in st) < solid_len - 1e-6:
-        q, active, lam = [0.0, 0.0, 0.0], [False] * 6, [0.0] * 6  # an impossible guess: start from home
+    if min(g[0] for g in st) < solid_len - 1e-6 or max(g[0] for g in st) > stop_len + 1e-6:
+        q, side, lam = [0.0, 0.0, 0.0], [0] * 6, [0.0] * 6  # an impossible guess: start from home
         st = _state(q, pts)
+
+    def bound(i: int) -> float:
+        return solid_len if side[i] > 0 else stop_len
 
     def potential(st_: list[tuple[float, float, float, float, float]], q_: list[float]) -> float:
         e = 0.0
         for g in st_:
             if g[0] < slack_len:
                 e += (g[0] - slack_len) ** 2
-        return 0.5 * k * e - (fx * q_[0] + fy * q_[1] + mz * q_[2])
+        foot_e = kx_foot * (q_[0] - x_cmd) ** 2 + k_foot * (q_[2] - yaw_cmd) ** 2
+        return 0.5 * (k * e + foot_e) - (fx * q_[0] + fy * q_[1] + mz * q_[2])
 
     tol_m = 100.0 * tol_n  # moment residual in N*mm
     tol_len = tol_n / k
@@ -293,7 +326,7 @@ def _equilibrium_from(
         if iterations > max_iter:
             raise EquilibriumError(f"pedal equilibrium did not converge for {wrench} in {max_iter} iterations")
         # Gradient of V, Lagrangian stationarity and contact gaps.
-        gx, gy, gm = -fx, -fy, -mz
+        gx, gy, gm = -fx + kx_foot * (q[0] - x_cmd), -fy, -mz + k_foot * (q[2] - yaw_cmd)
         rx, ry, rm = gx, gy, gm
         spring = [0.0] * 6
         for i, (length, ux, uy, arm, _along) in enumerate(st):
@@ -306,40 +339,47 @@ def _equilibrium_from(
             rx -= t * ux
             ry -= t * uy
             rm -= t * arm
-        idx = [i for i in range(6) if active[i]]
-        gaps = [st[i][0] - solid_len for i in idx]
+        idx = [i for i in range(6) if side[i]]
+        gaps = [side[i] * (st[i][0] - bound(i)) for i in idx]
         if abs(rx) < tol_n and abs(ry) < tol_n and abs(rm) < tol_m and all(abs(g) < tol_len for g in gaps):
             if idx:
-                worst = min(idx, key=lambda i: lam[i])
-                if lam[worst] < -tol_n:
-                    active[worst], lam[worst] = False, 0.0
+                worst = min(idx, key=lambda i: side[i] * lam[i])
+                if side[worst] * lam[worst] < -tol_n:  # a strut that pulls or a stop that pushes: let go
+                    side[worst], lam[worst] = 0, 0.0
                     continue
             break
         hess = _lagrangian_hessian(st, spring, lam, k, slack_len)
-        rows = [(st[i][1], st[i][2], st[i][3]) for i in idx]
+        hess[0][0] += kx_foot
+        hess[2][2] += k_foot
+        rows = [(side[i] * st[i][1], side[i] * st[i][2], side[i] * st[i][3]) for i in idx]
         hess = _positive_on_free_directions(hess, rows)
-        dq, lam_new = _solve_kkt(hess, rows, (gx, gy, gm), gaps)
+        dq, lam_kkt = _solve_kkt(hess, rows, (gx, gy, gm), gaps)
+        lam_new = [side[i] * v for v, i in zip(lam_kkt, idx, strict=True)]
         # Cap the step (a trust region): the pedal moves continuously, and a long Newton step from
         # near an instability would skip over the local minimum the pedal actually settles in.
         longest = max(abs(dq[0]), abs(dq[1]), _YAW_LEVER_MM * abs(dq[2]))
         if longest > _MAX_STEP_MM:
             dq = [v * (_MAX_STEP_MM / longest) for v in dq]
             lam_new = [lam[i] + (_MAX_STEP_MM / longest) * (v - lam[i]) for v, i in zip(lam_new, idx, strict=True)]
-        # Cut the step where a free guide would pass its solid length (first-order prediction); if the
-        # cut step is taken, that guide joins the active set.
+        # Cut the step where a free guide would pass its solid length or its extension stop (first-order
+        # prediction); if the cut step is taken, that guide joins the active set.
         alpha_cut, hits = 1.0, []
         for i, (length, ux, uy, arm, _along) in enumerate(st):
-            if active[i]:
+            if side[i]:
                 continue
             pred = length + ux * dq[0] + uy * dq[1] + arm * dq[2]
             if pred < solid_len and length > pred:
                 ratio = max((length - solid_len) / (length - pred), 0.0)
-                hits.append((ratio, i))
+                hits.append((ratio, i, 1))
+                alpha_cut = min(alpha_cut, ratio)
+            elif pred > stop_len and length < pred:
+                ratio = max((stop_len - length) / (pred - length), 0.0)
+                hits.append((ratio, i, -1))
                 alpha_cut = min(alpha_cut, ratio)
         if alpha_cut <= 1e-12 and hits:
-            for r, i in hits:
+            for r, i, s in hits:
                 if r <= 1e-9:
-                    active[i] = True  # already touching and pushed inward: a contact, no move
+                    side[i] = s  # already touching and pushed further: a contact, no move
             continue
         # Backtrack on the l1 merit V + rho sum |gap|: the SQP step is downhill on it when
         # rho > max |lambda| and the Hessian is positive on the free directions.
@@ -353,7 +393,7 @@ def _equilibrium_from(
         for _ in range(40 if longest > 1e-6 else 0):
             q_t = [q[j] + alpha * dq[j] for j in range(3)]
             st_t = _state(q_t, pts)
-            merit = potential(st_t, q_t) + rho * sum(abs(st_t[i][0] - solid_len) for i in idx)
+            merit = potential(st_t, q_t) + rho * sum(abs(st_t[i][0] - bound(i)) for i in idx)
             if merit <= merit0 + 1e-4 * alpha * slope + 1e-12 * (1.0 + abs(merit0)):
                 break
             alpha *= 0.5
@@ -364,32 +404,40 @@ def _equilibrium_from(
         for n, i in enumerate(idx):
             lam[i] += alpha * (lam_new[n] - lam[i])
         if alpha == alpha_cut < 1.0:
-            for r, i in hits:
+            for r, i, s in hits:
                 if r <= alpha_cut + 1e-9:
-                    active[i] = True
-        # Curvature can still carry a free guide slightly past solid: make it a contact.
+                    side[i] = s
+        # Curvature can still carry a free guide slightly past solid or its stop: make it a contact.
         for i in range(6):
             if st[i][0] < solid_len - tol_len:
-                active[i] = True
+                side[i] = 1
+            elif st[i][0] > stop_len + tol_len:
+                side[i] = -1
 
     length = np.array([g[0] for g in st])
-    pitch, f7, f8, at_stop = pitch_cells(wrench.pitch_nm, geom)
+    pitch, f7, f8, pitch_stop = pitch_cells(wrench.pitch_nm, geom)
     spring = np.where(length <= slack_len, k * (slack_len - length), 0.0)
-    solid = np.array(active)
-    strut = np.where(solid, np.array(lam), 0.0)
+    solid = np.array([s > 0 for s in side])
+    at_stop = np.array([s < 0 for s in side])
+    strut = np.where(solid | at_stop, np.array(lam), 0.0)
     forces8 = np.empty(8)
     forces8[:6] = spring + strut
     forces8[6], forces8[7] = f7, f8
-    isometric = bool(solid.any()) or at_stop
+    isometric = bool(solid.any() or at_stop.any()) or pitch_stop
+    applied = FootWrench(
+        fx - kx_foot * (q[0] - x_cmd), fy, (mz - k_foot * (q[2] - yaw_cmd)) / MM_PER_M, float(wrench.pitch_nm)
+    )
     return Equilibrium(
         pose=np.array(q),
         pitch_rad=pitch,
         forces8=forces8,
         mode="isometric" if isometric else "elastic",
         solid=solid,
-        pitch_at_stop=at_stop,
+        pitch_at_stop=pitch_stop,
         strut_n=strut,
         iterations=iterations,
+        at_stop=at_stop,
+        applied=applied,
     )
 
 
