@@ -31,7 +31,6 @@ from app.mapping.directions import (
 )
 from app.mapping.recordings import Recording
 from hardware.pedal.calibration import ADC_MAX, Calibration, Tare
-from hardware.pedal.foot import DEFAULT_FOOT
 from hardware.pedal.geometry import PedalGeometry
 from hardware.pedal.statics import Equilibrium, EquilibriumError, FootWrench, equilibrium
 
@@ -337,7 +336,7 @@ def _solve(w: tuple[float, float, float, float], geom: PedalGeometry,
         fw = FootWrench(*(v * nudge for v in w))
         for g in ((guess, None) if guess is not None else (None,)):
             try:
-                return equilibrium(fw, geom, guess=g, foot=DEFAULT_FOOT)
+                return equilibrium(fw, geom, guess=g)
             except EquilibriumError:
                 continue
     return None

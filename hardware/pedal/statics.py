@@ -424,7 +424,7 @@ def _equilibrium_from(
     forces8[:6] = spring + strut
     forces8[6], forces8[7] = f7, f8
     isometric = bool(solid.any() or at_stop.any()) or pitch_stop
-    applied = FootWrench(
+    applied = wrench if foot is None else FootWrench(
         fx - kx_foot * (q[0] - x_cmd), fy, (mz - k_foot * (q[2] - yaw_cmd)) / MM_PER_M, float(wrench.pitch_nm)
     )
     return Equilibrium(
