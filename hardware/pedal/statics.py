@@ -354,6 +354,13 @@ def _equilibrium_from(
         rows = [(side[i] * st[i][1], side[i] * st[i][2], side[i] * st[i][3]) for i in idx]
         hess = _positive_on_free_directions(hess, rows)
         dq, lam_kkt = _solve_kkt(hess, rows, (gx, gy, gm), gaps)
+        if len(idx) > 3 and min(lam_kkt) < -tol_n:
+            # More contacts than freedoms (a guide reached its stop while three others are solid): the
+            # least-squares split cannot close every gap, and a contact that pulls the wrong way would
+            # keep the step at zero. Let go of the most wrong one.
+            worst = idx[min(range(len(idx)), key=lambda n: lam_kkt[n])]
+            side[worst], lam[worst] = 0, 0.0
+            continue
         lam_new = [side[i] * v for v, i in zip(lam_kkt, idx, strict=True)]
         # Cap the step (a trust region): the pedal moves continuously, and a long Newton step from
         # near an instability would skip over the local minimum the pedal actually settles in.
