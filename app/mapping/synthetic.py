@@ -6,7 +6,7 @@ into a foot wrench with the habits the report blames for the statics model's err
 leak into torsion and back, forward pushes leak into pitch; individual strength, a slight lag of the
 off-axis effort, physiological tremor (8-12 Hz), slow drift of the resting foot and noise. Each trial is
 the ramp-hold(1 s)-release movement of A3.3 from rest. The wrench goes through the pedal's mechanics
-(`equilibrium`) and its calibration (counts with noise, quantised to 10 bits), then is tared like the
+(`equilibrium`, with the foot strapped in) and its calibration (counts with noise, quantised to 10 bits), then is tared like the
 station does.
 
 Synthetic subjects do not replace real data: they reproduce the kind of cross-talk the report describes,
@@ -31,6 +31,7 @@ from app.mapping.directions import (
 )
 from app.mapping.recordings import Recording
 from hardware.pedal.calibration import ADC_MAX, Calibration, Tare
+from hardware.pedal.foot import DEFAULT_FOOT
 from hardware.pedal.geometry import PedalGeometry
 from hardware.pedal.statics import Equilibrium, EquilibriumError, FootWrench, equilibrium
 
@@ -45,10 +46,9 @@ class PopulationConfig:
     peak_mean: tuple[float, float, float, float] = (18.0, 6.5, 2.4, 0.8)
     """Mean peak foot effort per signal (Fx N, Fy N, pitch N*m, yaw N*m): past the elastic range
     (x +-20 mm ~ 14 N, y +-20 mm ~ 4 N, pitch stop 2.5 N*m, yaw stop ~0.66 N*m) into isometric mode,
-    like "to the extreme" in A3.3, yet inside the cells' ~60 N range. Fy stays below ~13 N: past
-    that the mechanics model buckles the solid front/back guide into yaw (3 solid guides, ~47 N
-    cells), and yaw past ~1 N*m with a lateral push swings it forward into the same locked state.
-    Pitch sits near the 2.5 N*m stop: past it only the loaded torsion cell keeps rising, a bend in
+    like "to the extreme" in A3.3, yet inside the cells' ~60 N range. The foot is strapped in
+    (`hardware.pedal.foot.StrappedFoot`, 3.5), so a firm forward push no longer buckles the solid
+    front/back guide into yaw. Pitch sits near the 2.5 N*m stop: past it only the loaded torsion cell keeps rising, a bend in
     the cells' response that no linear map (ICA) follows."""
     peak_spread: float = 0.2
     """Relative spread of strength between subjects (normal, sd; clipped to 0.7..1.35)."""
@@ -336,7 +336,7 @@ def _solve(w: tuple[float, float, float, float], geom: PedalGeometry,
         fw = FootWrench(*(v * nudge for v in w))
         for g in ((guess, None) if guess is not None else (None,)):
             try:
-                return equilibrium(fw, geom, guess=g)
+                return equilibrium(fw, geom, guess=g, foot=DEFAULT_FOOT)
             except EquilibriumError:
                 continue
     return None

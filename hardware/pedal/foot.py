@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import TYPE_CHECKING
@@ -82,9 +81,19 @@ class StrappedFoot:
                 raise ValueError(f"foot {name} must be finite and >= 0, got {value}")
 
     def commanded_pose(self, wrench: FootWrench, geom: PedalGeometry = DEFAULT_GEOMETRY) -> tuple[float, float]:
-        """(x_mm, yaw_rad) the foot holds: where its Fx alone and its M alone would put the pedal."""
-        forces, xs, moments, yaws = _pure_responses(geom)
-        return float(np.interp(wrench.fx_n, forces, xs)), float(np.interp(wrench.m_nm, moments, yaws))
+        """(x_mm, yaw_rad) the foot holds: where the pedal alone comes to rest under the foot's wrench with
+        its forward/backward push held at the force that reaches the y limit.
+
+        Past that limit "x, y, angle will not change" (3.7.2): the extra push goes straight into the solid
+        guide, so the foot keeps the pose it had at the limit. Below it the pedal alone is stable (the strut
+        carries no load) and the foot applies exactly the commanded wrench.
+        """
+        from .statics import FootWrench, equilibrium  # statics imports this module's type only
+
+        limit = _y_limit_force_n(geom)
+        fy = min(max(float(wrench.fy_n), -limit), limit)
+        eq = equilibrium(FootWrench(float(wrench.fx_n), fy, float(wrench.m_nm)), geom)
+        return float(eq.pose[0]), float(eq.pose[2])
 
     @property
     def buckling_load_n(self) -> float:
@@ -96,26 +105,14 @@ DEFAULT_FOOT = StrappedFoot()
 
 
 @lru_cache(maxsize=8)
-def _pure_responses(geom: PedalGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(forces N, x mm, moments N*m, yaws rad), odd and increasing: the pedal alone under a pure Fx and a
-    pure M, to past the limits.
+def _y_limit_force_n(geom: PedalGeometry) -> float:
+    """Forward push (N) that brings the pedal alone to y = +20 mm where guide 2 goes solid (~4.5 N)."""
+    from .kinematics import guide_lengths
+    from .statics import resultant
 
-    Solved once per geometry by `equilibrium` (walking the load up warm, as a foot would); beyond the last
-    point `np.interp` holds the pose at the limit, where guides are solid.
-    """
-    from .statics import FootWrench, equilibrium  # statics imports this module's type only
-
-    def walk(loads: np.ndarray, make: Callable[[float], FootWrench], coord: int) -> tuple[np.ndarray, np.ndarray]:
-        out = np.empty_like(loads)
-        guess = None
-        for j, v in enumerate(loads):
-            guess = equilibrium(make(float(v)), geom, guess=guess)
-            out[j] = guess.pose[coord]
-        out = np.maximum.accumulate(out)  # the solver's 1e-9 wobble at a limit must not break monotonicity
-        return np.concatenate([-loads[:0:-1], loads]), np.concatenate([-out[:0:-1], out])
-
-    # Past the ~14.3 N and ~0.73 N*m that reach the x and yaw limits.
-    forces, xs = walk(np.linspace(0.0, 30.0, 301), lambda v: FootWrench(fx_n=v), 0)
-    moments, yaws = walk(np.linspace(0.0, 1.5, 301), lambda v: FootWrench(m_nm=v), 2)
-    logger.debug("pure responses: x limit %.3f mm, yaw limit %.3f deg", xs[-1], math.degrees(yaws[-1]))
-    return forces, xs, moments, yaws
+    limit_y = geom.home_length_mm - geom.solid_length_mm  # 20 mm of travel along the guide
+    pose = np.array([0.0, limit_y, 0.0])
+    lengths = guide_lengths(pose, geom)
+    forces = np.where(lengths <= geom.slack_length_mm,
+                      geom.spring_rate_n_per_mm * (geom.slack_length_mm - lengths), 0.0)
+    return float(-resultant(pose, forces, geom)[1])

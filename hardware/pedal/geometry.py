@@ -67,10 +67,8 @@ class PedalGeometry:
     # reach at the 12.45 degree pure-yaw limit, so the stop removes the lobes and changes nothing
     # else: a push within the isometric range at yaw ~ 0 extends no guide past 141.4 mm (the x-y
     # corner). Because the stop is in the guide, its pull passes through the cell like a solid strut's
-    # push, so the cells still measure the whole foot wrench (3.7.2). 145 mm gives Table 3 and Fig. 22,
-    # but the equilibrium solver still cycles on a few wrenches far past the travel with a stop engaged
-    # next to three solid guides, so the default is math.inf (no stop) until that is solved.
-    extension_stop_mm: float = math.inf
+    # push, so the cells still measure the whole foot wrench (3.7.2). math.inf: no stop.
+    extension_stop_mm: float = 145.0
     # Pitch range set by the stop block (3.6, Table 3): +-10 degrees.
     pitch_stop_rad: float = math.radians(10.0)
     # --- Pitch axis: the report and SPEC give no numbers; these are the project's defaults. ---

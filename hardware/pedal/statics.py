@@ -260,11 +260,36 @@ def equilibrium(
             return _equilibrium_from(wrench, geom, guess=guess, tol_n=tol_n, max_iter=max_iter, foot=foot)
         except EquilibriumError:
             logger.debug("warm start did not converge for %s; solving from home", wrench)
-    # From home a wrench far past the travel walks the 4 mm trust region through several active sets
-    # (up to ~100 iterations for 100 N with 10 N*m), so the cold solve gets a larger budget.
-    return _equilibrium_from(
-        wrench, geom, guess=None, tol_n=tol_n, max_iter=_COLD_ITER_FACTOR * max_iter, foot=foot
-    )
+    return _cold(wrench, geom, tol_n=tol_n, max_iter=max_iter, foot=foot, depth=0)
+
+
+def _cold(
+    wrench: FootWrench,
+    geom: PedalGeometry,
+    *,
+    tol_n: float,
+    max_iter: int,
+    foot: StrappedFoot | None,
+    depth: int,
+) -> Equilibrium:
+    """`equilibrium` from home; if that fails, from the answer to half the wrench (walked in as a foot would).
+
+    From home a wrench far past the travel walks the 4 mm trust region through several active sets (up to
+    ~100 iterations for 100 N with 10 N*m), so the cold solve gets a larger budget. A few such wrenches
+    (about 1 in 10^4 up to 100 N / 10 N*m) leave the active set cycling where an extension stop meets three
+    solid guides; from half the wrench the pedal is already in the right corner and a warm solve gets there.
+    """
+    try:
+        return _equilibrium_from(
+            wrench, geom, guess=None, tol_n=tol_n, max_iter=_COLD_ITER_FACTOR * max_iter, foot=foot
+        )
+    except EquilibriumError:
+        if depth >= _MAX_HALVINGS:
+            raise
+    logger.debug("cold solve did not converge for %s; walking it in from half", wrench)
+    half = FootWrench(0.5 * wrench.fx_n, 0.5 * wrench.fy_n, 0.5 * wrench.m_nm, wrench.pitch_nm)
+    start = _cold(half, geom, tol_n=tol_n, max_iter=max_iter, foot=foot, depth=depth + 1)
+    return _equilibrium_from(wrench, geom, guess=start, tol_n=tol_n, max_iter=_COLD_ITER_FACTOR * max_iter, foot=foot)
 
 
 def _equilibrium_from(
@@ -451,6 +476,7 @@ def _equilibrium_from(
 # --- scalar kernel of `equilibrium` (Python floats; six guides are too few for numpy to pay off) ---
 
 _COLD_ITER_FACTOR = 4  # a solve from home may take this many times max_iter
+_MAX_HALVINGS = 3  # a failed cold solve is walked in from 1/2, 1/4, 1/8 of the wrench at most
 _MAX_STEP_MM = 4.0  # longest Newton step (mm, or yaw at the lever): a fifth of the 20 mm travel
 _YAW_LEVER_MM = 150.0  # yaw is compared with lengths at this lever (the pedal's half length)
 _METRIC = (1.0, 1.0, _YAW_LEVER_MM**2)  # mm, mm, rad at a 150 mm lever: the scale of the Hessian regulariser

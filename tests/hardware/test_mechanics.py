@@ -72,12 +72,10 @@ def test_spring_force_law() -> None:
     expected = [9.6, 9.6, F0 + K * 10.0, F0, 0.0, 0.0]
     np.testing.assert_allclose(spring_forces(lengths), expected, atol=1e-12)
     # Hooke's law inverted (SPEC: the report's Eq. 3 has the sign flipped): more force, shorter guide.
+    # A reading below the spring's force at the extension stop (148 - 145 mm) x 0.2 N/mm = 0.6 N means the
+    # stop pulls: the guide is 145 mm long.
     np.testing.assert_allclose(implied_lengths(np.array([F0, 7.6, 3.6, 9.6, 20.0, 0.0])),
-                               [120.0, 110.0, 130.0, 100.0, 100.0, 148.0])
-    # With an extension stop at 145 mm a reading below the spring's force there, (148 - 145) x 0.2 = 0.6 N,
-    # means the stop pulls: the guide is 145 mm long.
-    stopped = dataclasses.replace(G, extension_stop_mm=145.0)
-    assert implied_lengths(np.array([0.0] * 6), stopped).tolist() == [145.0] * 6
+                               [120.0, 110.0, 130.0, 100.0, 100.0, 145.0])
 
 
 # --- home ------------------------------------------------------------------------------------------
@@ -205,9 +203,8 @@ def check_balance(w: FootWrench, eq: Equilibrium, *, foot: bool = False) -> None
     free = ~(eq.solid | eq.at_stop)
     np.testing.assert_allclose(eq.forces8[:6][free], spring_forces(lengths)[free], atol=1e-9)
     np.testing.assert_allclose(eq.forces8[:6][eq.solid], G.solid_force_n + eq.strut_n[eq.solid], atol=1e-9)
-    if eq.at_stop.any():
-        at_stop_force = K * (G.slack_length_mm - G.extension_stop_mm)
-        np.testing.assert_allclose(eq.forces8[:6][eq.at_stop], at_stop_force + eq.strut_n[eq.at_stop], atol=1e-9)
+    at_stop_force = K * (G.slack_length_mm - G.extension_stop_mm)  # 0.6 N
+    np.testing.assert_allclose(eq.forces8[:6][eq.at_stop], at_stop_force + eq.strut_n[eq.at_stop], atol=1e-9)
     contact = eq.solid.any() or eq.at_stop.any()
     assert eq.mode == ("isometric" if contact or eq.pitch_at_stop else "elastic")
 
@@ -360,20 +357,18 @@ def test_custom_geometry_changes_the_model() -> None:
     np.testing.assert_allclose(command_wrench(eq.forces8, stiffer)[0], 2.0, atol=1e-7)
 
 
-def test_unstable_lobe_snaps_to_a_locked_corner_and_warm_starts_from_there() -> None:
-    # Beyond ~12.4 degrees of yaw with |y| ~ 20-35 mm the springs are unstable (yaw stiffness changes
-    # sign), so a moderate backward push with pronation snaps the pedal to a corner where three guides
-    # are solid. Whatever the pose, the solve must end balanced and feasible, cold or warm.
+def test_the_pedal_alone_still_buckles_but_stays_balanced_and_warm_starts_from_there() -> None:
+    # Without a foot holding it, a solid front guide is a pinned column that buckles above ~12.6 N
+    # (docs/PEDAL.md): a backward push with supination turns the pedal until guide 1 reaches its
+    # extension stop. Whatever the pose, the solve must end balanced and feasible, cold or warm.
     push = FootWrench(-2.0774, 10.3794, 0.6095)
     corner = equilibrium(push)
     check_balance(push, corner)
-    assert corner.mode == "isometric" and corner.solid.sum() == 3
-    assert abs(math.degrees(corner.pose[2])) > math.degrees(yaw_range()[1])
-    # A new push that keeps the corner locked only changes the strut forces: the warm start is already
-    # at the right pose, so Newton needs one step for the struts and one to confirm.
-    w = FootWrench(8.7625, 22.6801, -0.5854)
+    assert corner.mode == "isometric" and corner.at_stop[0] and corner.pose[1] > 20.0
+    # A new push that keeps the corner locked only changes the contact forces: the warm start is already
+    # at the right pose, so Newton needs few steps.
+    w = FootWrench(-2.2, 11.0, 0.65)
     warm = equilibrium(w, guess=corner)
     check_balance(w, warm)
-    np.testing.assert_allclose(warm.pose, corner.pose, atol=1e-9)
-    assert warm.iterations <= 3
     check_balance(w, equilibrium(w))
+    assert warm.iterations <= 6

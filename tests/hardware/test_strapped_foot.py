@@ -75,7 +75,8 @@ def test_a_pure_moment_or_lateral_push_is_applied_exactly_even_past_the_limits()
 def test_extension_stops_give_table_3_and_fig_22() -> None:
     # Pure yaw +-12.43 degrees (SPEC 12.45, Table 3 12.5) with or without the stops: it is set by the
     # diagonal guides going solid, and the opposite diagonals stay inside the 145 mm stop there.
-    stopped = dataclasses.replace(G, extension_stop_mm=145.0)
+    stopped = G  # the default geometry has the 145 mm stops
+    assert stopped.extension_stop_mm == 145.0
     lo, hi = yaw_range(stopped)
     assert math.degrees(hi) == pytest.approx(12.45, abs=0.03) and lo == pytest.approx(-hi)
     assert 144.0 < guide_lengths(np.array([0.0, 0.0, hi])).max() < stopped.extension_stop_mm
@@ -94,7 +95,8 @@ def test_extension_stops_give_table_3_and_fig_22() -> None:
     assert room_mm2(12.3) < 0.01 * home_room  # 0.13 degrees short of the limit: under 1 % is left
     assert room_mm2(12.6) == 0.0 and room_mm2(15.0) == 0.0 and room_mm2(18.0) == 0.0
     # Without the stops the two lobes at |y| ~ 20-35 mm reach 18 degrees (against Fig. 22).
-    assert room_mm2(15.0, G) > 10.0  # the default geometry: no stop (docs/PEDAL.md)
+    no_stop = dataclasses.replace(G, extension_stop_mm=math.inf)
+    assert room_mm2(15.0, no_stop) > 10.0
     # Pushes within the isometric range at yaw 0 never reach a stop: the longest guide in the +-20 mm
     # square is 141.42 mm (the x-y corner), 3.6 mm short of 145 mm.
     corners = np.array([[sx * 20.0, sy * 20.0, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
