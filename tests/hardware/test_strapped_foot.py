@@ -48,12 +48,17 @@ def test_a_push_up_to_100_n_with_a_slight_twist_does_not_snap(sign: float) -> No
             assert a is not None and a.fy_n == w.fy_n
             np.testing.assert_allclose(command_wrench(eq.forces8), [a.fx_n, a.fy_n, 0.0, a.m_nm], atol=1e-6)
             np.testing.assert_allclose(resultant(eq.pose, eq.forces8[:6]) + [a.fx_n, a.fy_n, a.m_nm], 0, atol=1e-7)
+            # No snap: the buckled pedal goes to ~(9.5 mm, 35 mm, 18 degrees); held, it stays within a fifth
+            # of the 12.45 degree yaw limit and under 3 mm (a slight leak amplified by P / (P_crit - P) <= 1).
             assert abs(math.degrees(eq.pose[2])) < 2.5, f"{w}: the pedal turned (snapped) to {eq.pose}"
-            assert abs(eq.pose[0]) < 2.0 and not eq.at_stop.any()
+            assert abs(eq.pose[0]) < 3.0 and not eq.at_stop.any()
             if fy > 6.0:  # past the y limit: only the loaded guide is solid, the pose stays at the limit
                 assert eq.solid.tolist() == [i == loaded for i in range(6)]
-                # (a strut tilted by the small turn lets the centre a little past 20 mm)
-                assert abs(eq.pose[1]) == pytest.approx(20.0, abs=0.2)
+                # The solid 100 mm guide holds the centre at 20 mm; tilting it (t) and turning B (yaw) by
+                # a degree or two lets the centre pass by (1 - cos) of those angles: a few tenths of a mm.
+                tilt = math.asin((eq.pose[0] - sign * 150.0 * math.sin(eq.pose[2])) / 100.0)
+                past_mm = 100.0 * (1 - math.cos(tilt)) + 150.0 * (1 - math.cos(eq.pose[2]))
+                assert abs(eq.pose[1]) == pytest.approx(20.0 + past_mm, abs=1e-6) and past_mm < 0.3
                 # 3.7.2: the loaded cell takes the extra push (direction cosine ~1 at a small tilt).
                 assert eq.forces8[loaded] == pytest.approx(G.solid_force_n + fy - fy_limit, rel=0.02, abs=0.3)
         guess = eq
