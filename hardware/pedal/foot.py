@@ -32,7 +32,7 @@ import numpy as np
 from .geometry import DEFAULT_GEOMETRY, PedalGeometry
 
 if TYPE_CHECKING:
-    from .statics import FootWrench
+    from .statics import Equilibrium, FootWrench
 
 logger = logging.getLogger(__name__)
 
@@ -81,19 +81,26 @@ class StrappedFoot:
                 raise ValueError(f"foot {name} must be finite and >= 0, got {value}")
 
     def commanded_pose(self, wrench: FootWrench, geom: PedalGeometry = DEFAULT_GEOMETRY) -> tuple[float, float]:
-        """(x_mm, yaw_rad) the foot holds: where the pedal alone comes to rest under the foot's wrench with
-        its forward/backward push held at the force that reaches the y limit.
+        """(x_mm, yaw_rad) the foot holds under `wrench` (the pose of `reference`)."""
+        ref = self.reference(wrench, geom)
+        return float(ref.pose[0]), float(ref.pose[2])
+
+    def reference(
+        self, wrench: FootWrench, geom: PedalGeometry = DEFAULT_GEOMETRY, *, guess: Equilibrium | None = None
+    ) -> Equilibrium:
+        """Where the pedal alone comes to rest under the foot's wrench with its forward/backward push held at
+        the force that reaches the y limit: its x and yaw are the pose the foot holds.
 
         Past that limit "x, y, angle will not change" (3.7.2): the extra push goes straight into the solid
         guide, so the foot keeps the pose it had at the limit. Below it the pedal alone is stable (the strut
-        carries no load) and the foot applies exactly the commanded wrench.
+        carries no load) and the foot applies exactly the commanded wrench. `guess`: the previous reference
+        (`Equilibrium.foot_reference`), a warm start.
         """
         from .statics import FootWrench, equilibrium  # statics imports this module's type only
 
         limit = _y_limit_force_n(geom)
         fy = min(max(float(wrench.fy_n), -limit), limit)
-        eq = equilibrium(FootWrench(float(wrench.fx_n), fy, float(wrench.m_nm)), geom)
-        return float(eq.pose[0]), float(eq.pose[2])
+        return equilibrium(FootWrench(float(wrench.fx_n), fy, float(wrench.m_nm)), geom, guess=guess)
 
     @property
     def buckling_load_n(self) -> float:

@@ -214,6 +214,9 @@ class Equilibrium:
     # The wrench the foot actually applies at this pose, which is what the cells measure: the given one,
     # except Fx and M of a strapped foot (`StrappedFoot`), which holds x and yaw about its commanded pose.
     applied: FootWrench | None = None
+    # With a strapped foot: the pedal alone at the foot's commanded pose (`StrappedFoot.reference`), kept so
+    # the next call warm-starts that solve too.
+    foot_reference: Equilibrium | None = None
 
 
 class EquilibriumError(RuntimeError):
@@ -317,7 +320,12 @@ def _equilibrium_from(
     # The strapped foot: springs in x (N/mm) and yaw (N*mm/rad) about the pose its wrench commands.
     kx_foot = foot.lateral_stiffness_n_per_mm if foot is not None else 0.0
     k_foot = foot.yaw_stiffness_nm_per_rad * MM_PER_M if foot is not None else 0.0
-    x_cmd, yaw_cmd = foot.commanded_pose(wrench, geom) if foot is not None else (0.0, 0.0)
+    x_cmd = yaw_cmd = 0.0
+    reference = None
+    if foot is not None:
+        # The pedal alone under the foot's wrench, warm from the last call's: it gives the pose the foot holds.
+        reference = foot.reference(wrench, geom, guess=guess.foot_reference if isinstance(guess, Equilibrium) else None)
+        x_cmd, yaw_cmd = float(reference.pose[0]), float(reference.pose[2])
     q = [0.0, 0.0, 0.0]
     side = [0] * 6
     lam = [0.0] * 6
@@ -470,6 +478,7 @@ def _equilibrium_from(
         iterations=iterations,
         at_stop=at_stop,
         applied=applied,
+        foot_reference=reference,
     )
 
 

@@ -360,7 +360,7 @@ class VirtualDevice:
 
 
 class _VirtualFoot:
-    """Foot wrench -> pedal equilibrium -> 8 cell forces -> ADC counts with a few counts of noise."""
+    """Foot wrench -> pedal equilibrium (the foot strapped in) -> 8 cell forces -> ADC counts with noise."""
 
     def __init__(self, calibration_file: Path | None) -> None:
         from hardware.pedal.calibration import Calibration
@@ -373,6 +373,7 @@ class _VirtualFoot:
         self._guess = None
 
     def forces(self, wrench: np.ndarray) -> np.ndarray:
+        from hardware.pedal.foot import DEFAULT_FOOT
         from hardware.pedal.statics import FootWrench, equilibrium
 
         if self._last_wrench is not None and np.array_equal(wrench, self._last_wrench):
@@ -380,7 +381,10 @@ class _VirtualFoot:
         # Warm-start along a smooth push (1 kHz ramps); after a jump start cold: the solid-strut model
         # has more than one equilibrium far from home, and a far-away guess can land in the wrong one.
         near = self._last_wrench is not None and np.max(np.abs(wrench - self._last_wrench)) < 1.0
-        eq = equilibrium(FootWrench(*map(float, wrench)), self.geom, guess=self._guess if near else None)
+        # The foot is strapped in (3.5): it holds x and yaw, so a firm push does not buckle a solid guide.
+        eq = equilibrium(
+            FootWrench(*map(float, wrench)), self.geom, guess=self._guess if near else None, foot=DEFAULT_FOOT
+        )
         self._guess = eq
         self._last_wrench, self._last_forces = wrench.copy(), np.asarray(eq.forces8, float)
         return self._last_forces
