@@ -243,7 +243,8 @@ class SerialLink:
         with contextlib.suppress(Exception):
             ser.reset_input_buffer()
         self._totals.base = self._counts()
-        self._decoder = protocol.FrameDecoder()
+        # the device may be streaming already: the first bytes can be the tail of a frame sent before
+        self._decoder = protocol.FrameDecoder(joining=True)
         self._ser = ser
         self.device = None
         return True

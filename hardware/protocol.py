@@ -153,6 +153,7 @@ class DecoderStats:
     decode_errors: int = 0  # bad COBS, too short, wrong length for its type, field out of range, over-long
     unknown_types: int = 0  # frame with a valid CRC but a type code v1 does not define (skipped)
     bytes: int = 0  # bytes fed
+    joined_mid_frame: int = 0  # a stream joined mid-way began with a frame's tail, dropped (not an error)
 
     def copy(self) -> DecoderStats:
         """An independent snapshot (for handing to another thread)."""
@@ -357,7 +358,10 @@ class FrameDecoder:
     grow the buffer. Not thread-safe: one reader thread feeds it (``stats.copy()`` for others).
     """
 
-    def __init__(self, *, max_frame: int = 64) -> None:
+    def __init__(self, *, max_frame: int = 64, joining: bool = False) -> None:
+        """``joining``: the stream is picked up where it is (a port opened while the device streams), so
+        the bytes before the first 0x00 may be the tail of a frame sent before: if they do not decode they
+        are dropped without counting an error (counted in ``stats.joined_mid_frame``)."""
         if max_frame < MAX_ENCODED_FRAME:
             raise ValueError(
                 f"max_frame must be >= {MAX_ENCODED_FRAME} (the longest v1 frame), got {max_frame}"
@@ -366,6 +370,7 @@ class FrameDecoder:
         self.stats = DecoderStats()
         self._pending = b""  # bytes of a frame whose 0x00 has not arrived yet
         self._discarding = False  # inside an over-long run: drop bytes up to the next 0x00
+        self._joining = joining  # no 0x00 seen yet on a stream joined mid-way
         self._last_seq: dict[int, int] = {}
 
     def reset_sequences(self) -> None:
@@ -402,6 +407,15 @@ class FrameDecoder:
             self._pending = tail
         if not parts:
             return []
+        if self._joining:
+            self._joining = False
+            head = parts.pop(0)
+            before = (stats.crc_errors, stats.decode_errors)
+            got = self._decode_parts([head])
+            if not got and head:  # the tail of a frame sent before the port was opened, not a corrupt frame
+                stats.crc_errors, stats.decode_errors = before
+                stats.joined_mid_frame += 1
+            return got + self._decode_parts(parts) if parts else got
         return self._decode_parts(parts)
 
     def _seq_step(self, t: int, prev: int, seq: int) -> None:

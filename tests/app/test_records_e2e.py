@@ -196,8 +196,14 @@ def test_the_parquet_export_of_a_pedal_trial_holds_every_value_the_loop_recorded
         time.sleep(0.4)
     assert client.post(f"/api/trials/{tid}/interrupt", json={"reason": "done"}).status_code == 200
     recorder.flush(10)
-    mine = sorted((s for s in handed if getattr(s, "trial_id", None) == tid), key=lambda s: (s.t_ns, s.seq))
+    ours = [s for s in handed if getattr(s, "trial_id", None) == tid]
+    mine = sorted((s for s in ours if s.kind != "frame"), key=lambda s: (s.t_ns, s.seq))
+    frames = sorted((s for s in ours if s.kind == "frame"), key=lambda s: (s.t_ns, s.seq))
     assert len(mine) > 100  # a second of ticks; the point is that each one is there as it was handed over
+    # a recorded pedal trial also keeps every pedal frame the link received, apart from its ticks (issue 12)
+    with client.app.state.sessionmaker() as db:
+        kept = read_samples(db, trial_id=tid, kind="frame")
+    assert kept["seq"].tolist() == [s.seq for s in frames] and len(frames) > 100
     r = as_role(client, "admin").get(f"/api/export/trials/{tid}/samples.parquet")  # the admin exports
     assert r.status_code == 200
     rows = pq.read_table(io.BytesIO(r.content)).to_pylist()

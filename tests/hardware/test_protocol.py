@@ -678,3 +678,24 @@ def test_loss_counts_agree_with_the_reference_on_a_lossy_corrupt_stream() -> Non
     assert stats.frames == spec.frames
     # every seq between the first and last accepted frame was either accepted or counted lost
     assert stats.frames + stats.lost == out[-1].seq - out[0].seq + 1
+
+
+def test_a_stream_joined_mid_frame_drops_the_cut_head_without_counting_an_error() -> None:
+    """A port opened while the device streams starts inside a frame: SPEC §5 resyncs on the next 0x00, and
+    that cut head is not a corrupt frame; a decoder of a whole stream still counts it."""
+    frames = [p.encode_frame(p.Sample(seq=i, t_us=1000 * i, adc=(i,) * 8)) for i in range(4)]
+    stream = b"".join(frames)
+    cut = stream[len(frames[0]) // 2:]  # opened half-way through the first frame
+    joined = p.FrameDecoder(joining=True)
+    got = joined.feed(cut[:5]) + joined.feed(cut[5:])
+    assert [m.seq for m in got] == [1, 2, 3]
+    assert (joined.stats.crc_errors, joined.stats.decode_errors, joined.stats.joined_mid_frame) == (0, 0, 1)
+    whole = p.FrameDecoder()
+    assert [m.seq for m in whole.feed(cut)] == [1, 2, 3]
+    assert whole.stats.crc_errors + whole.stats.decode_errors == 1
+    # joined exactly at a frame's start: nothing is dropped; and only the first head is forgiven
+    at_start = p.FrameDecoder(joining=True)
+    assert [m.seq for m in at_start.feed(stream)] == [0, 1, 2, 3] and at_start.stats.joined_mid_frame == 0
+    bad = bytearray(frames[1])
+    bad[3] ^= 0xFF
+    assert at_start.feed(bytes(bad)) == [] and at_start.stats.crc_errors + at_start.stats.decode_errors == 1
