@@ -14,13 +14,26 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app import pages
 from app.api import accounts as account_routes
 from app.api import analysis as analysis_routes
-from app.api import intake
+from app.api import (
+    audit,
+    breaks,
+    captures,
+    dominant_leg,
+    events,
+    exports,
+    intake,
+    mapping_models,
+    questionnaires,
+    sessions,
+    studies,
+    subjects,
+    trials,
+)
 from app.api import observer as observer_routes
 from app.api import replay as replay_routes
 from app.api import runs as run_routes
 from app.api import screen as screen_routes
 from app.api import station as station_routes
-from app.api import study as study_routes
 from app.api import teleop as teleop_routes
 from app.api import view as view_routes
 from app.api.deps import install_error_handlers
@@ -38,6 +51,9 @@ from app.study import load_study
 
 log = logging.getLogger(__name__)
 
+# The study's records, one router per resource, in the order the OpenAPI schema lists them.
+STUDY_ROUTERS = (studies, subjects, sessions, dominant_leg, captures, mapping_models, trials, breaks, events,
+                 questionnaires, audit, exports)
 MODEL_ROUTE = r"/api/subjects/[0-9]+/mapping-models"  # the one route whose bodies are big by nature
 
 
@@ -108,7 +124,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(teleop_routes.ws_router)
     app.include_router(run_routes.router)
     app.include_router(replay_routes.router)
-    app.include_router(study_routes.router)
+    for records_routes in STUDY_ROUTERS:  # in the order the OpenAPI schema lists them
+        app.include_router(records_routes.router)
     app.include_router(analysis_routes.router)
     app.include_router(view_routes.router)
     app.include_router(screen_routes.router)

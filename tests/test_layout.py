@@ -66,7 +66,7 @@ def test_the_viewer_does_not_know_the_station() -> None:
 
 
 def package_of(module: str) -> str:
-    """`app.api.study` -> `app.api`; a top-level module (`app.station`) is a room of its own."""
+    """`app.api.trials` -> `app.api`; a top-level module (`app.station`) is a room of its own."""
     return ".".join(module.split(".")[:2])
 
 

@@ -1,8 +1,8 @@
 """Routes that join the study records to the station: run a recorded trial, fit and use a mapping.
 
-The study API (`app/api/study.py`) keeps the records; these routes make the station act on them: a
-trial started there is run here on the control loop (its samples and result go to that trial), and the
-calibration captures recorded at full rate are fitted here into the subject's mapping (Chapter 4), at the
+The study API (one router per resource: `studies.py`, `subjects.py`, `trials.py` …) keeps the records;
+these routes make the station act on them: a trial started there is run here on the control loop (its
+samples and result go to that trial), and the calibration captures recorded at full rate are fitted here into the subject's mapping (Chapter 4), at the
 report's rate and scored on held-out captures; that accuracy table is stored with it, and the control loop
 then uses the mapping.
 """

@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -20,23 +20,32 @@ from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app.db.facts import BUTTON_ROUND, DIAGONALS_SKIPPED, kicks_of, subject_facts
 from app.db.models import (
     AuditLog,
     Base,
+    Break,
     CalibrationCapture,
+    DominantLegResult,
     Event,
+    MappingAccuracy,
     MappingModel,
+    QuestionnaireAnswer,
     Schedule,
     Study,
+    StudySession,
     Subject,
     Trial,
     audit,
     session_site,
     utcnow,
 )
+from app.study import dominant_leg, next_action, validate_answers
+from app.study.definition import CalibrationPhase, DominantLegPhase, HabituationPhase
 from app.study.schedule import assign_group
 
 if TYPE_CHECKING:
+    from app.study.definition import StudyDefinition
     from app.teleop import RunResult  # the loop's result, read by attribute: the records never run a loop
 
 logger = logging.getLogger(__name__)
@@ -153,6 +162,22 @@ def running_trial(session: Session, *, subject_id: int | None = None) -> Trial |
         query = query.where(Trial.site == session_site(session))
     trials = session.scalars(query.limit(2)).all()
     return trials[0] if len(trials) == 1 else None
+
+
+def open_session(session: Session, subject_id: int) -> StudySession | None:
+    """The subject's session not yet ended (at most one: a second is refused while it is open)."""
+    return session.scalars(select(StudySession).where(
+        StudySession.subject_id == subject_id, StudySession.ended_at.is_(None))).first()
+
+
+def check_day(definition: StudyDefinition, day: int | None) -> None:
+    """A protocol day must be one of the loaded study definition's days."""
+    if day is None:
+        return
+    days = [d.day for d in definition.days]
+    if day not in days:
+        raise InvalidError(f"day {day} is not a day of study {definition.name!r}; its days are "
+                           f"{', '.join(map(str, days))}")
 
 
 def running_capture(session: Session, *, subject_id: int | None = None) -> CalibrationCapture | None:
@@ -604,6 +629,347 @@ def audit_entries(
     if row_id is not None:
         query = query.where(AuditLog.row_id == row_id)
     return session.scalars(query.offset(offset).limit(limit)).all()
+
+
+# -- the study's records the API writes: one function per write, each audited and committed -------------
+def create_study(session: Session, *, name: str, definition: StudyDefinition, seed: int | None,
+                 who: str) -> Study:
+    """A study run of the loaded definition (kept whole, as JSON, so a later edit of the file never
+    changes what this run was); 409 when the name is taken."""
+    if session.scalars(select(Study).where(Study.name == name)).first() is not None:
+        raise ConflictError(f"a study named {name!r} already exists")
+    study = Study(
+        name=name, definition_name=definition.name, definition=definition.model_dump(mode="json"),
+        seed=definition.counterbalance.seed if seed is None else seed,
+    )
+    session.add(study)
+    session.flush()
+    audit(session, who=who, action="create", table_name="studies", row_id=study.id, new_value=study.name)
+    session.commit()
+    return study
+
+
+def correct_subject(session: Session, subject: Subject, changes: dict[str, Any], *, who: str,
+                    reason: str) -> Subject:
+    """Correct a subject's code, sex or age (audited with the reason); 409 when the new code is taken."""
+    if "code" in changes and session.scalars(select(Subject).where(
+            Subject.study_id == subject.study_id, Subject.code == changes["code"],
+            Subject.id != subject.id)).first():
+        raise ConflictError(f"subject code {changes['code']!r} already exists")
+    correct_fields(session, subject, changes, who=who, reason=reason, allowed=("code", "sex", "age"))
+    return subject
+
+
+def start_session(session: Session, *, definition: StudyDefinition, subject_id: int, day: int, phase: str,
+                  who: str) -> StudySession:
+    """Open a day's session; 409 while the subject has one open (one sitting at a time)."""
+    get_or_404(session, Subject, subject_id)
+    check_day(definition, day)
+    opened = open_session(session, subject_id)
+    if opened is not None:
+        raise ConflictError(f"session {opened.id} (day {opened.day}) is still open; end it first")
+    row = StudySession(subject_id=subject_id, day=day, phase=phase or f"day {day}")
+    session.add(row)
+    session.flush()
+    audit(session, who=who, action="create", table_name="sessions", row_id=row.id, new_value=f"day {day}")
+    session.commit()
+    return row
+
+
+def end_session(session: Session, row: StudySession, *, who: str) -> StudySession:
+    """Close a session; 409 when it already ended or a trial of its subject still runs."""
+    if row.ended_at is not None:
+        raise ConflictError(f"session {row.id} already ended at {row.ended_at.isoformat()}")
+    if running_trial(session, subject_id=row.subject_id) is not None:
+        raise ConflictError("a trial is still running; finish or interrupt it before ending the session")
+    row.ended_at = utcnow()
+    audit(session, who=who, action="update", table_name="sessions", row_id=row.id, field="ended_at",
+          new_value=row.ended_at.isoformat())
+    session.commit()
+    return row
+
+
+# -- dominant leg (A3.2) ------------------------------------------------------------------------------------
+def _leg_phase(definition: StudyDefinition) -> DominantLegPhase:
+    for _day, ph in definition.phases():
+        if isinstance(ph, DominantLegPhase):
+            return ph
+    raise InvalidError("the study definition has no dominant-leg phase")
+
+
+def _leg_row(session: Session, subject_id: int) -> DominantLegResult:
+    get_or_404(session, Subject, subject_id)
+    row = session.scalars(select(DominantLegResult).where(DominantLegResult.subject_id == subject_id)).first()
+    if row is None:
+        row = DominantLegResult(subject_id=subject_id)
+        session.add(row)
+        session.flush()
+    return row
+
+
+def _decide_leg(session: Session, row: DominantLegResult, definition: StudyDefinition,
+                who: str) -> tuple[DominantLegResult, bool]:
+    """Apply app.study's rule once every kick and the self-report are in (committed); with it, whether
+    the backup test is still needed to decide."""
+    kicks = kicks_of(row)
+    needs_backup = False
+    if len(kicks) == _leg_phase(definition).kicks and row.self_report is not None:
+        decision = dominant_leg(kicks, row.self_report, row.backup_result)  # type: ignore[arg-type]
+        needs_backup = decision.needs_backup and decision.leg is None
+        subject = get_or_404(session, Subject, row.subject_id)
+        if decision.leg != row.result:
+            audit(session, who=who, action="update", table_name="subjects", row_id=subject.id,
+                  field="dominant_leg", old_value=subject.dominant_leg, new_value=decision.leg, reason=decision.rule)
+        row.result, row.rule = decision.leg, decision.rule
+        subject.dominant_leg = decision.leg
+    row.updated_at = utcnow()
+    session.commit()
+    return row, needs_backup
+
+
+def add_kick(session: Session, *, definition: StudyDefinition, subject_id: int, leg: str,
+             who: str) -> tuple[DominantLegResult, bool]:
+    """Record the leg of the next kick; 409 once all of them are in."""
+    row = _leg_row(session, subject_id)
+    kicks = kicks_of(row)
+    wanted = _leg_phase(definition).kicks
+    if len(kicks) >= min(wanted, 3):
+        raise ConflictError(f"all {len(kicks)} kicks are already recorded")
+    setattr(row, f"kick{len(kicks) + 1}", leg)
+    audit(session, who=who, action="update", table_name="dominant_leg_results", row_id=row.id,
+          field=f"kick{len(kicks) + 1}", new_value=leg)
+    return _decide_leg(session, row, definition, who)
+
+
+def put_dominant_leg(session: Session, *, definition: StudyDefinition, subject_id: int,
+                     changes: dict[str, Any], reason: str | None, who: str) -> tuple[DominantLegResult, bool]:
+    """Record the self-report and the backup test; changing a value already recorded needs a reason."""
+    row = _leg_row(session, subject_id)
+    for name, value in changes.items():
+        old = getattr(row, name)
+        if old == value:
+            continue
+        if old is not None and not reason:
+            raise InvalidError(f"{name} is already {old!r}; changing it needs a 'reason'")
+        setattr(row, name, value)
+        audit(session, who=who, action="update", table_name="dominant_leg_results", row_id=row.id, field=name,
+              old_value=old, new_value=value, reason=reason)
+    return _decide_leg(session, row, definition, who)
+
+
+# -- calibration captures -------------------------------------------------------------------------------------
+def capture_plan(definition: StudyDefinition, interface: str) -> dict[str, int]:
+    """The captures the definition asks of an interface: direction (or 'round') -> repetitions."""
+    plan: dict[str, int] = {}
+    for _day, ph in definition.phases():
+        if isinstance(ph, CalibrationPhase) and ph.interface == interface:
+            plan["rest"] = max(plan.get("rest", 0), ph.rest.repetitions)
+            for group in (ph.single, ph.diagonal):
+                if group is not None:
+                    for d in group.directions:
+                        plan[d] = max(plan.get(d, 0), group.repetitions)
+        elif isinstance(ph, HabituationPhase) and ph.interface == interface:
+            plan[BUTTON_ROUND] = max(plan.get(BUTTON_ROUND, 0), ph.rounds)
+    return plan
+
+
+def start_capture(session: Session, *, definition: StudyDefinition, subject_id: int, interface: str,
+                  direction: str, repetition: int, session_id: int | None, who: str) -> CalibrationCapture:
+    """Start a capture the definition asks for (committed, so it exists before a sample is tagged with
+    it); 409 while another capture or a trial of the subject runs."""
+    get_or_404(session, Subject, subject_id)
+    plan = capture_plan(definition, interface)
+    if direction not in plan:
+        allowed = ", ".join(plan) or "none"
+        raise InvalidError(f"direction {direction!r} is not a {interface} capture of study "
+                           f"{definition.name!r}; allowed: {allowed}")
+    if repetition > plan[direction]:
+        raise InvalidError(f"repetition {repetition} of {direction!r}: study {definition.name!r} asks "
+                           f"for {plan[direction]}")
+    running = running_capture(session, subject_id=subject_id)
+    if running is not None:
+        raise ConflictError(f"capture {running.id} is still running; finish it first")
+    if running_trial(session, subject_id=subject_id) is not None:
+        raise ConflictError("a trial is running; captures happen outside trials")
+    opened = open_session(session, subject_id)
+    row = CalibrationCapture(
+        subject_id=subject_id, session_id=session_id or (opened.id if opened else None),
+        interface=interface, direction=direction, repetition=repetition, status="running",
+        started_ns=time.monotonic_ns(),
+    )
+    session.add(row)
+    session.flush()
+    audit(session, who=who, action="create", table_name="calibration_captures", row_id=row.id,
+          new_value=f"{interface} {direction} #{repetition}")
+    session.commit()
+    return row
+
+
+def finish_capture(session: Session, row: CalibrationCapture, *, status: str, who: str,
+                   on_stamp: Callable[[int, int], None] | None = None) -> CalibrationCapture:
+    """End a running capture as completed or discarded (committed). ``on_stamp(capture_id, ended_ns)`` is
+    called at the stamp, before the commit: a slow commit must not let later samples into the capture."""
+    if row.status != "running":
+        raise ConflictError(f"capture {row.id} is {row.status}, not running")
+    row.status, row.ended_at, row.ended_ns = status, utcnow(), time.monotonic_ns()
+    if on_stamp is not None:
+        on_stamp(row.id, row.ended_ns)
+    audit(session, who=who, action="update", table_name="calibration_captures", row_id=row.id, field="status",
+          old_value="running", new_value=status)
+    session.commit()
+    return row
+
+
+def skip_diagonals(session: Session, *, subject_id: int, reason: str | None, who: str) -> Event:
+    """Record that the optional diagonal captures are skipped: one event per subject (a retry returns it)."""
+    get_or_404(session, Subject, subject_id)
+    event, created = create_event(
+        session, type=DIAGONALS_SKIPPED, source="experimenter", subject_id=subject_id,
+        payload={"reason": reason} if reason else None, idempotency_key=f"{DIAGONALS_SKIPPED}:{subject_id}",
+    )
+    if created:
+        audit(session, who=who, action="create", table_name="events", row_id=event.id, new_value=DIAGONALS_SKIPPED,
+              reason=reason)
+    session.commit()
+    return event
+
+
+# -- mapping models ---------------------------------------------------------------------------------------
+def store_mapping_model(session: Session, *, subject_id: int, method: str, model: dict[str, Any],
+                        accuracy: Sequence[dict[str, Any]], active: bool, who: str) -> MappingModel:
+    """Store a fitted model with its accuracy table (committed), made the one in use when ``active``; 422
+    when a row counts more correct than samples or appears twice."""
+    get_or_404(session, Subject, subject_id)
+    seen: set[tuple[str, str]] = set()
+    for r in accuracy:
+        if r["n_correct"] > r["n_samples"]:
+            raise InvalidError(f"accuracy row {r['direction']!r}: n_correct {r['n_correct']} > "
+                               f"n_samples {r['n_samples']}")
+        if (r["evaluation"], r["direction"]) in seen:
+            raise InvalidError(f"accuracy row {r['direction']!r} ({r['evaluation']}) appears twice")
+        seen.add((r["evaluation"], r["direction"]))
+    row = MappingModel(subject_id=subject_id, method=method, model=model, active=False)
+    row.accuracy = [
+        MappingAccuracy(
+            evaluation=r["evaluation"], direction=r["direction"], n_samples=r["n_samples"],
+            n_correct=r["n_correct"], mean_error_rad=r.get("mean_error_rad"),
+            accuracy=(r["accuracy"] if r.get("accuracy") is not None
+                      else (r["n_correct"] / r["n_samples"] if r["n_samples"] else 0.0)),
+        )
+        for r in accuracy
+    ]
+    session.add(row)
+    session.flush()
+    audit(session, who=who, action="create", table_name="mapping_models", row_id=row.id, new_value=method)
+    if active:
+        activate_model(session, row, who=who, reason="stored with active: true")
+    session.commit()
+    return row
+
+
+def use_mapping_model(session: Session, model: MappingModel, *, who: str) -> MappingModel:
+    """Make ``model`` the subject's mapping in use (committed; nothing written when it already is)."""
+    if activate_model(session, model, who=who):
+        session.commit()
+    return model
+
+
+# -- trial corrections and breaks -----------------------------------------------------------------------------
+def correct_trial(session: Session, trial: Trial, changes: dict[str, Any], *, who: str, reason: str) -> Trial:
+    """Correct a finished trial's summary (audited with the reason); 409 while it runs, 422 for a task time
+    longer than the trial ran on the station's clock."""
+    if trial.status == "running":
+        raise ConflictError(f"trial {trial.id} is running; correct it after it ends")
+    if changes.get("completion_time_s") is not None and trial.ended_ns is not None:
+        ran_s = (trial.ended_ns - trial.started_ns) / 1e9
+        if changes["completion_time_s"] > ran_s:
+            raise InvalidError(f"completion_time_s {changes['completion_time_s']:g} s is longer than trial "
+                               f"{trial.id} ran ({ran_s:.3f} s on the station's clock)")
+    correct_fields(session, trial, changes, who=who, reason=reason, allowed=tuple(changes))
+    return trial
+
+
+@dataclass(frozen=True, slots=True)
+class BreakSpec:
+    """A break to record: its block and the success count it follows; no duration = the definition's."""
+
+    task: str
+    interface: str
+    phase: str
+    after_successes: int
+    duration_s: float | None = None
+
+
+def start_break(session: Session, *, definition: StudyDefinition, subject_id: int, spec: BreakSpec | None,
+                who: str) -> Break:
+    """Start a prescribed break (committed); without ``spec``, the one the protocol's next action says is
+    due. 409 while a trial runs, when no break is due or the due one already runs."""
+    subject = get_or_404(session, Subject, subject_id)
+    if running_trial(session, subject_id=subject_id) is not None:
+        raise ConflictError("a trial is running; a break starts after it ends")
+    if spec is None:
+        action = next_action(definition, subject_facts(session, subject))
+        if action.kind != "break":
+            raise ConflictError(f"no break is due for subject {subject_id}: the next action is {action.kind!r} "
+                                f"({action.instruction}); give task, interface, phase and after_successes to "
+                                "record another break")
+        if action.started_at is not None:
+            raise ConflictError(f"the due break is already running since {action.started_at.isoformat()}")
+        after = int((action.reason or "").removeprefix("after_").removesuffix("_successes") or action.successes)
+        spec = BreakSpec(task=action.task, interface=action.interface, phase=action.phase,  # type: ignore[arg-type]
+                         after_successes=after, duration_s=action.duration_s)
+    duration = spec.duration_s
+    if duration is None:
+        try:
+            duration = definition.block(spec.task, spec.phase).break_s  # type: ignore[arg-type]
+        except KeyError as exc:
+            raise InvalidError(f"the definition has no {spec.task} block in phase {spec.phase}") from exc
+    row = Break(subject_id=subject_id, task=spec.task, interface=spec.interface, phase=spec.phase,
+                after_successes=spec.after_successes, duration_s=duration)
+    session.add(row)
+    session.flush()
+    audit(session, who=who, action="create", table_name="breaks", row_id=row.id,
+          new_value=f"{spec.task}/{spec.interface}/{spec.phase} after {spec.after_successes}, {duration:g} s")
+    session.commit()
+    return row
+
+
+def end_break(session: Session, row: Break, *, who: str) -> Break:
+    """End a break (committed); 409 when it already ended."""
+    if row.ended_at is not None:
+        raise ConflictError(f"break {row.id} already ended")
+    row.ended_at = utcnow()
+    audit(session, who=who, action="update", table_name="breaks", row_id=row.id, field="ended_at",
+          new_value=row.ended_at.isoformat())
+    session.commit()
+    return row
+
+
+# -- questionnaire (A3.6) -----------------------------------------------------------------------------------------
+QUESTIONS = ("Q1", "Q2", "Q3", "Q4", "Q5", "Q6")  # the records' columns q1..q6
+
+
+def submit_questionnaire(session: Session, *, definition: StudyDefinition, subject_id: int, interface: str,
+                         answers: dict[str, Any], who: str) -> QuestionnaireAnswer:
+    """Store one subject's answers about one interface (committed); 409 for a second set, 422 for answers
+    the definition's questionnaire does not accept."""
+    get_or_404(session, Subject, subject_id)
+    existing = session.scalars(select(QuestionnaireAnswer).where(
+        QuestionnaireAnswer.subject_id == subject_id, QuestionnaireAnswer.interface == interface)).first()
+    if existing is not None:
+        raise ConflictError(f"subject {subject_id} already answered about {interface} (id {existing.id})")
+    by_id = validate_answers(definition, interface, answers).by_id()  # type: ignore[arg-type]
+    missing = [q for q in QUESTIONS if q not in by_id]
+    if missing:
+        raise InvalidError(f"the definition's questionnaire lacks {missing}; the records expect Q1-Q6")
+    row = QuestionnaireAnswer(subject_id=subject_id, interface=interface,
+                              **{q.lower(): by_id[q].score for q in QUESTIONS}, q4_text=by_id["Q4"].text)
+    session.add(row)
+    session.flush()
+    audit(session, who=who, action="create", table_name="questionnaire_answers", row_id=row.id,
+          new_value=interface)
+    session.commit()
+    return row
 
 
 # --- runs that ended on the loop -------------------------------------------------------------------------

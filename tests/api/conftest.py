@@ -25,11 +25,12 @@ def build_app(session_factory: sessionmaker[Session], definition) -> object:
     from fastapi import FastAPI
 
     from app.api.deps import install_error_handlers
-    from app.api.study import router
+    from app.main import STUDY_ROUTERS
 
     app = FastAPI()
     install_error_handlers(app)
-    app.include_router(router)
+    for routes in STUDY_ROUTERS:
+        app.include_router(routes.router)
     app.state.sessionmaker = session_factory
     app.state.study_definition = definition
     app.state.recorder = None
