@@ -1,4 +1,6 @@
 """The audit trail, oldest first: every create and correction, with who, when and why.
+
+Why read-only: the trail is written only by the records functions that change a row.
 """
 
 from __future__ import annotations
@@ -9,13 +11,8 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
 
-from app.api.deps import (
-    RecordErrorRoute,
-    SessionDep,
-)
-from app.api.schemas import (
-    AuditOut,
-)
+from app.api.deps import RecordErrorRoute, SessionDep
+from app.api.schemas import AuditOut
 from app.auth.deps import Authorized
 from app.db import records
 

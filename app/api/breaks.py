@@ -1,5 +1,7 @@
-"""Breaks: the prescribed rests between successes, started (by default the one the protocol says
-is due) and ended.
+"""Breaks: the prescribed rests between successes, started and ended.
+
+Why without a body: the usual break is the one the protocol's next action says is due, so
+app.db.records.start_break works it out from the records; a body records another one.
 """
 
 from __future__ import annotations
@@ -8,21 +10,11 @@ import logging
 
 from fastapi import APIRouter
 
-from app.api.deps import (
-    DefinitionDep,
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
-from app.api.schemas import (
-    BreakIn,
-    BreakOut,
-)
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep
+from app.api.schemas import BreakIn, BreakOut
 from app.auth.deps import Authorized
 from app.db import records
-from app.db.models import (
-    Break,
-)
+from app.db.models import Break
 from app.db.records import get_or_404
 
 logger = logging.getLogger(__name__)

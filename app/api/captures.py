@@ -1,5 +1,8 @@
-"""Calibration captures: started and finished around the station's sample tagging, and the
-optional diagonals skipped; what the definition asks of each interface is its capture plan.
+"""Calibration captures: started and finished around the station's sample tagging; diagonals skipped.
+
+Why the route still holds the capture recorder: the follower that tags the pedal's samples is the
+station's, told after the commit that a capture begins and at the stamp (before the commit) that it
+ends; the rows themselves are written by app.db.records.
 """
 
 from __future__ import annotations
@@ -9,28 +12,12 @@ import logging
 from fastapi import APIRouter, Request
 from sqlalchemy import select
 
-from app.api.deps import (
-    DefinitionDep,
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-    capture_recorder,
-)
-from app.api.schemas import (
-    CaptureFinishIn,
-    CaptureIn,
-    CaptureOut,
-    EventOut,
-    SkipIn,
-)
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep, capture_recorder
+from app.api.schemas import CaptureFinishIn, CaptureIn, CaptureOut, EventOut, SkipIn
 from app.auth.deps import Authorized
 from app.db import records
 from app.db.blocks import count_samples
-from app.db.models import (
-    CalibrationCapture,
-    Event,
-    Subject,
-)
+from app.db.models import CalibrationCapture, Event, Subject
 from app.db.records import get_or_404
 
 logger = logging.getLogger(__name__)

@@ -1,4 +1,7 @@
-"""The dominant leg (A3.2): kicks, self-report and backup test; the result follows app.study's rule.
+"""The dominant leg (A3.2): kicks, self-report and backup test.
+
+Why apart: the result is app.study's rule applied by app.db.records once every kick and the
+self-report are in; the answer adds whether the backup test is still needed to decide.
 """
 
 from __future__ import annotations
@@ -8,23 +11,11 @@ import logging
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from app.api.deps import (
-    DefinitionDep,
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
-from app.api.schemas import (
-    DominantLegIn,
-    DominantLegOut,
-    KickIn,
-)
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep
+from app.api.schemas import DominantLegIn, DominantLegOut, KickIn
 from app.auth.deps import Authorized
 from app.db import records
-from app.db.models import (
-    DominantLegResult,
-    Subject,
-)
+from app.db.models import DominantLegResult, Subject
 from app.db.records import get_or_404
 
 logger = logging.getLogger(__name__)

@@ -1,5 +1,7 @@
-"""Events from people: eye checks, wrong movements and notes, stamped on the server's clocks and
-on the running task's clock; listed oldest first.
+"""Events from people: eye checks, wrong movements and notes, listed oldest first.
+
+Why the task clock is read here: the event is stamped on the server's clocks and on the running task's
+clock, which only the station's loop knows (its latest snapshot, advanced to now).
 """
 
 from __future__ import annotations
@@ -12,20 +14,11 @@ from typing import Annotated
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from sqlalchemy import select
 
-from app.api.deps import (
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
-from app.api.schemas import (
-    EventIn,
-    EventOut,
-)
+from app.api.deps import RecordErrorRoute, SessionDep, WhoDep
+from app.api.schemas import EventIn, EventOut
 from app.auth.deps import Authorized
 from app.db import records
-from app.db.models import (
-    Event,
-)
+from app.db.models import Event
 
 logger = logging.getLogger(__name__)
 

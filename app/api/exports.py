@@ -1,5 +1,7 @@
-"""Export: every table as CSV, the codebook, each trial's and capture's samples as Parquet, all
-in one zip; streamed.
+"""Export: every table as CSV, the codebook, each trial's and capture's samples as Parquet, one zip.
+
+Why streamed: a study's samples do not fit in memory at once; app.db.export yields the files in
+chunks and these routes only name and stream them.
 """
 
 from __future__ import annotations
@@ -10,21 +12,11 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
-from app.api.deps import (
-    EngineDep,
-    RecordErrorRoute,
-    SessionDep,
-)
-from app.api.schemas import (
-    ExportList,
-)
+from app.api.deps import EngineDep, RecordErrorRoute, SessionDep
+from app.api.schemas import ExportList
 from app.auth.deps import Authorized
 from app.db import export, records
-from app.db.models import (
-    CalibrationCapture,
-    Trial,
-    utcnow,
-)
+from app.db.models import CalibrationCapture, Trial, utcnow
 from app.db.records import InvalidError, get_or_404
 
 logger = logging.getLogger(__name__)

@@ -1,5 +1,7 @@
-"""Mapping models (Ch. 4): a fitted model and its accuracy table stored, listed, read and made
-the subject's mapping in use.
+"""Mapping models (Ch. 4): a fitted model and its accuracy table stored, listed, read, activated.
+
+Why apart from the fit (app/api/runs.py): a model fitted elsewhere is stored here as JSON; both go
+through app.db.records.store_mapping_model, the one place a model row is built.
 """
 
 from __future__ import annotations
@@ -10,22 +12,11 @@ from collections.abc import Sequence
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from app.api.deps import (
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
-from app.api.schemas import (
-    MappingModelFull,
-    MappingModelIn,
-    MappingModelOut,
-)
+from app.api.deps import RecordErrorRoute, SessionDep, WhoDep
+from app.api.schemas import MappingModelFull, MappingModelIn, MappingModelOut
 from app.auth.deps import Authorized
 from app.db import records
-from app.db.models import (
-    MappingModel,
-    Subject,
-)
+from app.db.models import MappingModel, Subject
 from app.db.records import get_or_404
 
 logger = logging.getLogger(__name__)

@@ -1,4 +1,7 @@
 """The A3.6 questionnaire: one set of answers per subject and interface.
+
+Why apart: answers are checked against the definition's questionnaire (app.study.validate_answers)
+inside app.db.records.submit_questionnaire, so a bad answer is a 422 before anything is written.
 """
 
 from __future__ import annotations
@@ -9,22 +12,11 @@ from collections.abc import Sequence
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from app.api.deps import (
-    DefinitionDep,
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
-from app.api.schemas import (
-    QuestionnaireIn,
-    QuestionnaireOut,
-)
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep
+from app.api.schemas import QuestionnaireIn, QuestionnaireOut
 from app.auth.deps import Authorized
 from app.db import records
-from app.db.models import (
-    QuestionnaireAnswer,
-    Subject,
-)
+from app.db.models import QuestionnaireAnswer, Subject
 from app.db.records import get_or_404
 
 logger = logging.getLogger(__name__)

@@ -2,15 +2,15 @@
 
 The study API (one router per resource: `studies.py`, `subjects.py`, `trials.py` …) keeps the records;
 these routes make the station act on them: a trial started there is run here on the control loop (its
-samples and result go to that trial), and the calibration captures recorded at full rate are fitted here into the subject's mapping (Chapter 4), at the
-report's rate and scored on held-out captures; that accuracy table is stored with it, and the control loop
-then uses the mapping.
+samples and result go to that trial), and the calibration captures recorded at full rate are fitted here
+into the subject's mapping (Chapter 4), at the report's rate and scored on held-out captures; that
+accuracy table is stored with it, and the control loop then uses the mapping.
 """
 
 from __future__ import annotations
 
 import logging
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Request
@@ -27,11 +27,9 @@ from app.db.blocks import read_samples
 from app.db.models import (
     SAMPLE_NEWTON_COLUMNS,
     CalibrationCapture,
-    MappingAccuracy,
     MappingModel,
     Subject,
     Trial,
-    audit,
     session_site,
 )
 from app.db.records import ConflictError, InvalidError, get_or_404, run_measures
@@ -162,9 +160,7 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
         ev = evaluate_subject(rec, method, config=cfg, rate_hz=rate_hz)  # type: ignore[arg-type]
     except ValueError as exc:
         raise InvalidError(f"cannot fit {method}: {exc}") from None
-    row = MappingModel(subject_id=subject.id, method=method, model=ev.model.to_dict(), active=False,
-                       rate_hz=ev.rate_hz)
-    row.accuracy = []
+    accuracy: list[dict[str, Any]] = []
     undefined: dict[str, list[str]] = {}
     for kind in EVALUATION_KINDS:
         table = ev.tables.get(kind)
@@ -175,15 +171,12 @@ def fit_subject_mapping(subject_id: int, body: FitIn, db: SessionDep, definition
             if pt == 0:  # no non-zero command left after the zero regions: undefined, never 0 % (SPEC §6)
                 undefined.setdefault(kind, []).append(d)
                 continue
-            row.accuracy.append(MappingAccuracy(evaluation=kind, direction=d, n_samples=pt, n_correct=pc,
-                                                accuracy=pc / pt))
-    db.add(row)
-    db.flush()
-    audit(db, who=who, action="create", table_name="mapping_models", row_id=row.id, new_value=method,
-          reason="fitted by the station from the subject's captures")
-    if body.activate:
-        records.activate_model(db, row, who=who, reason="fitted with activate: true")
-    db.commit()
+            accuracy.append({"evaluation": kind, "direction": d, "n_samples": pt, "n_correct": pc,
+                             "accuracy": pc / pt})
+    row = records.store_mapping_model(
+        db, subject_id=subject.id, method=method, model=ev.model.to_dict(), accuracy=accuracy,
+        active=body.activate, who=who, rate_hz=ev.rate_hz,
+        reason="fitted by the station from the subject's captures", active_reason="fitted with activate: true")
     in_use = False
     if body.activate:
         try:

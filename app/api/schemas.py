@@ -8,23 +8,16 @@ module keeps each body defined once. Bounds follow the columns (String(n), 32-bi
 from __future__ import annotations
 
 import datetime as dt
+import logging
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.api.deps import (
-    StrictIn,
-)
+from app.api.deps import StrictIn
 from app.db.facts import BUTTON_ROUND
-from app.db.models import (
-    Evaluation,
-    EventSource,
-    Interface,
-    Leg,
-    Sex,
-    Task,
-    TrialPhase,
-)
+from app.db.models import Evaluation, EventSource, Interface, Leg, Sex, Task, TrialPhase
+
+logger = logging.getLogger(__name__)
 
 PersonEventType = Literal["eye_check_start", "eye_check_stop", "wrong_movement", "note"]
 BackupTestName = Literal["step_forward", "one_leg_balance"]

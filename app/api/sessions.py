@@ -1,4 +1,7 @@
-"""Sessions: a day's sitting of one subject, opened and closed (one open session per subject).
+"""Sessions: a day's sitting of one subject, opened and closed.
+
+Why apart: trials and captures default to the open session's id and day, so one open session per
+subject is the rule app.db.records.start_session keeps; the route only parses and answers.
 """
 
 from __future__ import annotations
@@ -9,22 +12,11 @@ from collections.abc import Sequence
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from app.api.deps import (
-    DefinitionDep,
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
-from app.api.schemas import (
-    SessionIn,
-    SessionOut,
-)
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep
+from app.api.schemas import SessionIn, SessionOut
 from app.auth.deps import Authorized
 from app.db import records
-from app.db.models import (
-    StudySession,
-    Subject,
-)
+from app.db.models import StudySession, Subject
 from app.db.records import get_or_404
 
 logger = logging.getLogger(__name__)

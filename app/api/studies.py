@@ -1,4 +1,8 @@
 """Studies: a study run created from the loaded study definition, listed and read.
+
+Why a router of its own: a study is the root every other record hangs from; creating one keeps the
+definition whole in the row (app.db.records.create_study), so a later edit of the file never changes
+what a run was.
 """
 
 from __future__ import annotations
@@ -9,21 +13,11 @@ from collections.abc import Sequence
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from app.api.deps import (
-    DefinitionDep,
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
-from app.api.schemas import (
-    StudyIn,
-    StudyOut,
-)
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep
+from app.api.schemas import StudyIn, StudyOut
 from app.auth.deps import Authorized
 from app.db import records
-from app.db.models import (
-    Study,
-)
+from app.db.models import Study
 from app.db.records import get_or_404
 
 logger = logging.getLogger(__name__)

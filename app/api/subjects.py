@@ -1,5 +1,7 @@
-"""Subjects: enrolment (with the counterbalanced schedule), correction, and the protocol's next
-action for one subject, worked out from the records alone.
+"""Subjects: enrolment (with the counterbalanced schedule), correction, and the protocol's next action.
+
+Why here: the console asks one subject's next step from the records alone (app.study.progress over
+app.db.facts), so it sits with the subject it is about; every write is an app.db.records function.
 """
 
 from __future__ import annotations
@@ -9,32 +11,14 @@ import logging
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from app.api.deps import (
-    DefinitionDep,
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
-from app.api.schemas import (
-    NextActionOut,
-    ScheduleOut,
-    SubjectDetail,
-    SubjectIn,
-    SubjectPatch,
-)
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep
+from app.api.schemas import NextActionOut, ScheduleOut, SubjectDetail, SubjectIn, SubjectPatch
 from app.auth.deps import Authorized
 from app.db import records
 from app.db.facts import subject_facts
-from app.db.models import (
-    Schedule,
-    Study,
-    Subject,
-    utcnow,
-)
+from app.db.models import Schedule, Study, Subject, utcnow
 from app.db.records import get_or_404
-from app.study import (
-    progress,
-)
+from app.study import progress
 
 logger = logging.getLogger(__name__)
 

@@ -1,4 +1,7 @@
 """Trials: started now, finished or interrupted (the station's run stopped first), corrected.
+
+Why the stop is here: a trial the loop is running must stop with its record, so the route asks the
+run routes to stop it (runs.stop_run_of_trial) and hands its measures to app.db.records.
 """
 
 from __future__ import annotations
@@ -9,31 +12,15 @@ from collections.abc import Sequence
 from fastapi import APIRouter, Request
 from sqlalchemy import select
 
-from app.api.deps import (
-    DefinitionDep,
-    RecordErrorRoute,
-    SessionDep,
-    WhoDep,
-)
+from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep
 from app.api.runs import stop_run_of_trial
-from app.api.schemas import (
-    TrialFinishIn,
-    TrialIn,
-    TrialInterruptIn,
-    TrialOut,
-    TrialPatch,
-)
+from app.api.schemas import TrialFinishIn, TrialIn, TrialInterruptIn, TrialOut, TrialPatch
 from app.auth.deps import Authorized
 from app.db import records
 from app.db.facts import subject_facts
-from app.db.models import (
-    Subject,
-    Trial,
-)
+from app.db.models import Subject, Trial
 from app.db.records import InvalidError, get_or_404
-from app.study import (
-    next_action,
-)
+from app.study import next_action
 
 logger = logging.getLogger(__name__)
 

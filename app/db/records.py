@@ -836,9 +836,12 @@ def skip_diagonals(session: Session, *, subject_id: int, reason: str | None, who
 
 # -- mapping models ---------------------------------------------------------------------------------------
 def store_mapping_model(session: Session, *, subject_id: int, method: str, model: dict[str, Any],
-                        accuracy: Sequence[dict[str, Any]], active: bool, who: str) -> MappingModel:
+                        accuracy: Sequence[dict[str, Any]], active: bool, who: str,
+                        rate_hz: float | None = None, reason: str | None = None,
+                        active_reason: str = "stored with active: true") -> MappingModel:
     """Store a fitted model with its accuracy table (committed), made the one in use when ``active``; 422
-    when a row counts more correct than samples or appears twice."""
+    when a row counts more correct than samples or appears twice. ``rate_hz``: the rate it was fitted and
+    scored at (None: the recorded rate)."""
     get_or_404(session, Subject, subject_id)
     seen: set[tuple[str, str]] = set()
     for r in accuracy:
@@ -848,7 +851,7 @@ def store_mapping_model(session: Session, *, subject_id: int, method: str, model
         if (r["evaluation"], r["direction"]) in seen:
             raise InvalidError(f"accuracy row {r['direction']!r} ({r['evaluation']}) appears twice")
         seen.add((r["evaluation"], r["direction"]))
-    row = MappingModel(subject_id=subject_id, method=method, model=model, active=False)
+    row = MappingModel(subject_id=subject_id, method=method, model=model, active=False, rate_hz=rate_hz)
     row.accuracy = [
         MappingAccuracy(
             evaluation=r["evaluation"], direction=r["direction"], n_samples=r["n_samples"],
@@ -860,9 +863,10 @@ def store_mapping_model(session: Session, *, subject_id: int, method: str, model
     ]
     session.add(row)
     session.flush()
-    audit(session, who=who, action="create", table_name="mapping_models", row_id=row.id, new_value=method)
+    audit(session, who=who, action="create", table_name="mapping_models", row_id=row.id, new_value=method,
+          reason=reason)
     if active:
-        activate_model(session, row, who=who, reason="stored with active: true")
+        activate_model(session, row, who=who, reason=active_reason)
     session.commit()
     return row
 
