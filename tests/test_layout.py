@@ -124,3 +124,34 @@ def test_the_circle_finder_sees_a_circle() -> None:
     """The finder itself: two packages that import each other through one module each are one circle."""
     graph = {"app.a.x": {"app.b.y"}, "app.b.y": {"app.c"}, "app.c": {"app.a.x"}, "app.d": {"app.a.x"}}
     assert package_circles(graph) == [["app.a", "app.b", "app.c"]]
+
+
+# The account routes write through app.auth.accounts (the accounts' own module, not a study record).
+WRITES_ELSEWHERE = {"app.api.accounts"}
+WRITE_CALLS = {"add", "add_all", "flush", "commit", "delete", "merge"}
+
+
+def row_writes(path: Path, models: set[str]) -> list[str]:
+    """Where a module builds a row (a model class called), audits, or adds/flushes/commits a session."""
+    found: list[str] = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if not isinstance(node, ast.Call):
+            continue
+        fn = node.func
+        if isinstance(fn, ast.Name) and (fn.id in models or fn.id == "audit"):
+            found.append(f"{path.name}:{node.lineno} {fn.id}(...)")
+        elif isinstance(fn, ast.Attribute) and fn.attr in WRITE_CALLS and isinstance(fn.value, ast.Name) \
+                and fn.value.id in {"db", "session"}:
+            found.append(f"{path.name}:{node.lineno} {fn.value.id}.{fn.attr}()")
+    return found
+
+
+def test_no_route_builds_rows_itself() -> None:
+    """ARCHITECTURE: a route parses, calls one app.db.records function and answers; every write is there."""
+    from app.db import models
+
+    mapped = {n for n, v in vars(models).items() if isinstance(v, type) and issubclass(v, models.Base)
+              and v is not models.Base}
+    writes = {module_name(p): row_writes(p, mapped) for p in sorted((REPO / "app" / "api").glob("*.py"))}
+    assert {m: w for m, w in writes.items() if w and m not in WRITES_ELSEWHERE} == {}
+    assert writes["app.api.accounts"], "the exemption is stale: the account routes no longer write"
