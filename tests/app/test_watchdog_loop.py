@@ -128,6 +128,8 @@ def test_a_control_process_stopped_by_the_scheduler_stops_the_arm(process_client
     time.sleep(3 * BOUND_MS / 1e3)
     os.kill(pid, signal.SIGCONT)
     wait_for(lambda: any(e["kind"] == "watchdog" for e in c.get("/api/teleop/events").json()), 5)
+    # the snapshot the web process holds may still be one from before the stop on a loaded machine
+    wait_for(lambda: snap()["safety"]["stopped"], 5)
     time.sleep(0.3)
     s = snap()
     assert s["safety"]["stopped"] and s["command"][0] == 0.0  # still pushing, still stopped
