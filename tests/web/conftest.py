@@ -69,6 +69,11 @@ def serve(settings: Settings) -> Iterator[LiveStation]:
         thread.join(timeout=30)
 
 
+# How long a page action may wait before the test calls it hung: the machine is shared and a loaded run
+# can take tens of seconds for a screenshot or a click; what a test checks is the outcome, not the time.
+HANG_GUARD_MS = 120_000
+
+
 @pytest.fixture(scope="module")
 def browser() -> Iterator[object]:
     from playwright.sync_api import sync_playwright
@@ -77,6 +82,14 @@ def browser() -> Iterator[object]:
         pytest.fail(f"{CHROMIUM} is missing: run `make test` (scripts/setup-browser.sh installs it)")
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        opened = b.new_context
+
+        def new_context(**kw):  # Playwright's 30 s default is a wall-clock bound; ours is a hang guard
+            context = opened(**kw)
+            context.set_default_timeout(HANG_GUARD_MS)
+            return context
+
+        b.new_context = new_context
         try:
             yield b
         finally:
