@@ -108,21 +108,26 @@ def test_samples_of_an_outage_are_spooled_and_replayed(server, tmp_path: Path) -
     engine.dispose()
 
 
-def test_a_spool_left_by_a_dead_station_is_replayed_once(server, tmp_path: Path) -> None:
-    """A block whose row was committed but whose file was not yet removed is not written twice."""
-    url = server.url
+def _pedal_trial(url: str, study: str, code: str) -> tuple[object, object, int]:
+    """A migrated database at site A with one pedal trial: (engine, session factory, trial id)."""
     upgrade_to_head(url)
     engine = make_engine(url)
     factory = make_sessionmaker(engine, site="A")
-    from app.db.recorder import blocks_from_tuples, sample_to_tuple
-
     with factory() as s:
-        study = Study(name="left", definition_name="a3", definition={}, seed=3)
-        s.add(study)
+        row = Study(name=study, definition_name="a3", definition={}, seed=3)
+        s.add(row)
         s.commit()
-        subject = records.enrol_subject(s, study_id=study.id, code="A1", sex="male", age=None,
+        subject = records.enrol_subject(s, study_id=row.id, code=code, sex="male", age=None,
                                         interfaces=("pedal", "buttons"), who="t")
         trial_id = records.start_trial(s, subject_id=subject.id, task="peg", interface="pedal", phase="task").id
+    return engine, factory, trial_id
+
+
+def test_a_spool_left_by_a_dead_station_is_replayed_once(server, tmp_path: Path) -> None:
+    """A block whose row was committed but whose file was not yet removed is not written twice."""
+    engine, factory, trial_id = _pedal_trial(server.url, "left", "A1")
+    from app.db.recorder import blocks_from_tuples, sample_to_tuple
+
     rows = [sample_to_tuple(SampleRecord(t_ns=1_000_000 * (i + 1), seq=i, counts=[1] * 8, trial_id=trial_id))
             for i in range(20)]
     blocks = blocks_from_tuples(rows, block_samples=10)
@@ -180,19 +185,9 @@ def test_a_station_that_loses_its_database_interrupts_the_run_and_keeps_its_samp
 def test_a_pedal_trials_frames_come_back_from_the_spool_as_frames(server, tmp_path: Path) -> None:
     """A recorded pedal trial keeps every frame beside its ticks (kind, 0008): a spooled frame block is
     replayed as a frame block, and a tick block with the same span is not taken for it."""
-    url = server.url
-    upgrade_to_head(url)
-    engine = make_engine(url)
-    factory = make_sessionmaker(engine, site="A")
+    engine, factory, trial_id = _pedal_trial(server.url, "kinds", "K1")
     from app.db.recorder import blocks_from_tuples, sample_to_tuple
 
-    with factory() as s:
-        study = Study(name="kinds", definition_name="a3", definition={}, seed=3)
-        s.add(study)
-        s.commit()
-        subject = records.enrol_subject(s, study_id=study.id, code="K1", sex="male", age=None,
-                                        interfaces=("pedal", "buttons"), who="t")
-        trial_id = records.start_trial(s, subject_id=subject.id, task="peg", interface="pedal", phase="task").id
     rows = [sample_to_tuple(SampleRecord(t_ns=1_000_000 * (i + 1), seq=i, counts=[1] * 8, trial_id=trial_id,
                                          kind=kind))
             for kind in ("tick", "frame") for i in range(20)]
