@@ -479,19 +479,22 @@ def iter_codebook() -> Iterator[str]:
     yield buffer.getvalue()
 
 
-class _Sink:
-    """A write-only file object for zipfile and Parquet (unseekable: zipfile then writes data descriptors).
+class _CountedFile:
+    """A write-only, unseekable file object for zipfile and Parquet (zipfile then writes data descriptors).
 
     It counts what was written, for ``tell()``: the Parquet writer records its pages' offsets by it.
+    Subclasses say where the bytes go (``_put``).
     """
 
     def __init__(self) -> None:
-        self._chunks: list[bytes] = []
         self._position = 0
         self.closed = False
 
+    def _put(self, data: bytes) -> None:
+        raise NotImplementedError
+
     def write(self, data: bytes) -> int:
-        self._chunks.append(bytes(data))
+        self._put(data)
         self._position += len(data)
         return len(data)
 
@@ -500,6 +503,17 @@ class _Sink:
 
     def flush(self) -> None:
         pass
+
+
+class _Sink(_CountedFile):
+    """Keeps what is written until the stream takes it (``take``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._chunks: list[bytes] = []
+
+    def _put(self, data: bytes) -> None:
+        self._chunks.append(bytes(data))
 
     def take(self) -> bytes:
         data = b"".join(self._chunks)
@@ -507,24 +521,15 @@ class _Sink:
         return data
 
 
-class _Counted:
-    """A zip member as the Parquet writer's file: what it writes goes on to the member, counted for tell()."""
+class _Counted(_CountedFile):
+    """A zip member as the Parquet writer's file: what it writes goes on to the member."""
 
     def __init__(self, member: Any) -> None:
+        super().__init__()
         self._member = member
-        self._position = 0
-        self.closed = False
 
-    def write(self, data: bytes) -> int:
+    def _put(self, data: bytes) -> None:
         self._member.write(data)
-        self._position += len(data)
-        return len(data)
-
-    def tell(self) -> int:
-        return self._position
-
-    def flush(self) -> None:
-        pass
 
 
 def _parquet_type(name: str) -> pa.DataType:
