@@ -68,3 +68,19 @@ def test_wait_returns_the_tare_taken_on_another_thread() -> None:
     t.start()
     assert tc.wait(10.0) is tc.tare
     t.join()
+
+
+@pytest.mark.parametrize("wrench", [(6.0, 0, 0, 0), (0, 2.5, 0, 0), (0, 0, 0.4, 0)])
+def test_a_steady_push_that_moves_no_cell_far_is_refused(wrench: tuple[float, ...]) -> None:
+    """A horizontal push loads opposed cells in pairs: fx = 6 N moves no cell by even 2 N (under the
+    per-cell bound), yet a tare taken under it would read that push as neutral for the rest of the day."""
+    from hardware.pedal.foot import DEFAULT_FOOT
+    from hardware.pedal.statics import FootWrench, equilibrium
+
+    cal = Calibration.default()
+    pushed = np.asarray(equilibrium(FootWrench(*wrench), DEFAULT_GEOMETRY, foot=DEFAULT_FOOT).forces8, float)
+    assert np.abs(pushed - DEFAULT_GEOMETRY.rest_forces_n).max() < TARE_MAX_OFFSET_N  # the blind spot
+    exact = cal.offset_counts + pushed / cal.newtons_per_count
+    batch = np.rint(exact + np.random.default_rng(8).normal(0, 1.5, (REST_TARE_SAMPLES, 8))).astype(int)
+    tc = TareCollector(cal, DEFAULT_GEOMETRY)
+    assert feed(tc, batch) == [] and tc.rejected == 1 and tc.tare is None
