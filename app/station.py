@@ -15,8 +15,8 @@ import numpy as np
 
 from app.capture import CaptureRecorder
 from app.control.watchdog import WatchdogConfig
-from app.db.recorder import Recorder, SampleRecord
-from app.db.records import jsonable, record_run_result
+from app.db.recorder import Recorder, SampleRecord, record_loop_event, sample_from_loop
+from app.db.records import record_run_result
 from app.loop import ControlLoop
 from app.settings import Settings
 from app.teleop import RunResult, Teleop, TeleopConfig
@@ -178,10 +178,7 @@ class Station:
             self.lsl.tick(row)
         if self.recorder is None or row.get("trial_id") is None:
             return
-        self.recorder.record_sample(SampleRecord(
-            t_ns=row["t_ns"], seq=row["seq"] if row["seq"] is not None else -1, buttons=row.get("buttons"),
-            counts=row["counts"], newtons=row["tared"], signal=row["signal"], command=row["cmd"],
-            pose=(*row["tcp_mm"], row["yaw_rad"]), joints=row["q_rad"], trial_id=row["trial_id"]))
+        self.recorder.record_sample(sample_from_loop(row))
 
     def _on_event(self, kind: str, event: dict) -> None:
         log.info("control event %s: %s", kind, {k: v for k, v in event.items() if k != "kind"})
@@ -190,12 +187,8 @@ class Station:
             self._frames_trial = event.get("trial_id") if event.get("interface") == "pedal" else None
         elif kind == "run_finished":
             self._frames_trial = None
-        if self.recorder is None or kind in ("run_started", "run_finished"):
-            return  # runs are recorded as trials; their start and end are the trial's own fields
-        payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id", "task_clock_s")}
-        self.recorder.record_event(type=kind, source="station", t_ns=event["t_ns"],
-                                   trial_id=event.get("trial_id"), payload=jsonable(payload),
-                                   task_clock_s=event.get("task_clock_s"))
+        if self.recorder is not None:
+            record_loop_event(self.recorder, kind, event)
 
     def _on_finish(self, result: RunResult) -> None:
         log.info("run finished: %s %s %s", result.spec.task, result.spec.interface, result.status)

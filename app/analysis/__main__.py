@@ -2,6 +2,7 @@
 
     python -m app.analysis report --export all.zip --out DIR
     python -m app.analysis simulate --subjects N --out DIR [--seed S] [--definition experiments/tiny.json]
+        [--generated]
 
 Exit codes: 0 done (simulate: and the truth was recovered), 1 simulate did not recover the truth,
 2 bad arguments or an unreadable export.
@@ -10,6 +11,7 @@ Exit codes: 0 done (simulate: and the truth was recovered), 1 simulate did not r
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -35,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, type=Path, help="directory for simulated.db, all.zip, report/")
     s.add_argument("--seed", type=int, default=None, help="seed of the subjects and their trials")
     s.add_argument("--definition", type=Path, default=None, help="study definition (default experiments/tiny.json)")
+    s.add_argument("--generated", action="store_true",
+                   help="draw each trial from the parameters instead of running it on the control loop (fast)")
     for q in (r, s):
         q.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
     return p
@@ -63,14 +67,15 @@ def main(argv: list[str] | None = None) -> int:
 
     if a.subjects < 3:
         parser.error(f"--subjects must be 3 or more (a paired test and the mixed model need them), got {a.subjects}")
-    config = SimulationConfig(subjects=a.subjects) if a.seed is None else SimulationConfig(subjects=a.subjects,
-                                                                                          seed=a.seed)
+    config = SimulationConfig(subjects=a.subjects, mode="generated" if a.generated else "loop")
+    if a.seed is not None:
+        config = dataclasses.replace(config, seed=a.seed)
     definition = a.definition or DEFAULT_DEFINITION
     if not definition.is_file():
         parser.error(f"--definition {definition}: no such file")
     _truth, found, _zip = simulate(a.out, config=config, definition_path=definition)
     ok = all(found.ratio_covered.values()) and found.learning_rate_ok
-    print(json.dumps({"true_pedal_time_ratio": found.true_ratio,
+    print(json.dumps({"true_pedal_time_ratio": found.true_ratio, "mode": config.mode,
                       "pedal_time_ratio": {k: {"estimate": v[0], "ci": [v[1], v[2]]} for k, v in found.ratios.items()},
                       "ratio_ci_covers_truth": found.ratio_covered, "true_learning_rate": found.true_learning_rate,
                       "learning_rate": found.learning_rate, "learning_rate_ci": list(found.learning_rate_ci),

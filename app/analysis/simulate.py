@@ -1,29 +1,42 @@
-"""A simulated study: virtual subjects with known skill, learning and interface effect, recorded through the
-station's records and recorder, exported as all.zip and analysed; the analysis must recover the truth.
+"""A simulated study: virtual subjects with known skill, learning and interface effect, taken through the
+study definition by the station headless, recorded, exported as all.zip and analysed; the analysis must
+recover the truth.
 
-Why simulate performance instead of running the closed-loop demo operator (app/demo.py, `python -m app demo`) trial by
-trial: that operator drives the real-time station (device processes, 1 kHz loop, pybullet) and a trial
-takes its real length, 10-60 s; a study of tiny.json is 16 trials a subject, minutes each subject, and the
-demo operator has no notion of skill or learning. So each trial here is generated from the subject's
-parameters: its completion time from the power law of practice, its tool path as minimum-jerk reaches
-(buttons: broken into taps with pauses, as the operator's sigma-delta presses are), its events (wrong
-movements, collisions, eye checks) from per-interface rates. Everything else is the station's own path:
-the study definition's plan (app.study.engine.subject_plan) and counterbalancing (assign_group), trials
-started and finished by app.db.records, events by create_event, samples through the Recorder into blocks,
-a migrated SQLite file, the export's all.zip. The analysis then sees nothing but that zip.
+Loop mode (the default): every trial is run by the station's own control loop (`app.teleop.Teleop`: the
+rate law, the statics mapping through the real tare and counts path, the safety gate, the pybullet arm,
+the A3 scoring, run start and finish) on a simulated clock, faster than real time, and driven by the
+virtual operator of `python -m app demo` (app.analysis.closed_loop). A subject is that operator at a
+speed: every speed and gain of it times a factor that grows with practice as a power law (n^b), is the
+subject's own (skill), and is 1/0.7 times higher on the pedal than on the buttons (the known effect). The
+buttons operator taps (sigma-delta) where the pedal operator pushes continuously, so smoothness differs by
+itself; wrong hits and collisions are what the loop's scoring counts. What a person adds beside the loop
+is drawn from rates: the conductor's wrong movements and the observer's eye checks. The true time ratio
+is measured, not assumed: a calibration run of the noise-free average operator at the design's mean
+speeds (`calibrate`).
 
-Time: the samples and events carry a simulated clock, the trial's start on the station's clock plus the
-simulated time into the trial; after a trial is finished its end is set to start + simulated length, so
-the trials table agrees with its samples.
+Generated mode (the first version, fast, for tests that only need a recorded study): each trial's
+completion time comes from the power law of practice, its tool path from minimum-jerk reaches (buttons:
+broken into taps with pauses), its events from per-interface rates.
+
+Either way everything else is the station's own path: the study definition's plan
+(app.study.engine.subject_plan) and counterbalancing (assign_group), trials started and finished by
+app.db.records (loop: by `record_run_result`, as the station's on_finish does), events by create_event
+or the loop's on_event, samples through the Recorder into blocks, a migrated SQLite file, the export's
+all.zip. The analysis then sees nothing but that zip.
+
+Time: samples and events carry the simulated clock; once a trial is finished its start and end are put
+on that clock too (the records stamp them with the machine's), so the trials table agrees with its samples.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as dt
 import json
 import logging
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +44,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import select
 
+from app.analysis.closed_loop import LoopSettings, SimulatedStation, scaled_operator
 from app.control.buttons import BACKWARD, DOWN, FORWARD, LEFT, RIGHT, UP
 from app.db import records
 from app.db.export import iter_zip
@@ -46,13 +60,15 @@ from app.db.models import (
     Trial,
     audit,
 )
-from app.db.recorder import Recorder, SampleRecord
+from app.db.recorder import Recorder, SampleRecord, record_loop_event, sample_from_loop
 from app.db.session import make_engine, make_sessionmaker
+from app.demo import OperatorConfig
 from app.mapping.directions import DIAGONAL_DIRECTIONS, SINGLE_DIRECTIONS
 from app.mapping.report import REPORT_NUMBERS
 from app.study.definition import TaskBlockPhase, load_study
 from app.study.engine import subject_plan
 from app.study.schedule import assign_group
+from app.teleop import RunResult, RunSpec
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +83,24 @@ class SimulationConfig:
 
     subjects: int = 8
     seed: int = 20180703
+    mode: str = "loop"
+    """"loop": every trial is run by the station's control loop on a simulated clock, driven by the virtual
+    operator (app.analysis.closed_loop); "generated": each trial's time and path are drawn from the
+    parameters (the first version, kept as the fast reference)."""
+    first_speed: float = 0.8
+    """Loop: the buttons operator's speed at trial 1 for an average subject, as a factor on OPERATOR
+    (app.analysis.closed_loop.scaled_operator): some 23 s a peg trial, 10 s a wire trial."""
+    loop_rate_hz: float = 50.0
+    """Loop: TeleopConfig.rate_hz of the simulated station (the real one ticks at 1 kHz, SPEC §8). At the
+    rate law's 50 mm/s saturation a 20 ms tick moves the tool 1 mm: half the button's 2 mm travel, a fifth
+    of the ring's 5.75 mm play; the operator updates once a tick (its 50 Hz); samples at 50 Hz keep the
+    smoothness measures' 10 Hz band under Nyquist. Measured on the same operator (docs/ANALYSIS.md):
+    completion times within 1.1 % of the 1 kHz loop's, with a twentieth of the ticks."""
+    operator_hz: float = 25.0
+    """Loop: the virtual operator's updates per second (app.demo's is 50). A person corrects a few to ten
+    times a second; at 25 Hz a tap lasts at least 40 ms, under the smoothness measures' band edge of
+    10 Hz only in its repeats, and the pedal's mechanics (an equilibrium per new foot wrench) cost half.
+    Completion times are those of 50 Hz within 0.3 % (docs/ANALYSIS.md)."""
     pedal_time_ratio: float = 0.7
     """Pedal completion time / buttons completion time: the follow-up work's "about 30 % faster"."""
     ratio_sd: float = 0.05
@@ -77,8 +111,10 @@ class SimulationConfig:
     """Per-subject spread of b."""
     first_trial_s: tuple[tuple[str, float], ...] = (("peg", 40.0), ("wire", 30.0))
     """Buttons' first-trial time per task for an average subject (the demo operator takes 20-40 s)."""
-    skill_sd: float = 0.2
-    """Per-subject spread of log(first-trial time): some people are faster."""
+    skill_sd: float = 0.12
+    """Per-subject spread of log(first-trial time): some people are faster. Loop: kept small so that a
+    fast subject's last pedal trials (speed first_speed / 0.7 · 4^0.3 · e^0.24 ≈ 2.2 at 0.8) stay near the
+    rate law's 50 mm/s saturation (2 × OPERATOR's 25 mm/s), past which the pedal cannot go faster."""
     noise_sd: float = 0.1
     """Trial-to-trial spread of log(time)."""
     fail_probability: float = 0.1
@@ -114,9 +150,23 @@ class SubjectTruth:
 class Truth:
     config: SimulationConfig
     subjects: tuple[SubjectTruth, ...]
+    calibration: tuple[tuple[str, float], ...] = ()
+    """Loop: completion time s of the noise-free average operator per "task/interface" at the study's
+    mean speeds (calibrate); the true time ratio is the ratio of these."""
+
+    @property
+    def true_ratio(self) -> dict[str, float]:
+        """The pedal/buttons completion-time ratio the analysis should find, per task.
+
+        Generated: the config's ratio. Loop: what the loop makes of the design's speed ratio, measured
+        on the same operator (the calibration), so fixed costs that do not shrink with speed are in it."""
+        cal = dict(self.calibration)
+        return {task: (cal[f"{task}/pedal"] / cal[f"{task}/buttons"] if cal else self.config.pedal_time_ratio)
+                for task in ("peg", "wire")}
 
     def to_json(self) -> dict[str, Any]:
         return {"config": dataclasses.asdict(self.config), "subjects": [dataclasses.asdict(s) for s in self.subjects],
+                "calibration_s": dict(self.calibration), "true_ratio": self.true_ratio,
                 "true_pedal_time_ratio": self.config.pedal_time_ratio,
                 "true_learning_rate": self.config.learning_rate,
                 "mean_subject_learning_rate": float(np.mean([s.learning_rate for s in self.subjects])),
@@ -251,6 +301,105 @@ def _record_trial(sessions: Any, recorder: Recorder, *, subject: Subject, sessio
         db.commit()
 
 
+# ------------------------------------------------------------------------------------- the closed loop
+
+OPERATOR = dataclasses.replace(OperatorConfig(), max_speed_mm_s=25.0)
+"""The virtual operator at speed 1 (app.demo's, travel capped at 25 mm/s instead of 45): the fastest
+subjects' pedal trials (speed ~2) then stay at the rate law's 50 mm/s saturation, not past it."""
+
+
+def operator_speed(config: SimulationConfig, person: SubjectTruth, *, interface: str, n: int,
+                   noise: float = 0.0) -> float:
+    """The operator's speed factor on its n-th attempt: the inverse of the generated mode's time model
+    (T = T1·skill·n^-b·ratio·e^noise), so a loop trial takes ~T if time goes as 1/speed."""
+    log_speed = (math.log(config.first_speed) - math.log(person.first_trial_factor) + person.learning_rate * math.log(n)
+                 - (person.log_ratio if interface == "pedal" else 0.0) - noise)
+    return math.exp(log_speed)
+
+
+def _loop_spec(definition: Any, *, task: str, interface: str, trial_id: int | None) -> RunSpec:
+    """The run `POST /api/trials/{id}/run` starts, on the first arrangement and wire path: the virtual
+    operator does not learn a layout, and one board keeps the learning curves free of layout lengths."""
+    peg = definition.tasks.peg
+    return RunSpec(task=task, interface=interface, kind="trial", arrangement=0,  # type: ignore[arg-type]
+                   wire_path=None, start_plate="a", time_limit_s=definition.time_limit_s(task),
+                   led_start=peg.led_start, wrong_areas=tuple(peg.wrong_areas), trial_id=trial_id)
+
+
+def _blocks(definition: Any) -> dict[str, int]:
+    """Successful trials a subject makes per task with one interface (task and test phases)."""
+    out: dict[str, int] = {}
+    for _day, ph in definition.phases():
+        if isinstance(ph, TaskBlockPhase) and ph.phase in ("task", "test"):
+            out[ph.task] = out.get(ph.task, 0) + ph.successes_required
+    return out
+
+
+def calibrate(station: SimulatedStation, config: SimulationConfig, definition: Any) -> tuple[tuple[str, float], ...]:
+    """Completion time of the noise-free average operator per task and interface, at the design's mean
+    speed over the study's trials (buttons: first_speed · mean n^b; pedal: that over the ratio)."""
+    out = []
+    average = SubjectTruth(code="calibration", first_trial_factor=1.0, learning_rate=config.learning_rate,
+                           log_ratio=math.log(config.pedal_time_ratio))
+    for task, trials in sorted(_blocks(definition).items()):
+        for interface in ("pedal", "buttons"):
+            speed = float(np.exp(np.mean([math.log(operator_speed(config, average, interface=interface, n=n))
+                                          for n in range(1, trials + 1)])))
+            result, _ = station.run(_loop_spec(definition, task=task, interface=interface, trial_id=None),
+                                    scaled_operator(OPERATOR, speed))
+            t = result.result.get("completion_time_s")
+            if result.status != "completed" or not result.result.get("success") or t is None:
+                raise RuntimeError(f"the calibration {task} run with the {interface} did not succeed: "
+                                   f"{result.status}, {result.result.get('failure_reason')}")
+            out.append((f"{task}/{interface}", float(t)))
+            logger.info("calibration %s/%s at speed %.2f: %.2f s", task, interface, speed, t)
+    return tuple(out)
+
+
+def _loop_trial(sessions: Any, recorder: Recorder, station: SimulatedStation, definition: Any, *,
+                subject: Subject, session_id: int, day: int, task: str, interface: str, phase: str,
+                speed: float, config: SimulationConfig, rng: np.random.Generator, foot: str) -> bool:
+    """One trial as the station runs it: started in the records, run by the loop (its samples, wrong hits
+    and collisions recorded as it goes, its result finishing the trial), then the conductor's and the
+    observer's counts; the trial's times are put on the simulated clock. True when it succeeded."""
+    with sessions() as db:
+        trial = records.start_trial(db, subject_id=subject.id, task=task, interface=interface, phase=phase,
+                                    day=day, session_id=session_id, foot=foot, who=WHO)
+        trial_id = trial.id
+    result, started = station.run(_loop_spec(definition, task=task, interface=interface, trial_id=trial_id),
+                                  scaled_operator(OPERATOR, speed))
+    recorder.flush(timeout=60.0)  # the samples, the loop's events and its result (record_run_result)
+    r = result.result
+    clock_s = float(r.get("task_clock_s") or 0.0)
+    clock0_ns = result.ended_ns - int(round(clock_s * 1e9))  # when the task clock started
+    with sessions() as db:
+        trial = db.get(Trial, trial_id)
+        records.record_layout(db, trial, arrangement_index=started.get("arrangement"),
+                              wire_path=started.get("wire_path"), start_plate=started.get("start_plate"),
+                              finish_plate=started.get("finish_plate"), tool=started.get("tool"))
+
+        def at_ns(t: float) -> int:
+            return clock0_ns + int(round(t * 1e9))
+
+        for _ in range(rng.poisson(_rate(config.wrong_movement_rate, interface))):
+            t = float(rng.uniform(0, clock_s))
+            records.create_event(db, type=records.WRONG_MOVEMENT, source="experimenter", t_ns=at_ns(t),
+                                 trial_id=trial_id, task_clock_s=t)
+        for _ in range(rng.poisson(config.eye_check_rate)):
+            t = float(rng.uniform(0, clock_s * 0.8))
+            look = min(float(rng.uniform(0.5, 2.0)), clock_s - t)
+            records.create_event(db, type=records.EYE_CHECK_START, source="observer", t_ns=at_ns(t),
+                                 trial_id=trial_id, task_clock_s=t)
+            records.create_event(db, type=records.EYE_CHECK_STOP, source="observer", t_ns=at_ns(t + look),
+                                 trial_id=trial_id, task_clock_s=t + look)
+        # the simulated clock: the trial began when its run did and ended with it
+        trial.started_ns, trial.ended_ns = result.started_ns, result.ended_ns
+        trial.ended_at = trial.started_at + dt.timedelta(seconds=(result.ended_ns - result.started_ns) / 1e9)
+        records.refresh_trial_summary(db, trial)
+        db.commit()
+    return result.status == "completed" and bool(r.get("success"))
+
+
 def _mask(command: np.ndarray) -> int:
     """The buttons held for a command (SPEC §5 bits via app.control.buttons), 0 at rest."""
     mask = 0
@@ -312,7 +461,9 @@ def run_study(database_url: str, *, config: SimulationConfig, definition_path: P
             audit(db, who=WHO, action="create", table_name="studies", row_id=study.id, new_value=study.name)
             db.commit()
             study_id, study_seed = study.id, study.seed
-        with Recorder(sessions) as recorder:
+        with Recorder(sessions) as recorder, _station(config, recorder) as station:
+            if station is not None:
+                truth = dataclasses.replace(truth, calibration=calibrate(station, config, definition))
             for index, person in enumerate(truth.subjects):
                 with sessions() as db:
                     groups = db.scalars(select(Schedule.counterbalance_group).join(Subject)
@@ -357,11 +508,19 @@ def run_study(database_url: str, *, config: SimulationConfig, definition_path: P
                                  - person.learning_rate * math.log(n)
                                  + (person.log_ratio if step.interface == "pedal" else 0.0)
                                  + rng.normal(0.0, config.noise_sd))
-                        success = rng.random() >= config.fail_probability
-                        _record_trial(sessions, recorder, subject=subject, session_id=sitting_id, day=step.day,
-                                      task=block.task, interface=step.interface, phase=block.phase,
-                                      completion_s=math.exp(log_t), success=success, config=config, rng=rng,
-                                      foot="right")
+                        if station is not None:
+                            speed = operator_speed(config, person, interface=step.interface, n=n,
+                                                   noise=float(rng.normal(0.0, config.noise_sd)))
+                            success = _loop_trial(sessions, recorder, station, definition, subject=subject,
+                                                  session_id=sitting_id, day=step.day, task=block.task,
+                                                  interface=step.interface, phase=block.phase, speed=speed,
+                                                  config=config, rng=rng, foot="right")
+                        else:
+                            success = rng.random() >= config.fail_probability
+                            _record_trial(sessions, recorder, subject=subject, session_id=sitting_id,
+                                          day=step.day, task=block.task, interface=step.interface,
+                                          phase=block.phase, completion_s=math.exp(log_t), success=success,
+                                          config=config, rng=rng, foot="right")
                         if success:
                             successes += 1
                             completed[key] = n
@@ -374,6 +533,32 @@ def run_study(database_url: str, *, config: SimulationConfig, definition_path: P
     finally:
         engine.dispose()
     return truth
+
+
+@contextlib.contextmanager
+def _station(config: SimulationConfig, recorder: Recorder) -> Iterator[SimulatedStation | None]:
+    """The simulated station of a loop-mode study (None in generated mode), its loop recording into
+    ``recorder`` as the station's does: every tick's sample, every event, the run's result."""
+    if config.mode == "generated":
+        yield None
+        return
+    if config.mode != "loop":
+        raise ValueError(f"mode must be loop or generated, got {config.mode!r}")
+
+    def on_sample(row: dict) -> None:
+        if row.get("trial_id") is not None:
+            recorder.record_sample(sample_from_loop(row))
+
+    def on_finish(result: RunResult) -> None:
+        trial_id = result.spec.trial_id
+        if trial_id is not None:
+            recorder.submit(lambda session: records.record_run_result(session, trial_id, result))
+
+    settings = LoopSettings(rate_hz=config.loop_rate_hz, operator_hz=config.operator_hz)
+    with SimulatedStation(seed=config.seed, settings=settings,
+                          on_sample=on_sample, on_event=lambda kind, ev: record_loop_event(recorder, kind, ev),
+                          on_finish=on_finish) as station:
+        yield station
 
 
 def export_zip(database_url: str, path: Path) -> Path:
@@ -391,7 +576,7 @@ def export_zip(database_url: str, path: Path) -> Path:
 class Recovery:
     """What the analysis recovered against the truth, with the tolerance it was judged by."""
 
-    true_ratio: float
+    true_ratio: dict[str, float]  # task -> the true pedal/buttons time ratio
     ratios: dict[str, tuple[float, float, float]]  # task/phase -> (estimate, ci low, ci high)
     true_learning_rate: float
     learning_rate: float
@@ -400,7 +585,7 @@ class Recovery:
 
     @property
     def ratio_covered(self) -> dict[str, bool]:
-        return {k: lo <= self.true_ratio <= hi for k, (_, lo, hi) in self.ratios.items()}
+        return {k: lo <= self.true_ratio[k.split("/")[0]] <= hi for k, (_, lo, hi) in self.ratios.items()}
 
     @property
     def learning_rate_ok(self) -> bool:
@@ -423,7 +608,7 @@ def recovery(numbers: Any, truth: Truth) -> Recovery:
     b = numbers.get("learning across subjects", "mean b", measure="completion_time_s")
     lo = numbers.get("learning across subjects", "ci_low", measure="completion_time_s")
     hi = numbers.get("learning across subjects", "ci_high", measure="completion_time_s")
-    return Recovery(true_ratio=truth.config.pedal_time_ratio, ratios=ratios,
+    return Recovery(true_ratio=truth.true_ratio, ratios=ratios,
                     true_learning_rate=truth.config.learning_rate, learning_rate=b, learning_rate_ci=(lo, hi),
                     learning_rate_tolerance=LEARNING_RATE_TOLERANCE)
 

@@ -45,7 +45,7 @@ from app.db.models import (
     SampleBlock,
     utcnow,
 )
-from app.db.records import create_event
+from app.db.records import create_event, jsonable
 from app.db.session import make_sessionmaker
 from app.db.spool import Spool
 
@@ -523,3 +523,21 @@ class Recorder:
         self._commands_done += 1
         command.future.set_result(result)
         return True
+
+
+def sample_from_loop(row: Mapping[str, Any]) -> SampleRecord:
+    """One tick of the control loop's ``on_sample`` as the recorder keeps it (the station's and the
+    simulated study's one conversion)."""
+    return SampleRecord(
+        t_ns=row["t_ns"], seq=row["seq"] if row["seq"] is not None else -1, buttons=row.get("buttons"),
+        counts=row["counts"], newtons=row["tared"], signal=row["signal"], command=row["cmd"],
+        pose=(*row["tcp_mm"], row["yaw_rad"]), joints=row["q_rad"], trial_id=row["trial_id"])
+
+
+def record_loop_event(recorder: Recorder, kind: str, event: Mapping[str, Any]) -> None:
+    """One control-loop event (``on_event``) as a station event; runs are their trials' own fields."""
+    if kind in ("run_started", "run_finished"):
+        return
+    payload = {k: v for k, v in event.items() if k not in ("kind", "t_ns", "trial_id", "task_clock_s")}
+    recorder.record_event(type=kind, source="station", t_ns=event["t_ns"], trial_id=event.get("trial_id"),
+                          payload=jsonable(payload), task_clock_s=event.get("task_clock_s"))

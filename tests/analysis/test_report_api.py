@@ -46,7 +46,7 @@ def test_the_current_studys_report_is_regenerated_and_served(station) -> None:
     none_yet = client.get("/api/analysis/report", headers=admin)
     assert none_yet.status_code == 404 and "no study yet" in none_yet.json()["detail"]
 
-    run_study(settings.db_url, config=SimulationConfig(subjects=SUBJECTS, seed=7))
+    run_study(settings.db_url, config=SimulationConfig(subjects=SUBJECTS, seed=7, mode="generated"))
     status = client.get("/api/analysis/report", headers=admin).json()
     assert status["state"] == "none" and status["html"] is None
     assert client.get("/api/analysis/report.html", headers=admin).status_code == 404

@@ -16,7 +16,7 @@ def station(tmp_path_factory) -> Iterator[object]:
     settings = Settings(data_dir=tmp_path_factory.mktemp("report-page") / "data", viser_port=0,
                         pedal_port="none", buttons_port="none", _env_file=None)
     for live in serve(settings):
-        run_study(settings.db_url, config=SimulationConfig(subjects=3, seed=11))
+        run_study(settings.db_url, config=SimulationConfig(subjects=3, seed=11, mode="generated"))
         yield live
 
 
