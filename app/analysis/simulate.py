@@ -98,9 +98,9 @@ class SimulationConfig:
     completion times within 1.1 % of the 1 kHz loop's, with a twentieth of the ticks."""
     operator_hz: float = 25.0
     """Loop: the virtual operator's updates per second (app.demo's is 50). A person corrects a few to ten
-    times a second; at 25 Hz a tap lasts at least 40 ms, under the smoothness measures' band edge of
-    10 Hz only in its repeats, and the pedal's mechanics (an equilibrium per new foot wrench) cost half.
-    Completion times are those of 50 Hz within 0.3 % (docs/ANALYSIS.md)."""
+    times a second; at 25 Hz a tap lasts at least 40 ms, so its roughness reaches into the smoothness
+    measures' 10 Hz band (SPARC sees it), and the pedal's mechanics (an equilibrium per new foot wrench)
+    cost half. Completion times are those of 50 Hz within 0.3 % (docs/ANALYSIS.md)."""
     pedal_time_ratio: float = 0.7
     """Pedal completion time / buttons completion time: the follow-up work's "about 30 % faster"."""
     ratio_sd: float = 0.05

@@ -53,14 +53,13 @@ def test_the_interface_effect_and_the_learning_rate_are_recovered(study) -> None
 
 
 def test_the_buttons_taps_are_less_smooth(study) -> None:
-    """pedal - buttons > 0: the pedal's continuous push is smoother than the sigma-delta taps. LDLJ's CI
-    says so in every cell; SPARC, which keeps only the speed spectrum under 10 Hz while the taps' edges
-    are sharper, says so in every mean but not in every CI at four subjects (docs/ANALYSIS.md)."""
+    """pedal - buttons > 0 in both measures, each CI above 0: the pedal's continuous push is smoother than
+    the sigma-delta taps (a press or release every 40 ms operator update)."""
     _truth, _zip, _files, numbers = study
     for task in ("peg", "wire"):
         for phase in ("task", "test"):
-            assert numbers.get("comparison", "difference_ci_low", measure="ldlj", task=task, phase=phase) > 0
-            assert numbers.get("comparison", "mean_difference", measure="sparc", task=task, phase=phase) > 0
+            for measure in ("sparc", "ldlj"):
+                assert numbers.get("comparison", "difference_ci_low", measure=measure, task=task, phase=phase) > 0
     assert numbers.get("study", "subjects") == SUBJECTS
 
 
