@@ -192,6 +192,7 @@ class ReplayPlayer:
         self._lock = threading.Lock()
         self._view: Any = None
         self._view_tool: str | None = None
+        self._view_ready = False  # its process accepted a connection (checked until it does)
         self._playing = False
         self._speed = 1.0
         self._pos_s = 0.0
@@ -281,17 +282,31 @@ class ReplayPlayer:
         if self._view is not None:
             self._view.stop()
             self._view = None
+            self._view_ready = False
 
     def state(self) -> dict[str, Any]:
         track = self._need()
         with self._lock:
             pos = self._position()
             out = {"trial_id": track.trial_id, "task": track.task, "interface": track.interface,
-                   "url": self.url, "n_samples": len(track.t_ns), "duration_s": track.duration_s,
+                   "url": self.url, "view_ready": self.view_ready(), "n_samples": len(track.t_ns), "duration_s": track.duration_s,
                    "t_s": pos, "playing": self._playing, "speed": self._speed,
                    "paused_reason": self._paused_reason}
         out["sample"] = track.sample(track.index_at(pos))
         return out
+
+    def view_ready(self) -> bool:
+        """Whether the view process answers on its port (a connect, until the first one succeeds)."""
+        if self._view is None:
+            return False
+        if not self._view_ready:
+            host = "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
+            try:
+                with socket.create_connection((host, self.port), timeout=0.2):
+                    self._view_ready = True
+            except OSError:
+                pass
+        return self._view_ready
 
     # -- internals ------------------------------------------------------------------------------------
     def _need(self) -> ReplayTrack:
@@ -323,7 +338,7 @@ class ReplayPlayer:
             view = ViewProcess(SceneSetup(tool=track.tool, robot_base_yaw_rad=self.base_yaw_rad), self.host,
                                self.port)
             view.start()
-            self._view, self._view_tool = view, track.tool
+            self._view, self._view_tool, self._view_ready = view, track.tool, False
         from app.sim.boards import load_peg_board, load_wire_boards
 
         if track.task == "wire":

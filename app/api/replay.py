@@ -61,6 +61,9 @@ class ReplayOut(BaseModel):
     interface: str
     url: str
     """The replay's own 3D view (a separate viser server; the live view is not touched)."""
+    view_ready: bool
+    """Its view process answers: pages load the relayed view (`/replay-view/`) only then (it takes a few
+    seconds to start on the first replay; a page loaded before would show the relay's 502)."""
     n_samples: int
     duration_s: float
     t_s: float

@@ -89,10 +89,12 @@ def test_replay_opens_from_both_trial_lists_and_its_slider_moves_the_pose(browse
     assert state["trial_id"] == tid and duration == pytest.approx(state["duration_s"], abs=1e-3)
     # the replay's viser has no sign-in of its own: it listens on loopback, and pages reach it through the
     # station's relay, behind the sign-in (issue 11: the 3D view is never open without it)
-    frame = replay.get_by_test_id("replay-view").get_attribute("src")
-    assert frame == "/replay-view/"
-    wait_for(lambda: _listening(station.app.state.settings.replay_port), 30, step=0.1)  # its process is up
+    # the frame loads once the view's process answers (a page loaded before would show the relay's 502)
+    view = replay.get_by_test_id("replay-view")
+    wait_for(lambda: view.get_attribute("src") == "/replay-view/", 60, step=0.1)
+    assert not replay.get_by_test_id("replay-view-wait").is_visible()
     assert _listening(station.app.state.settings.replay_port) == ["0100007F"]
+    replay.frame_locator("[data-testid=replay-view]").locator("canvas").first.wait_for(timeout=60_000)  # viser drew
     assert httpx.get(station.base + "/replay-view/", timeout=10).status_code == 401
     relayed = _api(station, "GET", "/replay-view/")
     assert relayed.status_code == 200 and "<title>Viser</title>" in relayed.text

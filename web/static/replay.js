@@ -9,6 +9,11 @@
   let dragging = false;
 
   function show(s) {
+    const frame = $("replay-view");
+    if (s.view_ready && !frame.getAttribute("src")) {
+      frame.src = "/replay-view/";  // relayed by the station behind the sign-in (app/api/view.py)
+      $("replay-view-wait").hidden = true;
+    }
     slider.max = (Math.floor(s.duration_s * 1000) / 1000).toFixed(3);  // never past the last tick
     if (!dragging) slider.value = s.t_s.toFixed(3);
     $("replay-time").textContent = `${s.t_s.toFixed(2)} / ${s.duration_s.toFixed(2)} s`;
@@ -21,9 +26,7 @@
 
   async function open() {
     const s = await api("POST", "/api/replay", { trial_id: trialId });
-    const frame = $("replay-view");
-    frame.src = "/replay-view/";  // relayed by the station behind the sign-in (app/api/view.py)
-    show(s);
+    show(s);  // the view's process starts with the first replay: its frame loads once it answers
     setInterval(async () => {
       try { const now = await api("GET", "/api/replay", undefined, { quiet: true }); if (now.trial_id === trialId) show(now); }
       catch (e) { /* the next poll retries */ }
