@@ -13,6 +13,7 @@ Units inside: mm, N, rad, moments in N*mm; the public wrench moment and torques 
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -240,8 +241,10 @@ def equilibrium(
     on the solid guides S and lambda_i (l_i - l_solid) = 0 (a complementarity problem). Solved by a
     primal active-set SQP: Newton steps on the KKT system of the current S (Hessian made positive on
     the free directions where the springs are unstable, so every step goes downhill), a step that would
-    take another guide below solid is cut at the boundary and that guide joins S, and at convergence a
-    strut with lambda < 0 (pulling) leaves S. Each solid guide is a one-sided rigid strut in series with
+    take another guide below solid (or past its extension stop) is cut at the boundary and that guide
+    joins S, and a contact whose KKT force has the wrong sign (a strut that pulls, a stop that pushes)
+    leaves S on any step whose direction without it moves that guide off its bound, and at convergence
+    in any case; more than three contacts are cut to a consistent subset (`_choose_contacts`). Each solid guide is a one-sided rigid strut in series with
     its cell, which reads spring-at-solid + lambda. Minimising (not just zeroing the residual) matters:
     in the workspace's far lobes (yaw beyond ~12.4 degrees with |y| ~ 20-35 mm) the springs are unstable
     and a residual-only Newton cycles. Pitch is linear up to the stop (`pitch_cells`).
@@ -278,9 +281,10 @@ def _cold(
     """`equilibrium` from home; if that fails, from the answer to half the wrench (walked in as a foot would).
 
     From home a wrench far past the travel walks the 4 mm trust region through several active sets (up to
-    ~100 iterations for 100 N with 10 N*m), so the cold solve gets a larger budget. A few such wrenches
-    (about 1 in 10^4 up to 100 N / 10 N*m) leave the active set cycling where an extension stop meets three
-    solid guides; from half the wrench the pedal is already in the right corner and a warm solve gets there.
+    ~100 iterations for 100 N with 10 N*m), so the cold solve gets a larger budget. The walk-in is a safety
+    net: before contacts were let go on every step (`_choose_contacts`) about 1 in 100 cold solves up to
+    100 N / 10 N*m cycled where an extension stop meets solid guides and needed it; since then none of the
+    randomised test's wrenches has (docs/PEDAL.md).
     """
     try:
         return _equilibrium_from(
@@ -381,19 +385,16 @@ def _equilibrium_from(
                     side[worst], lam[worst] = 0, 0.0
                     continue
             break
-        hess = _lagrangian_hessian(st, spring, lam, k, slack_len)
-        hess[0][0] += kx_foot
-        hess[2][2] += k_foot
+        hess_l = _lagrangian_hessian(st, spring, lam, k, slack_len)
+        hess_l[0][0] += kx_foot
+        hess_l[2][2] += k_foot
+        grad = (gx, gy, gm)
         rows = [(side[i] * st[i][1], side[i] * st[i][2], side[i] * st[i][3]) for i in idx]
-        hess = _positive_on_free_directions(hess, rows)
-        dq, lam_kkt = _solve_kkt(hess, rows, (gx, gy, gm), gaps)
-        if len(idx) > 3 and min(lam_kkt) < -tol_n:
-            # More contacts than freedoms (a guide reached its stop while three others are solid): the
-            # least-squares split cannot close every gap, and a contact that pulls the wrong way would
-            # keep the step at zero. Let go of the most wrong one.
-            worst = idx[min(range(len(idx)), key=lambda n: lam_kkt[n])]
-            side[worst], lam[worst] = 0, 0.0
-            continue
+        keep, dq, lam_kkt = _choose_contacts(hess_l, grad, rows, gaps, tol_n=tol_n, tol_len=tol_len)
+        if len(keep) < len(idx):
+            for n in set(range(len(idx))) - set(keep):
+                side[idx[n]], lam[idx[n]] = 0, 0.0
+            idx, gaps = [idx[n] for n in keep], [gaps[n] for n in keep]
         lam_new = [side[i] * v for v, i in zip(lam_kkt, idx, strict=True)]
         # Cap the step (a trust region): the pedal moves continuously, and a long Newton step from
         # near an instability would skip over the local minimum the pedal actually settles in.
@@ -489,6 +490,56 @@ _MAX_HALVINGS = 3  # a failed cold solve is walked in from 1/2, 1/4, 1/8 of the 
 _MAX_STEP_MM = 4.0  # longest Newton step (mm, or yaw at the lever): a fifth of the 20 mm travel
 _YAW_LEVER_MM = 150.0  # yaw is compared with lengths at this lever (the pedal's half length)
 _METRIC = (1.0, 1.0, _YAW_LEVER_MM**2)  # mm, mm, rad at a 150 mm lever: the scale of the Hessian regulariser
+
+
+def _choose_contacts(
+    hess: list[list[float]],
+    grad: tuple[float, float, float],
+    rows: list[tuple[float, float, float]],
+    gaps: list[float],
+    *,
+    tol_n: float,
+    tol_len: float,
+) -> tuple[list[int], list[float], list[float]]:
+    """The contacts (positions in `rows`) the next step keeps, with that step and their forces.
+
+    Dual feasibility on every step, not only at convergence: a contact whose KKT force has the wrong sign
+    (a strut that would pull, a stop that would push) is let go when the step without it moves that guide
+    off its bound (to first order: that is what a wrong-signed multiplier means at a minimum); if the step
+    would carry it across, it stays a contact for now. Kept to the end, such a contact pins the pedal to a
+    vertex of three contacts that the wrench pulls away from: the gaps never close and the solve cycles (an
+    extension stop beside a solid guide and another stop, e.g. FootWrench(-28.9, -4.0, -3.0)).
+
+    More contacts than the three freedoms (a guide reaching its stop while three others are solid) cannot
+    all hold: the least-squares split leaves gaps open even when every force has the right sign, and the
+    step stalls. Then the kept set is the largest subset (three, else fewer) whose forces all have the
+    right sign and whose step keeps the others on the free side of their bounds (the ratio test of a
+    degenerate vertex); if none passes, the most wrong contact goes.
+    """
+
+    def step(sub: list[int]) -> tuple[list[float], list[float]]:
+        sub_rows = [rows[j] for j in sub]
+        return _solve_kkt(_positive_on_free_directions(hess, sub_rows), sub_rows, grad, [gaps[j] for j in sub])
+
+    def clears(j: int, dq: list[float]) -> bool:
+        return gaps[j] + rows[j][0] * dq[0] + rows[j][1] * dq[1] + rows[j][2] * dq[2] > -tol_len
+
+    keep = list(range(len(rows)))
+    if len(keep) > 3:
+        for size in (3, 2, 1):
+            for sub in itertools.combinations(keep, size):
+                dq, lam = step(list(sub))
+                if min(lam) >= -tol_n and all(clears(j, dq) for j in keep if j not in sub):
+                    return list(sub), dq, lam
+    dq, lam = step(keep)
+    while keep and min(lam) < -tol_n:
+        n = min(range(len(keep)), key=lambda j: lam[j])
+        rest = keep[:n] + keep[n + 1:]
+        dq_r, lam_r = step(rest)
+        if not (clears(keep[n], dq_r) or len(keep) > 3):
+            break  # the step without it would cross its bound: a real contact for now
+        keep, dq, lam = rest, dq_r, lam_r
+    return keep, dq, lam
 
 
 def _lagrangian_hessian(
