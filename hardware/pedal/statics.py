@@ -390,8 +390,9 @@ def _equilibrium_from(
         hess_l[2][2] += k_foot
         grad = (gx, gy, gm)
         rows = [(side[i] * st[i][1], side[i] * st[i][2], side[i] * st[i][3]) for i in idx]
-        keep, dq, lam_kkt = _choose_contacts(hess_l, grad, rows, gaps, tol_n=tol_n, tol_len=tol_len)
-        if len(keep) < len(idx):
+        dq, lam_kkt = _solve_kkt(_positive_on_free_directions(hess_l, rows), rows, grad, gaps)
+        if len(idx) > 3 or (idx and min(lam_kkt) < -tol_n):  # (rare: keeps the usual step cheap)
+            keep, dq, lam_kkt = _choose_contacts(hess_l, grad, rows, gaps, (dq, lam_kkt), tol_n=tol_n, tol_len=tol_len)
             for n in set(range(len(idx))) - set(keep):
                 side[idx[n]], lam[idx[n]] = 0, 0.0
             idx, gaps = [idx[n] for n in keep], [gaps[n] for n in keep]
@@ -497,11 +498,13 @@ def _choose_contacts(
     grad: tuple[float, float, float],
     rows: list[tuple[float, float, float]],
     gaps: list[float],
+    full: tuple[list[float], list[float]],
     *,
     tol_n: float,
     tol_len: float,
 ) -> tuple[list[int], list[float], list[float]]:
-    """The contacts (positions in `rows`) the next step keeps, with that step and their forces.
+    """The contacts (positions in `rows`) the next step keeps, with that step and their forces; `full` is the
+    step and forces with all of them.
 
     Dual feasibility on every step, not only at convergence: a contact whose KKT force has the wrong sign
     (a strut that would pull, a stop that would push) is let go when the step without it moves that guide
@@ -531,7 +534,7 @@ def _choose_contacts(
                 dq, lam = step(list(sub))
                 if min(lam) >= -tol_n and all(clears(j, dq) for j in keep if j not in sub):
                     return list(sub), dq, lam
-    dq, lam = step(keep)
+    dq, lam = full
     while keep and min(lam) < -tol_n:
         n = min(range(len(keep)), key=lambda j: lam[j])
         rest = keep[:n] + keep[n + 1:]

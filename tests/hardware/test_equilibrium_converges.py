@@ -4,8 +4,9 @@ warm (from the previous random wrench's solution, the farthest guess a caller ca
 
 The solves run in two worker processes (the machine's two cores); each returns how many it solved and
 the worst residual of the statics at its solutions, so a wrong answer fails as surely as no answer.
-The whole 10^5 (2 x 10^5 solves) took 6 min 42 s here on a loaded 2-core host, all converged; the suite
-runs 10^4 of them (about 30-40 s) and `STATION_EQ_WRENCHES=100000` runs them all.
+The whole 10^5, pedal alone and strapped foot (4 x 10^5 solves), took 21 min 52 s on a shared 2-core host,
+all converged, none walked in from half the wrench; the suite runs 10^4 of them and
+`STATION_EQ_WRENCHES=100000` runs them all.
 """
 
 from __future__ import annotations
