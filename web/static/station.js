@@ -190,6 +190,14 @@ const station = (() => {
   document.addEventListener("htmx:responseError", ev => {
     showError(`${ev.detail.requestConfig.verb.toUpperCase()} ${ev.detail.requestConfig.path} → ${ev.detail.xhr.status}: ${ev.detail.xhr.responseText.slice(0, 300)}`);
   });
+  // a polled region (the trial list, every 4 s) is swapped only when its content changed: a button under
+  // the pointer is not replaced by its own copy mid-click
+  const lastSwap = new WeakMap();
+  document.addEventListener("htmx:beforeSwap", ev => {
+    const target = ev.detail.target, body = ev.detail.serverResponse;
+    if (!ev.detail.isError && lastSwap.get(target) === body) ev.detail.shouldSwap = false;
+    else lastSwap.set(target, body);
+  });
   document.addEventListener("DOMContentLoaded", () => { wireEstop(); wireLogout(); });
 
   return { api, csrf, el, live, wsUrl, showError, clearErrors, fmt, countdown, questionnaireForm, captureSteps,
