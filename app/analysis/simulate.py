@@ -36,7 +36,7 @@ import datetime as dt
 import json
 import logging
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -259,17 +259,7 @@ def _record_trial(sessions: Any, recorder: Recorder, *, subject: Subject, sessio
         def at_ns(s: float) -> int:
             return t0_ns + int(round((lead_s + s) * 1e9))
 
-        for _ in range(rng.poisson(_rate(config.wrong_movement_rate, interface))):
-            s = float(rng.uniform(0, completion_s))
-            records.create_event(db, type=records.WRONG_MOVEMENT, source="experimenter", t_ns=at_ns(s),
-                                 trial_id=trial_id, task_clock_s=s)
-        for _ in range(rng.poisson(config.eye_check_rate)):
-            s = float(rng.uniform(0, completion_s * 0.8))
-            look = float(rng.uniform(0.5, 2.0))
-            records.create_event(db, type=records.EYE_CHECK_START, source="observer", t_ns=at_ns(s),
-                                 trial_id=trial_id, task_clock_s=s)
-            records.create_event(db, type=records.EYE_CHECK_STOP, source="observer", t_ns=at_ns(s + look),
-                                 trial_id=trial_id, task_clock_s=s + look)
+        _people_events(db, rng, config, interface=interface, trial_id=trial_id, clock_s=completion_s, at_ns=at_ns)
         collisions, collision_s, hits = None, None, None
         if task == "wire":
             collisions, collision_s = 0, 0.0
@@ -381,23 +371,33 @@ def _loop_trial(sessions: Any, recorder: Recorder, station: SimulatedStation, de
         def at_ns(t: float) -> int:
             return clock0_ns + int(round(t * 1e9))
 
-        for _ in range(rng.poisson(_rate(config.wrong_movement_rate, interface))):
-            t = float(rng.uniform(0, clock_s))
-            records.create_event(db, type=records.WRONG_MOVEMENT, source="experimenter", t_ns=at_ns(t),
-                                 trial_id=trial_id, task_clock_s=t)
-        for _ in range(rng.poisson(config.eye_check_rate)):
-            t = float(rng.uniform(0, clock_s * 0.8))
-            look = min(float(rng.uniform(0.5, 2.0)), clock_s - t)
-            records.create_event(db, type=records.EYE_CHECK_START, source="observer", t_ns=at_ns(t),
-                                 trial_id=trial_id, task_clock_s=t)
-            records.create_event(db, type=records.EYE_CHECK_STOP, source="observer", t_ns=at_ns(t + look),
-                                 trial_id=trial_id, task_clock_s=t + look)
+        _people_events(db, rng, config, interface=interface, trial_id=trial_id, clock_s=clock_s, at_ns=at_ns,
+                       looks_end_in_trial=True)
         # the simulated clock: the trial began when its run did and ended with it
         trial.started_ns, trial.ended_ns = result.started_ns, result.ended_ns
         trial.ended_at = trial.started_at + dt.timedelta(seconds=(result.ended_ns - result.started_ns) / 1e9)
         records.refresh_trial_summary(db, trial)
         db.commit()
     return result.status == "completed" and bool(r.get("success"))
+
+
+def _people_events(db: Any, rng: np.random.Generator, config: SimulationConfig, *, interface: str, trial_id: int,
+                   clock_s: float, at_ns: Callable[[float], int], looks_end_in_trial: bool = False) -> None:
+    """What people count, drawn from rates: the conductor's wrong movements and the observer's eye checks
+    (start and stop), at task-clock times within the trial's ``clock_s``."""
+    for _ in range(rng.poisson(_rate(config.wrong_movement_rate, interface))):
+        t = float(rng.uniform(0, clock_s))
+        records.create_event(db, type=records.WRONG_MOVEMENT, source="experimenter", t_ns=at_ns(t),
+                             trial_id=trial_id, task_clock_s=t)
+    for _ in range(rng.poisson(config.eye_check_rate)):
+        t = float(rng.uniform(0, clock_s * 0.8))
+        look = float(rng.uniform(0.5, 2.0))
+        if looks_end_in_trial:
+            look = min(look, clock_s - t)
+        records.create_event(db, type=records.EYE_CHECK_START, source="observer", t_ns=at_ns(t),
+                             trial_id=trial_id, task_clock_s=t)
+        records.create_event(db, type=records.EYE_CHECK_STOP, source="observer", t_ns=at_ns(t + look),
+                             trial_id=trial_id, task_clock_s=t + look)
 
 
 def _mask(command: np.ndarray) -> int:
