@@ -151,6 +151,15 @@ def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(
     assert r.status_code == 200, r.text
     client.put("/api/virtual/foot", json={"fx": 8.0})
     time.sleep(1.0)
+    deadline = time.monotonic() + 30
+    while (snap := client.get("/api/teleop/state").json()["snapshot"])["command"][0] <= 0:
+        assert time.monotonic() < deadline, "the push never reached the arm"
+        if snap["safety"]["stopped"]:  # a loaded host's stale-input stop holds until neutral: release, push again
+            client.put("/api/virtual/foot", json={})
+            time.sleep(0.2)
+            client.put("/api/virtual/foot", json={"fx": 8.0})
+        time.sleep(0.1)
+    time.sleep(0.2)
     client.put("/api/virtual/foot", json={})
     # stopped by a second experimenter at the station: the record names that account
     out = as_role(client, "experimenter", "exp-2").post(f"/api/trials/{tid}/interrupt",

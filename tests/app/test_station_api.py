@@ -38,7 +38,9 @@ def test_pedal_at_rest_reads_the_preload_and_a_zero_wrench(client):
     assert all(abs(v) < 0.5 for v in r["tared"])
     assert all(abs(r["wrench"][k]) < 0.5 for k in ("Fx", "Fy", "Fz"))
     assert r["mode"] == "elastic"
-    assert abs(r["pose"]["x_mm"]) < 1 and abs(r["pose"]["y_mm"]) < 1
+    # one frame's pose carries the cells' ADC noise (1.5 counts, ~0.09 N, on 0.2 N/mm guide springs):
+    # sigma 0.24 mm in x and 0.33 mm in y, so 1 mm was a 3-sigma bound that failed one frame in ~400; 5 sigma
+    assert abs(r["pose"]["x_mm"]) < 1.7 and abs(r["pose"]["y_mm"]) < 1.7
 
 
 def test_a_push_to_the_right_reads_fx_positive_and_moves_the_pedal_right(client):
