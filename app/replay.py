@@ -286,10 +286,11 @@ class ReplayPlayer:
 
     def state(self) -> dict[str, Any]:
         track = self._need()
+        ready = self.view_ready()  # a connect of up to 0.2 s: not under the lock the drawing thread takes
         with self._lock:
             pos = self._position()
             out = {"trial_id": track.trial_id, "task": track.task, "interface": track.interface,
-                   "url": self.url, "view_ready": self.view_ready(), "n_samples": len(track.t_ns), "duration_s": track.duration_s,
+                   "url": self.url, "view_ready": ready, "n_samples": len(track.t_ns), "duration_s": track.duration_s,
                    "t_s": pos, "playing": self._playing, "speed": self._speed,
                    "paused_reason": self._paused_reason}
         out["sample"] = track.sample(track.index_at(pos))

@@ -4,8 +4,8 @@ The rest reading is the mean of a batch of samples with the foot off the pedal. 
 spread (a foot moving) or whose rest sits far from the spring preloads (a foot resting on the pedal) is
 refused: that push would read as neutral afterwards. So is a batch whose offset from the preloads
 reads, through the statics model, as a push beyond `TARE_MAX_PUSH`: a horizontal push loads opposed
-cells in pairs (Fx = 6 N moves no cell by 2 N), so the per-cell bound alone does not see it. Until a tare is taken, tared newtons are the
-calibrated newtons less the design preloads, so the readings are near zero at rest from the first frame.
+cells in pairs (Fx = 6 N moves no cell by 2 N), so the per-cell bound alone does not see it. Until a
+tare is taken, tared newtons are the calibrated newtons less the design preloads, so the readings are near zero at rest from the first frame.
 """
 
 from __future__ import annotations
