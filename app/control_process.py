@@ -392,7 +392,7 @@ class _Handover:
 
     def status(self) -> None:
         for link in self.links:
-            # no rate_hz: the web process measures it from the frames it gets (a scan of 4096 stamps here)
+            # no rate_hz: the web process measures it from the device times of the frames it gets
             device = link.device
             self.out.put(("link", link.name, {
                 **link._counts(), "connected": link.connected, "reconnects": link._reconnects,

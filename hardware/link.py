@@ -117,9 +117,8 @@ class SerialLink:
         self._decoder: protocol.FrameDecoder | None = None
         self._reconnects = 0
         self._last_error: str | None = None
-        self._arrivals: deque[int] = deque(maxlen=4096)
+        self._device_times: deque[int] = deque(maxlen=4096)  # t_us of the last data frames, for rate_hz
         self._listeners: list = []
-        self._since_ns: int | None = None
         self._listener_errors = 0
         self._state_listeners: list = []
 
@@ -196,17 +195,28 @@ class SerialLink:
         )
 
     def rate_hz(self, window_s: float = 1.0) -> float:
-        """Measured data-frame rate: frames arrived in the last `window_s` over that window (or over
-        the time since INFO when the link is younger than the window); 0 when disconnected."""
-        if not self._connected or self._since_ns is None:
+        """Data frames received per second of the device's clock, over the last `window_s` of it (or
+        since INFO when the link is younger); 0 when disconnected or silent for the whole window.
+
+        By the frames' own `t_us`, not their arrival: a host that is late to read (or a process that
+        forwards frames in batches) still shows the rate the device sends and the link receives, while
+        a lost frame lowers it."""
+        latest = self.latest
+        if not self._connected or latest is None or time.monotonic_ns() - latest.t_ns > window_s * 1e9:
             return 0.0
-        now = time.monotonic_ns()
-        span = min(window_s * 1e9, now - self._since_ns)
-        if span <= 0.05e9:
+        stamps = list(self._device_times)
+        if len(stamps) < 2:
             return 0.0
-        lo = now - span
-        n = sum(1 for t in list(self._arrivals) if t >= lo)
-        return n * 1e9 / span
+        newest, window_us = stamps[-1], window_s * 1e6
+        n, span = 1, 0
+        for t in reversed(stamps[:-1]):
+            age = (newest - t) & 0xFFFFFFFF  # t_us wraps at 2^32 us (71 min)
+            if age > window_us:
+                break
+            n, span = n + 1, age
+        if span <= 50_000:
+            return 0.0
+        return (n - 1) * 1e6 / span
 
     def send(self, msg: protocol.Message) -> bool:
         ser = self._ser
@@ -314,7 +324,7 @@ class SerialLink:
     def _publish(self, tm: TimedMessage) -> None:
         """The frame is the newest; listeners and subscribers get it (a full subscriber drops it)."""
         self.latest = tm
-        self._arrivals.append(tm.t_ns)
+        self._device_times.append(tm.msg.t_us)
         for fn in self._listeners:
             try:
                 fn(tm)
@@ -351,7 +361,6 @@ class SerialLink:
         if first and self.desired_rate_hz and info.rate_hz != self.desired_rate_hz:
             self.send(protocol.SetRate(self.desired_rate_hz))
         if first:
-            self._since_ns = time.monotonic_ns()
             self._connected = True
             self._state_changed(True)
             self._last_error = None

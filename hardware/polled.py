@@ -209,8 +209,6 @@ class LinkMirror(SerialLink):
         self.device = protocol.Info(**device) if device else None
         if bool(status.get("connected")) != self._connected:
             self._connected = bool(status.get("connected"))
-            if self._connected:
-                self._since_ns = time.monotonic_ns()
             self._state_changed(self._connected)
 
     def status(self) -> LinkStatus:

@@ -14,6 +14,7 @@ import pytest
 from app.db.blocks import count_samples, read_samples
 from hardware.virtual.script import DIRECTION_WRENCH
 from tests.app.conftest import wait_for
+from tests.hold import buttons, client_snapshot, foot, hold_until
 from tests.signin import as_role
 
 
@@ -120,13 +121,12 @@ def test_a_recorded_trial_runs_on_the_loop_records_every_tick_and_an_experimente
     again = client.post(f"/api/trials/{tid}/run", json={})
     assert again.status_code == 409
     x0 = client.get("/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
-    client.put("/api/virtual/buttons", json={"mask": 0b1000})  # right: +x at the selected speed level
-    time.sleep(1.0)
-    snap = client.get("/api/teleop/state").json()["snapshot"]
+    t0 = time.monotonic()
+    # right: +x at the selected speed level, held (across a loaded host's stale stops) for 10 mm
+    snap = hold_until(client_snapshot(client), *buttons(client, 0b1000), lambda s: s["tcp_mm"][0] - x0 > 10)
     assert snap["run"]["task"] == "peg" and snap["run"]["trial_id"] == tid
-    assert snap["tcp_mm"][0] - x0 > 10, "a held button moves the tool along its axis"
     client.put("/api/virtual/buttons", json={"mask": 0})
-    t_run = 1.0
+    t_run = time.monotonic() - t0
     stop = client.post("/api/teleop/stop")
     assert stop.status_code == 200
     wait_for(lambda: client.get(f"/api/trials/{tid}").json()["status"] != "running", 3)
@@ -146,8 +146,7 @@ def test_a_recorded_trial_runs_on_the_loop_records_every_tick_and_an_experimente
 
 def test_estop_stops_the_arm_within_a_tick_and_it_moves_again_only_from_neutral(client):
     client.put("/api/teleop/interface", json={"interface": "buttons"})
-    client.put("/api/virtual/buttons", json={"mask": 0b0001})  # forward
-    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["command"][1] > 0, 3)
+    hold_until(client_snapshot(client), *buttons(client, 0b0001), lambda s: s["command"][1] > 0)  # forward
     assert client.post("/api/teleop/estop").status_code == 200
     wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["safety"]["estop"], 1)
     s1 = client.get("/api/teleop/state").json()["snapshot"]
@@ -160,17 +159,16 @@ def test_estop_stops_the_arm_within_a_tick_and_it_moves_again_only_from_neutral(
     s3 = client.get("/api/teleop/state").json()["snapshot"]
     assert s3["command"] == [0.0, 0.0, 0.0, 0.0], "the button is still held: no motion until neutral"
     client.put("/api/virtual/buttons", json={"mask": 0})
-    wait_for(lambda: not client.get("/api/teleop/state").json()["snapshot"]["safety"]["stopped"], 2)
-    client.put("/api/virtual/buttons", json={"mask": 0b0001})
-    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["command"][1] > 0, 2)
+    wait_for(lambda: not client.get("/api/teleop/state").json()["snapshot"]["safety"]["stopped"], 5)
+    hold_until(client_snapshot(client), *buttons(client, 0b0001), lambda s: s["command"][1] > 0)
     events = [e["kind"] for e in client.get("/api/teleop/events").json()]
     assert "safety_stop" in events and "safety_resume" in events
 
 
 def test_a_lost_pedal_link_stops_the_arm_and_the_event_is_recorded(client):
     client.put("/api/teleop/interface", json={"interface": "pedal"})
-    client.put("/api/virtual/foot", json={"fx": 8})
-    wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["command"][0] > 0, 3)
+    wait_for(lambda: client.get("/api/pedal/latest").json()["tared_from"] == "auto", 10)  # a push is from the tare
+    hold_until(client_snapshot(client), *foot(client, fx=8.0), lambda s: s["command"][0] > 0)
     client.post("/api/virtual/pedal/unplug")
     wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["command"][0] == 0, 1)
     reasons = client.get("/api/teleop/state").json()["snapshot"]["safety"]["reasons"]
@@ -218,8 +216,7 @@ def test_the_control_loop_in_its_own_process_runs_and_records_a_trial_and_stops_
                                                          "phase": "practice"}).json()["id"]
         assert c.post(f"/api/trials/{tid}/run", json={}).status_code == 200
         x0 = c.get("/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
-        c.put("/api/virtual/foot", json={"fx": 8.0})  # right
-        wait_for(lambda: c.get("/api/teleop/state").json()["snapshot"]["tcp_mm"][0] > x0 + 5, 3)
+        hold_until(client_snapshot(c), *foot(c, fx=8.0), lambda s: s["tcp_mm"][0] > x0 + 5)  # right
         assert c.post("/api/teleop/estop").status_code == 200
         wait_for(lambda: c.get("/api/teleop/state").json()["snapshot"]["safety"]["estop"], 1)
         assert c.get("/api/teleop/state").json()["snapshot"]["command"] == [0.0, 0.0, 0.0, 0.0]
