@@ -15,6 +15,7 @@ import pytest
 
 from tests.app.conftest import wait_for
 from tests.app.station_process import auth, station_process
+from tests.hold import buttons, client_snapshot, hold_until
 
 MIB = 1 << 20
 BIG = b"[" + b"1," * (5 * MIB) + b"1]"  # the issue's 10 MB array of ones: over the limit
@@ -57,21 +58,8 @@ def snapshot(c: httpx.Client) -> dict:
 
 
 def drive_forward(c: httpx.Client, *, within_s: float = 60.0) -> None:
-    """Hold the forward button until the arm moves.
-
-    On a starved machine a frame can come late and the gate stops the arm as stale; it then moves
-    again only from neutral input (SPEC §9), so, like an operator, let go and press again."""
-    deadline = time.monotonic() + within_s
-    while True:
-        assert c.put("/api/virtual/buttons", json={"mask": 0b0001}).status_code == 200
-        try:
-            wait_for(lambda: snapshot(c)["command"][1] > 0, 3, step=0.02)
-            return
-        except AssertionError:
-            if time.monotonic() > deadline:
-                raise
-            assert c.put("/api/virtual/buttons", json={"mask": 0}).status_code == 200
-            time.sleep(0.2)
+    """Hold the forward button until the arm moves (across a starved machine's stale stops)."""
+    hold_until(client_snapshot(c), *buttons(c, 0b0001), lambda s: s["command"][1] > 0, timeout=within_s)
 
 
 @pytest.mark.parametrize("control_process", [False, True], ids=["thread", "process"])

@@ -21,6 +21,7 @@ from app.db.blocks import read_samples
 from app.db.models import Event
 from app.settings import Settings
 from tests.app.conftest import wait_for
+from tests.hold import buttons, client_snapshot, foot, hold_until
 from tests.signin import as_role
 
 TINY = Path(__file__).resolve().parents[2] / "experiments" / "tiny.json"
@@ -61,20 +62,12 @@ def _live(client) -> dict:
 
 
 def _hold(client, mask: int, done, timeout: float) -> None:
-    """Hold buttons until ``done()``. A safety stop (stale input on a loaded machine) holds the arm until
-    the input is neutral (SPEC §9): then let go, wait for the resume and press again, as a subject would."""
-    t0 = time.monotonic()
-    client.put("/api/virtual/buttons", json={"mask": mask})
+    """Hold buttons until ``done()``, across a loaded host's safety stops, then let go."""
+    press, release = buttons(client, mask)
     try:
-        while not done():
-            assert time.monotonic() - t0 < timeout, f"not reached within {timeout} s: {_live(client)}"
-            if _live(client)["safety"]["stopped"]:
-                client.put("/api/virtual/buttons", json={"mask": 0})
-                wait_for(lambda: not _live(client)["safety"]["stopped"], 10, step=0.02)
-                client.put("/api/virtual/buttons", json={"mask": mask})
-            time.sleep(0.02)
+        hold_until(client_snapshot(client), press, release, lambda _: done(), timeout=timeout)
     finally:
-        client.put("/api/virtual/buttons", json={"mask": 0})
+        release()
 
 
 def _drive_into_the_board(client) -> None:
@@ -149,16 +142,8 @@ def test_a_wire_trial_interrupted_by_hand_keeps_its_path_plates_and_pedal_ticks(
                                                           "phase": "task"}).json()["id"]
     r = client.post(f"/api/trials/{tid}/run", json={"wire_path": "w120x70", "start_plate": "b"})
     assert r.status_code == 200, r.text
-    client.put("/api/virtual/foot", json={"fx": 8.0})
     time.sleep(1.0)
-    deadline = time.monotonic() + 30
-    while (snap := client.get("/api/teleop/state").json()["snapshot"])["command"][0] <= 0:
-        assert time.monotonic() < deadline, "the push never reached the arm"
-        if snap["safety"]["stopped"]:  # a loaded host's stale-input stop holds until neutral: release, push again
-            client.put("/api/virtual/foot", json={})
-            time.sleep(0.2)
-            client.put("/api/virtual/foot", json={"fx": 8.0})
-        time.sleep(0.1)
+    hold_until(client_snapshot(client), *foot(client, fx=8.0), lambda s: s["command"][0] > 0)
     time.sleep(0.2)
     client.put("/api/virtual/foot", json={})
     # stopped by a second experimenter at the station: the record names that account

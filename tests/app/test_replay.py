@@ -20,6 +20,7 @@ from app.sim.arm import ArmConfig
 from app.transforms import quat_to_matrix
 from app.viz.scene import link_poses, load_urdf
 from tests.app.conftest import free_port, wait_for
+from tests.hold import buttons, client_snapshot, hold_until
 from tests.viz.conftest import Recorder, _run_client
 
 
@@ -48,19 +49,9 @@ def _recorded_trial(client, *, move_mm: float = 20.0) -> int:
 
 
 def _hold(client, mask: int, *, axis: int, start: list[float], mm: float) -> None:
-    """Hold a button until the tool has gone ``mm`` along ``axis``. A loaded machine may trip the watchdog
-    (the arm then holds until neutral input, SPEC safety): release, and press again."""
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        snap = client.get("/api/teleop/state").json()["snapshot"]
-        if abs(snap["tcp_mm"][axis] - start[axis]) >= mm:
-            return
-        if snap["safety"]["stopped"]:
-            client.put("/api/virtual/buttons", json={"mask": 0})
-            time.sleep(0.2)
-        client.put("/api/virtual/buttons", json={"mask": mask})
-        time.sleep(0.1)
-    raise AssertionError(f"the tool did not move {mm} mm along axis {axis}")
+    """Hold a button until the tool has gone ``mm`` along ``axis`` (across a loaded host's safety stops)."""
+    hold_until(client_snapshot(client), *buttons(client, mask), lambda s: abs(s["tcp_mm"][axis] - start[axis]) >= mm,
+               timeout=60)
 
 
 def _tcp_from_scene(q, base_yaw: float, model) -> np.ndarray:

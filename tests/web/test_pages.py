@@ -10,6 +10,7 @@ import pytest
 
 from app.settings import Settings
 from tests.app.conftest import free_port
+from tests.hold import hold_until
 from tests.web.conftest import OffOrigin, serve, shot, sign_in
 
 
@@ -72,15 +73,9 @@ def test_the_console_shows_its_parts_and_the_estop_button_stops_the_arm(browser,
         assert page.get_by_test_id(testid).first.is_visible(), testid
     page.wait_for_function("Number(document.querySelector('[data-testid=force-plot]').dataset.draws || 0) > 10")
     # the arm is moving (a push on the virtual foot) when the e-stop is pressed
-    _api(station, "PUT", "/api/virtual/foot", json={"fx": 8.0})
-    deadline = time.monotonic() + 30
-    while (snap := _api(station, "GET", "/api/teleop/state").json()["snapshot"])["command"][0] == 0.0:
-        assert time.monotonic() < deadline, "the arm never moved under the push"
-        if snap["safety"]["stopped"]:  # a loaded host's stale input or watchdog stop: neutral, then push again
-            _api(station, "PUT", "/api/virtual/foot", json={})
-            time.sleep(0.2)
-            _api(station, "PUT", "/api/virtual/foot", json={"fx": 8.0})
-        time.sleep(0.05)
+    hold_until(lambda: _api(station, "GET", "/api/teleop/state").json()["snapshot"],
+               lambda: _api(station, "PUT", "/api/virtual/foot", json={"fx": 8.0}),
+               lambda: _api(station, "PUT", "/api/virtual/foot", json={}), lambda s: s["command"][0] != 0.0)
     page.get_by_test_id("estop").click()
     state = _api(station, "GET", "/api/teleop/state").json()["snapshot"]
     assert state["safety"]["estop"] is True and state["safety"]["stopped"] is True

@@ -10,6 +10,7 @@ import pytest
 
 from app.settings import Settings
 from tests.app.conftest import free_port, wait_for
+from tests.hold import hold_until
 from tests.web.conftest import serve, shot, sign_in
 from tests.web.test_view import _listening
 
@@ -34,18 +35,11 @@ def _recorded_trial(station) -> tuple[int, int]:
     _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0})
     assert _api(station, "POST", f"/api/trials/{tid}/run", json={}).status_code == 200
     x0 = _api(station, "GET", "/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
-    deadline = time.monotonic() + 60
-    while True:
-        snap = _api(station, "GET", "/api/teleop/state").json()["snapshot"]
-        if snap["tcp_mm"][0] - x0 >= 20:
-            break
-        assert time.monotonic() < deadline, "the tool did not move"
-        if snap["safety"]["stopped"]:  # a loaded machine's watchdog: neutral input, then press again
-            _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0})
-            time.sleep(0.2)
-        _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0b1000})
-        time.sleep(0.1)
-    _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0})
+    press, release = (lambda: _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0b1000}),
+                      lambda: _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0}))
+    hold_until(lambda: _api(station, "GET", "/api/teleop/state").json()["snapshot"], press, release,
+               lambda s: s["tcp_mm"][0] - x0 >= 20, timeout=60)
+    release()
     assert _api(station, "POST", "/api/teleop/stop").status_code == 200
     wait_for(lambda: _api(station, "GET", f"/api/trials/{tid}").json()["status"] != "running", 5)
     return sid, tid
