@@ -84,16 +84,21 @@ def test_unplug_and_replug_through_the_api(client):
 
 
 def test_live_websocket_pushes_at_30_hz(client):
+    """32 messages: at 30 Hz they cannot come sooner than 31 periods after the connection opened, and the
+    median gap between them is one period; a loaded host's stall (a second with no message has been seen)
+    or a burst after it moves only a few gaps, so neither decides the figure."""
+    t0 = time.monotonic()
     with client.websocket_connect(WS_BASE + "/ws/live") as ws:
         first = ws.receive_json()
-        t0 = time.monotonic()
-        n = 0
-        while time.monotonic() - t0 < 1.0:
+        arrivals = [time.monotonic()]
+        for _ in range(31):
             ws.receive_json()
-            n += 1
+            arrivals.append(time.monotonic())
     assert first["link"]["connected"] is True
     assert first["pedal"] is not None and len(first["pedal"]["counts"]) == 8
-    assert 20 <= n <= 40
+    assert arrivals[-1] - t0 >= 31 / 40, "not faster than 30 Hz (40 Hz at most)"
+    gap = float(np.median(np.diff(arrivals)))
+    assert gap <= 1 / 20, f"median gap {gap * 1e3:.1f} ms; 30 Hz is 33 ms (20 Hz at least)"
 
 
 def test_buttons_box_is_linked_too(client):

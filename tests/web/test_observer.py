@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 
 import httpx
@@ -78,11 +79,13 @@ def test_a_press_whose_answer_is_lost_and_the_page_reloaded_is_still_counted_onc
 
     page.route("**/api/events", lose_the_answer)
     page.get_by_test_id("eye-check").click()
-    page.wait_for_timeout(2500)
+    deadline = time.monotonic() + 30  # the page retries once a second; a loaded host's fetch may take longer
+    while len(delivered) < 2 and time.monotonic() < deadline:
+        page.wait_for_timeout(100)
     assert len(delivered) >= 2, "the page did not retry the unacknowledged press"
     assert len(set(delivered)) == 1, "a retry must carry the same idempotency key"
     assert page.get_by_test_id("pending-count").inner_text() == "1"
-    page.unroute("**/api/events")
+    page.unroute_all(behavior="wait")  # a lost answer still on its way finishes before the reload cancels it
     page.reload()  # the queue survives the reload and is sent again under the same key
     page.wait_for_function("document.querySelector('[data-testid=pending-count]').textContent === '0'",
                            timeout=15000)

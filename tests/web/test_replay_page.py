@@ -41,7 +41,7 @@ def _recorded_trial(station) -> tuple[int, int]:
                lambda s: s["tcp_mm"][0] - x0 >= 20, timeout=60)
     release()
     assert _api(station, "POST", "/api/teleop/stop").status_code == 200
-    wait_for(lambda: _api(station, "GET", f"/api/trials/{tid}").json()["status"] != "running", 5)
+    wait_for(lambda: _api(station, "GET", f"/api/trials/{tid}").json()["status"] != "running", 30)
     return sid, tid
 
 
@@ -97,12 +97,12 @@ def test_replay_opens_from_both_trial_lists_and_its_slider_moves_the_pose(browse
     pose = replay.get_by_test_id("replay-pose")
     x_of = lambda: float(pose.inner_text().split()[1])  # noqa: E731 - "x 12.3  y ... mm"
     slider.fill("0")
-    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] == 0.0, 10, step=0.1)
+    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] == 0.0, 30, step=0.1)
     x_start = x_of()
     slider.fill(f"{duration:.3f}")
-    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] == pytest.approx(duration, abs=1e-3), 10,
+    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] == pytest.approx(duration, abs=1e-3), 30,
              step=0.1)
-    wait_for(lambda: x_of() - x_start >= 19, 10, step=0.1)  # the page shows the pose the view now draws
+    wait_for(lambda: x_of() - x_start >= 19, 30, step=0.1)  # the page shows the pose the view now draws
     state = _api(station, "GET", "/api/replay").json()
     assert state["sample"]["tool_mm"][0] == pytest.approx(x_of(), abs=0.05)
     # the slider's end (its 1 ms steps, floored) shows the tick within one step and one tick period of the last
@@ -111,11 +111,11 @@ def test_replay_opens_from_both_trial_lists_and_its_slider_moves_the_pose(browse
 
     replay.get_by_test_id("replay-speed").select_option("8")
     replay.get_by_test_id("replay-slider").fill("0")
-    wait_for(lambda: _api(station, "GET", "/api/replay").json()["speed"] == 8.0, 10, step=0.1)
+    wait_for(lambda: _api(station, "GET", "/api/replay").json()["speed"] == 8.0, 30, step=0.1)
     replay.get_by_test_id("replay-play").click()
-    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] > 0, 10, step=0.05)
+    wait_for(lambda: _api(station, "GET", "/api/replay").json()["t_s"] > 0, 30, step=0.05)
     replay.get_by_test_id("replay-pause").click()
-    wait_for(lambda: not _api(station, "GET", "/api/replay").json()["playing"], 10, step=0.1)
+    wait_for(lambda: not _api(station, "GET", "/api/replay").json()["playing"], 30, step=0.1)
     shot(replay, "replay-1280x800")
     assert errors == [], errors
     context.close()
