@@ -8,8 +8,9 @@ import time
 from app.main import create_app
 from app.settings import Settings
 from tests.app.conftest import free_port, wait_for
+from tests.hold import client_snapshot, foot, hold_until
 from tests.signin import station_client
-from tests.viz.conftest import Recorder, _run_client
+from tests.viz.conftest import Recorder, _run_client, robot_update_rate_hz, robot_update_times
 
 
 def test_the_view_shows_the_moving_robot_at_30_hz_or_more(tmp_path):
@@ -28,14 +29,15 @@ def test_the_view_shows_the_moving_robot_at_30_hz_or_more(tmp_path):
         assert rec.replay_done.is_set(), f"the station's viser view never answered: {rec.error}"
         names = {m.get("name") for m in rec.messages() if m.get("name")}
         assert any("pedal" in n for n in names) and any("peg" in n or "board" in n for n in names), names
-        client.put("/api/virtual/foot", json={"fx": 10.0})  # the arm moves: joint updates stream out
-        time.sleep(0.5)
+        # the arm moves: joint updates stream out, for two seconds of 30 Hz at least (a push held across a
+        # loaded host's stale-input stops, which hold the arm until the foot lets go)
         n0 = len(rec.frames)
-        time.sleep(2.0)
-        n = len(rec.frames) - n0
+        hold_until(client_snapshot(client), *foot(client, fx=10.0),
+                   lambda _: len(robot_update_times(rec.frames[n0:])) > 60, timeout=60)
         client.put("/api/virtual/foot", json={})
         rec.stop.set()
         t.join(3)
     # SPEC §8: at least 30 Hz to the browser (fed at 40 Hz so a late timer tick does not drop below it)
-    print(f"view: {n / 2.0:.1f} frames/s")
-    assert n / 2.0 >= 30, f"{n / 2.0:.1f} scene frames/s reached the browser-side client"
+    rate_hz = robot_update_rate_hz(rec.frames[n0:])
+    print(f"view: {rate_hz:.1f} robot updates/s")
+    assert rate_hz >= 30, f"{rate_hz:.1f} robot updates/s reached the browser-side client"

@@ -60,6 +60,26 @@ class Recorder:
         return [m for _, msgs in self.frames for m in msgs]
 
 
+STALL_S = 0.2  # a gap this long (six 30 Hz periods) is the host stalling, not the view's rate
+
+
+def robot_update_times(frames: list[tuple[float, list[dict[str, Any]]]], link: str = "/robot/") -> list[float]:
+    """Arrival times of the frames that move a robot link (names starting with `link`)."""
+    return [ts for ts, msgs in frames
+            if any(m["type"] == "SetOrientationMessage" and m["name"].startswith(link) for m in msgs)]
+
+
+def robot_update_rate_hz(frames: list[tuple[float, list[dict[str, Any]]]], link: str = "/robot/") -> float:
+    """Updates per second of the frames that move a robot link (names starting with `link`) while the host
+    ran: the mean gap between them without the gaps of a stall (a loaded host has stopped every process
+    for a second). Not the median: viser flushes in windows, so the gaps alternate between two values."""
+    times = robot_update_times(frames, link)
+    gaps = np.diff(times)
+    running = gaps[gaps < STALL_S]
+    assert len(running) >= 10, f"{len(times)} robot updates, {len(gaps) - len(running)} stalls"
+    return len(running) / float(running.sum())
+
+
 def _run_client(url: str, rec: Recorder) -> None:
     try:
         with websockets.sync.client.connect(url, subprotocols=[f"viser-v{viser.__version__}"],

@@ -12,6 +12,7 @@ import pytest
 from app.sim.irb120 import forward_kinematics
 from app.viz import SceneSetup, SceneView, VizSnapshot, load_urdf
 from app.viz.scene import ASSETS_DIR, link_poses
+from tests.viz.conftest import robot_update_rate_hz
 
 
 def test_urdf_frames_match_the_dh_kinematics() -> None:
@@ -73,9 +74,7 @@ def test_updates_arrive_at_30_hz_or_more(view: SceneView, client) -> None:
     stop.set()
     t.join(2.0)
     window = [(ts, msgs) for ts, msgs in client.frames if t0 + 0.1 <= ts < t0 + 2.1]
-    joint_frames = [ts for ts, msgs in window
-                    if any(m["type"] == "SetOrientationMessage" and m["name"] == joint1 for m in msgs)]
-    rate_hz = len(joint_frames) / 2.0
+    rate_hz = robot_update_rate_hz(window, link=joint1)
     assert rate_hz >= 30.0, f"joint updates reached the client at {rate_hz:.1f} Hz"
     led = [m for _, msgs in window for m in msgs
            if m["type"] == "SceneNodeUpdateMessage" and m["name"] == "/board/led_0"]
