@@ -116,24 +116,32 @@ def test_a_recorded_trial_runs_on_the_loop_records_every_tick_and_an_experimente
     assert trial.status_code == 201, trial.text
     tid = trial.json()["id"]
     client.put("/api/virtual/buttons", json={"mask": 0})
+    snapshot = client_snapshot(client)
+    before = snapshot()  # the loop counts its ticks: before the run, within it and after it bound the rows
+    assert before["run"] is None
     r = client.post(f"/api/trials/{tid}/run", json={})
     assert r.status_code == 200, r.text
     again = client.post(f"/api/trials/{tid}/run", json={})
     assert again.status_code == 409
-    x0 = client.get("/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
-    t0 = time.monotonic()
+    started = snapshot()
+    assert started["run"]["trial_id"] == tid
+    x0 = started["tcp_mm"][0]
     # right: +x at the selected speed level, held (across a loaded host's stale stops) for 10 mm
-    snap = hold_until(client_snapshot(client), *buttons(client, 0b1000), lambda s: s["tcp_mm"][0] - x0 > 10)
+    snap = hold_until(snapshot, *buttons(client, 0b1000), lambda s: s["tcp_mm"][0] - x0 > 10)
     assert snap["run"]["task"] == "peg" and snap["run"]["trial_id"] == tid
     client.put("/api/virtual/buttons", json={"mask": 0})
-    t_run = time.monotonic() - t0
     stop = client.post("/api/teleop/stop")
     assert stop.status_code == 200
-    wait_for(lambda: client.get(f"/api/trials/{tid}").json()["status"] != "running", 3)
+    wait_for(lambda: client.get(f"/api/trials/{tid}").json()["status"] != "running", 30)
     rec = client.get(f"/api/trials/{tid}").json()
     assert rec["status"] == "interrupted" and "experimenter" in rec["interrupted_reason"]
+    after = snapshot()
+    assert after["run"] is None
     n = _samples(client, trial_id=tid)
-    assert n >= 0.5 * t_run * 1000, f"every control tick of the trial is recorded ({n})"
+    # every tick between two snapshots inside the run is a row; no row comes from a tick outside it
+    assert snap["ticks"] - started["ticks"] <= n <= after["ticks"] - before["ticks"], (
+        f"every control tick of the trial is recorded: {n} rows, ticks {before['ticks']}, {started['ticks']}, "
+        f"{snap['ticks']}, {after['ticks']}")
     factory = client.app.state.sessionmaker
     with factory() as s:
         samples = read_samples(s, trial_id=tid)
