@@ -499,6 +499,8 @@ class Teleop:
         for ev in gated.events:
             self._emit_safety(ev)
         self._cmd = gated.cmd
+        if self.gate.stopped:  # a stop holds the arm where it is: no lagging move finishes after it
+            arm.hold()
         state = arm.step(gated.cmd, dt)
         if new_frame_ns is not None:
             self._latency_now = self._clock() - new_frame_ns

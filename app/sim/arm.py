@@ -145,6 +145,12 @@ class DLSController:
         self.p_d = self._T[:3, 3].copy()
         self.yaw_d = tool_yaw(self._T[:3, :3])
 
+    def hold(self) -> None:
+        """Make the current pose the desired one: the feedback has nothing left to close, so a zero
+        command leaves the joints exactly where they are (a stop must not finish a lagging move)."""
+        self.p_d = self._T[:3, 3].copy()
+        self.yaw_d = tool_yaw(self._T[:3, :3])
+
     def manipulability(self) -> float:
         """|det| of the scaled Jacobian at the current joints (0 at a singularity; ~1 mid-workspace)."""
         return abs(float(np.linalg.det(self._W[:, None] * self._J)))
@@ -252,6 +258,7 @@ class ArmSim:
                  tool: ToolName = "pin") -> None:
         self.config = config or ArmConfig()
         self._thread = threading.get_ident()
+        self._held = False  # see hold()
         self._thread_name = threading.current_thread().name
         self.tools = tools or load_tools()
         self._client = p.connect(p.DIRECT)
@@ -404,6 +411,15 @@ class ArmSim:
         singular = w < self.config.manipulability_threshold
         return self._state(np.zeros(N_JOINTS), np.zeros(3), False, singular, False, False, w, res.events)
 
+    def hold(self) -> None:
+        """Stop where the arm is: the desired pose, which may run up to ``max_tracking_error_mm`` ahead of
+        a limited or blocked arm, is put at the arm's pose, and zero-command steps leave the joints as they
+        are (the tool's small tilt that the feedback would straighten included) until a command moves it.
+        The loop calls it on every tick the safety gate holds the output at zero."""
+        self._check_thread()
+        self._ctl.hold()
+        self._held = True  # until a command that is not zero
+
     def step(self, cmd: ArrayLike, dt: float) -> ArmState:
         """One control tick: ``cmd`` = (vx, vy, vz mm/s, wz rad/s) in the world frame, ``dt`` seconds."""
         self._check_thread()
@@ -421,7 +437,13 @@ class ArmSim:
                 blocked = True
         outside = self._clip_to_workspace(v, dt)
         p_before = self._ctl.T_world_tcp[:3, 3].copy()
-        qd, limited, singular, w = self._ctl.step(v, float(c[3]), dt)
+        if self._held and not c.any():  # held and still told to stay: the joints do not move at all
+            qd, limited = np.zeros(N_JOINTS), False
+            w = self._ctl.manipulability()
+            singular = w < self.config.manipulability_threshold
+        else:
+            self._held = False
+            qd, limited, singular, w = self._ctl.step(v, float(c[3]), dt)
         self._push_joints()
         res = self._contacts.update(self._ctl.T_world_tcp)
         self._normals = res.blocking_normals if self.config.block_on_contact else ()

@@ -161,7 +161,8 @@ def test_estop_stops_the_arm_within_a_tick_and_it_moves_again_only_from_neutral(
     assert s1["command"] == [0.0, 0.0, 0.0, 0.0]
     time.sleep(0.2)
     s2 = client.get("/api/teleop/state").json()["snapshot"]
-    assert abs(s2["tcp_mm"][1] - s1["tcp_mm"][1]) < 0.1, "the arm stays still under e-stop"
+    # from the tick that took the e-stop on, the joints stay where they are: no lagging move is finished
+    assert s1["tcp_velocity_mm_s"] == [0.0, 0.0, 0.0] and s2["tcp_mm"] == s1["tcp_mm"], "still under e-stop"
     client.post("/api/teleop/estop/reset")
     time.sleep(0.2)
     s3 = client.get("/api/teleop/state").json()["snapshot"]

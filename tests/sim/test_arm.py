@@ -67,6 +67,29 @@ def test_joint_and_speed_limits_hold_under_random_extreme_commands(free_sim: Arm
     assert limited > 0  # the commands really were extreme enough to be limited
 
 
+def test_a_hold_stops_a_lagging_arm_where_it_is_on_the_next_tick(free_sim: ArmSim) -> None:
+    """A command beyond the joint speeds leaves the desired pose up to `max_tracking_error_mm` ahead; a
+    stop (SPEC §9: within one control tick) must not let the feedback finish that move afterwards."""
+    cap = free_sim.config.max_tracking_error_mm
+
+    def lag() -> np.ndarray:
+        for _ in range(300):
+            st = free_sim.step([3000.0, 0.0, 0.0, 0.0], DT)
+        assert st.limited, "the command outran the joints"
+        return np.array(st.tcp_mm)
+
+    p = lag()
+    drift = np.array(free_sim.step([0.0] * 4, DT).tcp_mm) - p  # no hold: the feedback closes the lag
+    assert np.linalg.norm(drift) > 0.01 * cap, "the setup builds a lag for the stop to matter"
+
+    p = lag()
+    free_sim.hold()
+    for _ in range(100):
+        st = free_sim.step([0.0] * 4, DT)
+        assert st.tcp_mm == tuple(p) and st.tcp_velocity_mm_s == (0.0, 0.0, 0.0)
+        assert st.qd_rad_s == (0.0,) * 6
+
+
 def test_joint_position_limit_is_never_crossed(free_sim: ArmSim) -> None:
     # Spinning about the vertical drives j6 into its +400 deg stop and keeps pushing.
     q_prev = free_sim.q

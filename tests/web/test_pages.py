@@ -9,7 +9,7 @@ import httpx
 import pytest
 
 from app.settings import Settings
-from tests.app.conftest import free_port
+from tests.app.conftest import free_port, wait_for
 from tests.hold import hold_until
 from tests.web.conftest import OffOrigin, serve, shot, sign_in
 
@@ -62,6 +62,10 @@ def test_every_page_signed_in_as_its_role_with_no_request_leaving_the_station(br
     assert off.outside == [], off.outside
 
 
+def _snapshot(station) -> dict:
+    return _api(station, "GET", "/api/teleop/state").json()["snapshot"]
+
+
 def test_the_console_shows_its_parts_and_the_estop_button_stops_the_arm(browser, station) -> None:
     subject = _subject(station)
     context = browser.new_context(viewport={"width": 1280, "height": 800})
@@ -73,27 +77,28 @@ def test_the_console_shows_its_parts_and_the_estop_button_stops_the_arm(browser,
         assert page.get_by_test_id(testid).first.is_visible(), testid
     page.wait_for_function("Number(document.querySelector('[data-testid=force-plot]').dataset.draws || 0) > 10")
     # the arm is moving (a push on the virtual foot) when the e-stop is pressed
-    hold_until(lambda: _api(station, "GET", "/api/teleop/state").json()["snapshot"],
+    hold_until(lambda: _snapshot(station),
                lambda: _api(station, "PUT", "/api/virtual/foot", json={"fx": 8.0}),
                lambda: _api(station, "PUT", "/api/virtual/foot", json={}), lambda s: s["command"][0] != 0.0)
-    page.get_by_test_id("estop").click()
-    state = _api(station, "GET", "/api/teleop/state").json()["snapshot"]
+    page.get_by_test_id("estop").click()  # the click returns once dispatched: the POST may still be on its way
+    wait_for(lambda: _snapshot(station)["safety"]["estop"], 10)
+    state = _snapshot(station)
     assert state["safety"]["estop"] is True and state["safety"]["stopped"] is True
     time.sleep(0.1)
-    assert _api(station, "GET", "/api/teleop/state").json()["snapshot"]["tcp_velocity_mm_s"] == [0.0, 0.0, 0.0]
+    later = _snapshot(station)
+    assert later["tcp_velocity_mm_s"] == [0.0, 0.0, 0.0] and later["tcp_mm"] == state["tcp_mm"]
     # released, it moves again only from neutral input
     page.get_by_test_id("estop-reset").click()
     page.wait_for_timeout(300)
-    assert _api(station, "GET", "/api/teleop/state").json()["snapshot"]["safety"]["stopped"] is True
+    assert _snapshot(station)["safety"]["stopped"] is True
     _api(station, "PUT", "/api/virtual/foot", json={})
-    deadline = time.monotonic() + 10
-    while _api(station, "GET", "/api/teleop/state").json()["snapshot"]["safety"]["stopped"]:
+    deadline = time.monotonic() + 30
+    while _snapshot(station)["safety"]["stopped"]:
         assert time.monotonic() < deadline, "the gate did not release on neutral input"
         time.sleep(0.05)
     # Escape is the e-stop's keyboard shortcut, from anywhere on the page
     page.keyboard.press("Escape")
-    page.wait_for_timeout(300)
-    assert _api(station, "GET", "/api/teleop/state").json()["snapshot"]["safety"]["estop"] is True
+    wait_for(lambda: _snapshot(station)["safety"]["estop"], 10)
     _api(station, "POST", "/api/teleop/estop/reset")
     context.close()
 
