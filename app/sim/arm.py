@@ -142,8 +142,7 @@ class DLSController:
         """Place the arm at ``q`` and make the current pose the desired one."""
         self.q = np.clip(np.asarray(q, dtype=float), JOINT_LOWER_RAD, JOINT_UPPER_RAD)
         self._T, self._J = self.world_fk(self.q)
-        self.p_d = self._T[:3, 3].copy()
-        self.yaw_d = tool_yaw(self._T[:3, :3])
+        self.hold()
 
     def hold(self) -> None:
         """Make the current pose the desired one: the feedback has nothing left to close, so a zero
