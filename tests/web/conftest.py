@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import httpx
 import pytest
 import uvicorn
 from fastapi import FastAPI
@@ -41,6 +42,10 @@ class LiveStation:
 
     def headers(self, role: str = "experimenter") -> dict[str, str]:
         return {"Authorization": f"Bearer {self.tokens[role]}"}
+
+    def client(self, role: str = "experimenter") -> httpx.Client:
+        """An API client signed in as `role` (for tests/hold.py's helpers, as a script would be)."""
+        return httpx.Client(base_url=self.base, headers=self.headers(role), timeout=30)
 
 
 def serve(settings: Settings) -> Iterator[LiveStation]:

@@ -10,7 +10,7 @@ import pytest
 
 from app.settings import Settings
 from tests.app.conftest import free_port, wait_for
-from tests.hold import hold_until
+from tests.hold import client_snapshot, foot, hold_until
 from tests.web.conftest import OffOrigin, serve, shot, sign_in
 
 
@@ -77,9 +77,8 @@ def test_the_console_shows_its_parts_and_the_estop_button_stops_the_arm(browser,
         assert page.get_by_test_id(testid).first.is_visible(), testid
     page.wait_for_function("Number(document.querySelector('[data-testid=force-plot]').dataset.draws || 0) > 10")
     # the arm is moving (a push on the virtual foot) when the e-stop is pressed
-    hold_until(lambda: _snapshot(station),
-               lambda: _api(station, "PUT", "/api/virtual/foot", json={"fx": 8.0}),
-               lambda: _api(station, "PUT", "/api/virtual/foot", json={}), lambda s: s["command"][0] != 0.0)
+    with station.client() as api:
+        hold_until(client_snapshot(api), *foot(api, fx=8.0), lambda s: s["command"][0] != 0.0)
     page.get_by_test_id("estop").click()  # the click returns once dispatched: the POST may still be on its way
     wait_for(lambda: _snapshot(station)["safety"]["estop"], 10)
     state = _snapshot(station)
@@ -92,10 +91,7 @@ def test_the_console_shows_its_parts_and_the_estop_button_stops_the_arm(browser,
     page.wait_for_timeout(300)
     assert _snapshot(station)["safety"]["stopped"] is True
     _api(station, "PUT", "/api/virtual/foot", json={})
-    deadline = time.monotonic() + 30
-    while _snapshot(station)["safety"]["stopped"]:
-        assert time.monotonic() < deadline, "the gate did not release on neutral input"
-        time.sleep(0.05)
+    wait_for(lambda: not _snapshot(station)["safety"]["stopped"], 30, step=0.05)  # released on neutral input
     # Escape is the e-stop's keyboard shortcut, from anywhere on the page
     page.keyboard.press("Escape")
     wait_for(lambda: _snapshot(station)["safety"]["estop"], 10)

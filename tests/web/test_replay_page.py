@@ -10,7 +10,7 @@ import pytest
 
 from app.settings import Settings
 from tests.app.conftest import free_port, wait_for
-from tests.hold import hold_until
+from tests.hold import buttons, client_snapshot, hold_until
 from tests.web.conftest import serve, shot, sign_in
 from tests.web.test_view import _listening
 
@@ -35,11 +35,10 @@ def _recorded_trial(station) -> tuple[int, int]:
     _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0})
     assert _api(station, "POST", f"/api/trials/{tid}/run", json={}).status_code == 200
     x0 = _api(station, "GET", "/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
-    press, release = (lambda: _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0b1000}),
-                      lambda: _api(station, "PUT", "/api/virtual/buttons", json={"mask": 0}))
-    hold_until(lambda: _api(station, "GET", "/api/teleop/state").json()["snapshot"], press, release,
-               lambda s: s["tcp_mm"][0] - x0 >= 20, timeout=60)
-    release()
+    with station.client() as api:
+        press, release = buttons(api, 0b1000)
+        hold_until(client_snapshot(api), press, release, lambda s: s["tcp_mm"][0] - x0 >= 20, timeout=60)
+        release()
     assert _api(station, "POST", "/api/teleop/stop").status_code == 200
     wait_for(lambda: _api(station, "GET", f"/api/trials/{tid}").json()["status"] != "running", 30)
     return sid, tid
