@@ -108,6 +108,8 @@ def process_client(tmp_path):
                         control_late_ms=BOUND_MS, _env_file=None)
     with station_client(create_app(settings)) as c:
         wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 15)
+        # the station tares on the first rest frames: a push before that would become the zero
+        wait_for(lambda: c.get("/api/pedal/latest").json()["tared_from"] == "auto", 15)
         yield c
 
 
