@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from typing import Any, cast
 
 from app.control.watchdog import FigureWindow
-from app.teleop import MappingChoice, RunResult, RunSpec, TeleopConfig, TeleopError
+from app.teleop import MappingChoice, RunResult, RunSpec, TeleopConfig, TeleopError, move_timeout
 from hardware import lifeline, protocol
 from hardware.link import TimedMessage
 from hardware.pedal.calibration import Calibration, Tare
@@ -109,10 +109,13 @@ class Outbox:
         self._snap = msg
 
     def flush(self) -> None:
-        if self._snap is not None and not self._buf:
-            self.put(self._snap)
-            self._snap = None
-        while self._buf:
+        """Write what waits; the newest snapshot follows once everything before it is out."""
+        while True:
+            if not self._buf:
+                if self._snap is None:
+                    return
+                self.put(self._snap)
+                self._snap = None
             try:
                 n = os.write(self.fd, self._buf)
             except BlockingIOError:
@@ -244,7 +247,7 @@ class TeleopProcess:
         raise (ValueError if kind == "ValueError" else TeleopError)(message)
 
     def start_run(self, spec: RunSpec, *, mapping: MappingChoice | None = None) -> dict:
-        return self._call("start_run", spec, mapping=mapping)
+        return self._call("start_run", spec, mapping=mapping, timeout=move_timeout(self.config))
 
     def stop_run(self, reason: str = "stopped by the experimenter", *, trial_id: int | None = None,
                  detach: bool = False, by: str = "experimenter") -> RunResult | None:
@@ -260,7 +263,7 @@ class TeleopProcess:
         self._ctl.put(("hold", reason))
 
     def reset_arm(self) -> dict:
-        return self._call("reset_arm")
+        return self._call("reset_arm", timeout=move_timeout(self.config))
 
     def set_interface(self, interface: str) -> None:
         self._call("set_interface", interface)
@@ -436,7 +439,7 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
                     on_sample=handover.sample, on_event=lambda k, ev: out.put(("event", k, ev)),
                     on_finish=on_finish, on_snapshot=lambda snap: out.put_snapshot(("snap", snap)),
                     pre_tick=pre_tick, on_figures=lambda bucket: out.put(("fig", bucket)),
-                    wait_until=poller.wait_until)
+                    wait_until=poller.wait_until, wait_readable=lambda fd, deadline: poller.wait_until(deadline, fd))
     teleop.start()
     done.wait()  # this thread sleeps: the control thread is the only busy one in this process
     teleop.stop()  # interrupts a run still going; its result is handed over before we leave

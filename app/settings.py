@@ -69,6 +69,19 @@ class Settings(BaseSettings):
     calibration_file: Path | None = Field(
         None, description="Pedal calibration JSON; default the shipped hardware/calibration/pedal_v1.json."
     )
+    arm: Literal["virtual", "egm"] = Field(
+        "virtual", description="The slave arm: 'virtual' simulates the IRB120 inside the control loop "
+        "(pybullet, ticking at control_rate_hz); 'egm' drives an IRC5 (or a virtual controller) over EGM, "
+        "the station answering each of its messages (docs/ARM.md).")
+    arm_port: int = Field(
+        6510, ge=0, le=65535, description="UDP port the station listens on for the controller's EGM "
+        "messages (the IRC5's UDPUC remote port, hardware/arm/rapid/SIO.cfg); 0 picks a free one.")
+    arm_controller: str | None = Field(
+        None, description="The IRC5's IP address: with STATION_ARM=egm, EGM messages from any other "
+        "address are ignored (default: whoever sends).")
+    arm_start_speed_mm_s: float = Field(
+        50.0, gt=0, le=250, description="STATION_ARM=egm: the tool's speed on the way to a run's start "
+        "(over a safe height, across, down; docs/ARM.md).")
     control_rate_hz: int = Field(1000, ge=100, le=2000, description="Control tick rate of the arm loop.")
     control_process: bool = Field(
         True, description="Run the control loop in a process of its own (its tick never waits for the web "

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal, cast
 import numpy as np
 
 from app.capture import CaptureRecorder
+from app.control.egm_arm import EgmArmConfig
 from app.control.watchdog import WatchdogConfig
 from app.db.recorder import Recorder, SampleRecord, record_loop_event, sample_from_loop
 from app.db.records import record_run_result
@@ -82,7 +83,9 @@ class Station:
             self.buttons = link_cls(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
                                     desired_rate_hz=s.buttons_rate_hz, name="buttons")
             self.buttons.start()
-        config = TeleopConfig(rate_hz=s.control_rate_hz, watchdog=WatchdogConfig(
+        arm_link = None if s.arm == "virtual" else EgmArmConfig(
+            port=s.arm_port, controller=s.arm_controller, start_speed_mm_s=s.arm_start_speed_mm_s)
+        config = TeleopConfig(rate_hz=s.control_rate_hz, arm_link=arm_link, watchdog=WatchdogConfig(
             late_after_ms=s.control_late_ms, late_run=s.control_late_run))
         if s.control_process:
             from app.control_process import TeleopProcess

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import logging
+import select
 import threading
 import time
 from collections import deque
@@ -24,17 +25,24 @@ from typing import TYPE_CHECKING, Any, Literal, cast
 import numpy as np
 
 from app.control.buttons import ButtonLaw, ButtonLawConfig
+from app.control.egm_arm import ArmLinkError, EgmArm, EgmArmConfig
 from app.control.ratelaw import ForceRateLaw, RateLaw, ZeroRegion
 from app.control.safety import SafetyConfig, SafetyEvent, SafetyGate
 from app.control.watchdog import Bucket, FigureWindow, TickFigures, Watchdog, WatchdogConfig
-from app.sim.arm import ArmConfig, ArmSim, ArmState
 from app.sim.boards import load_peg_board, load_wire_boards
+from app.sim.kinematics import ArmConfig, ArmState
 from app.tasks.peg import PegScoring, PegScoringConfig
 from app.tasks.wire import WireScoring
+from hardware.arm.egm import ROBOT_CYCLE_S
 from hardware.pedal.fast_statics import StaticsFastPath
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 
 if TYPE_CHECKING:
+    from typing import TypeAlias
+
+    from app.sim.arm import ArmSim
+
+    Arm: TypeAlias = ArmSim | EgmArm
     from hardware.link import FrameSource
     from hardware.pedal.calibration import Tare
     from hardware.protocol import Buttons, Sample
@@ -55,6 +63,9 @@ class TeleopConfig:
     latency_window: int = 20_000  # frame-arrival -> arm-target latencies kept for the figures
     button_level: int = 1  # the button box's speed level (ButtonLawConfig.levels_mm_s index)
     arm: ArmConfig = field(default_factory=ArmConfig)
+    # None: the simulated arm inside this loop, ticking at rate_hz; set: the arm is an IRC5 (or anything
+    # speaking EGM like one) and its messages are the loop's clock (STATION_ARM=egm, docs/ARM.md)
+    arm_link: EgmArmConfig | None = None
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     buttons: ButtonLawConfig = field(default_factory=ButtonLawConfig)
@@ -125,7 +136,8 @@ class Teleop:
         pre_tick: Callable[[], None] | None = None,
         on_figures: Callable[[Bucket], None] | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
-        wait_until: Callable[[int], None] | None = None,
+        wait_until: Callable[[int], object] | None = None,
+        wait_readable: Callable[[int, int], bool] | None = None,
     ) -> None:
         self.config = config or TeleopConfig()
         self.pedal = pedal
@@ -138,11 +150,15 @@ class Teleop:
         self._on_figures = on_figures  # each closed second of figures (the control process sends them on)
         self._pre_tick = pre_tick  # runs first in every tick, on the control thread (the control process
         # feeds its frames and requests from here, so that thread is the only one busy)
-        self._arm: ArmSim | None = None
+        self._arm: Arm | None = None
         self._clock = clock
         # between ticks: sleep to the next deadline, or (the control process) read the serial ports until it
         self._wait_until = wait_until or _sleep_until
-        self._requests: deque[tuple[Callable[[ArmSim], Any], concurrent.futures.Future]] = deque()
+        # the loop clocked by the arm: wait for its socket (fd) until a deadline, reading the serial
+        # ports meanwhile (the control process) or not (a thread beside the station's link threads)
+        self._wait_readable = wait_readable or _select_until
+        self._publish_every = self.config.publish_every
+        self._requests: deque[tuple[Callable[[Arm], Any], concurrent.futures.Future]] = deque()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._ready = threading.Event()
@@ -184,6 +200,7 @@ class Teleop:
         self.missed = 0
         self._tick_us: deque[float] = deque(maxlen=20_000)
         self.latency_ns: deque[int] = deque(maxlen=self.config.latency_window)
+        self.answer_ns: deque[int] = deque(maxlen=self.config.latency_window)  # EGM message -> answer
         self._t_fig = clock()
         self.watchdog = Watchdog(self.config.watchdog)
         self._tick_figures = TickFigures(clock())
@@ -218,7 +235,7 @@ class Teleop:
             self._thread = None
 
     # --- requests (any thread) -------------------------------------------------------------------
-    def _call(self, fn: Callable[[ArmSim], Any], timeout: float = 5.0) -> Any:
+    def _call(self, fn: Callable[[Arm], Any], timeout: float = 5.0) -> Any:
         if self._thread is None or not self._thread.is_alive():
             raise TeleopError("the control loop is not running")
         if threading.get_ident() == self._thread.ident and self._arm is not None:
@@ -237,14 +254,14 @@ class Teleop:
         `mapping` (signal function, name, zero region) is applied in the same tick as the start, so a
         refused start changes nothing and a running trial's mapping never changes under it."""
 
-        def do(arm: ArmSim) -> dict:
+        def do(arm: Arm) -> dict:
             if self._run is not None:
                 raise TeleopError(f"a {self._run.task} {self._run.kind} is already running; stop it first")
             if mapping is not None:
                 self._apply_mapping(*mapping)
             return self._do_start(arm, spec)
 
-        return self._call(do)
+        return self._call(do, timeout=move_timeout(self.config))
 
     def stop_run(self, reason: str = "stopped by the experimenter", *, trial_id: int | None = None,
                  detach: bool = False, by: str = "experimenter") -> RunResult | None:
@@ -253,7 +270,7 @@ class Teleop:
         `detach`: the trial's record is being ended elsewhere (the caller writes the returned result's
         measures to it), so the result is not written by `on_finish`. `by`: who stopped it."""
 
-        def do(arm: ArmSim) -> RunResult | None:
+        def do(arm: Arm) -> RunResult | None:
             if trial_id is not None and (self._run is None or self._run.trial_id != trial_id):
                 return None
             out = self._finish(self._now, status="stopped", reason=reason, by=by, detached=detach)
@@ -283,7 +300,7 @@ class Teleop:
         self.gate.reset_estop(source=source)
 
     def reset_arm(self) -> dict:
-        def do(arm: ArmSim) -> dict:
+        def do(arm: Arm) -> dict:
             if self._run is not None:
                 raise TeleopError("a run is in progress: stop it before resetting the arm")
             self._state = arm.reset()
@@ -291,13 +308,13 @@ class Teleop:
             self.gate.hold(reason="arm reset")
             return {"tcp_mm": list(self._state.tcp_mm)}
 
-        return self._call(do)
+        return self._call(do, timeout=move_timeout(self.config))
 
     def set_interface(self, interface: Interface) -> None:
         if interface not in ("pedal", "buttons"):
             raise ValueError("interface must be pedal or buttons")
 
-        def do(arm: ArmSim) -> None:
+        def do(arm: Arm) -> None:
             if self._run is not None:
                 raise TeleopError("a run is in progress: the interface is fixed until it ends")
             if interface != self._interface:
@@ -310,7 +327,7 @@ class Teleop:
     def set_mapping(self, signal_fn: SignalFn | None, *, name: str, zero: ZeroRegion | None = None) -> None:
         """Use a subject's fitted mapping (tared cells -> command); None returns to statics."""
 
-        def do(arm: ArmSim) -> None:
+        def do(arm: Arm) -> None:
             if self._run is not None:
                 raise TeleopError("a run is in progress: the mapping is fixed until it ends "
                                   "(it applies from the next run)")
@@ -328,7 +345,7 @@ class Teleop:
     def set_button_level(self, level: int) -> None:
         law = ButtonLaw(self.config.buttons, level=level)  # validates the level here, on the caller
 
-        def do(arm: ArmSim) -> None:
+        def do(arm: Arm) -> None:
             if self._run is not None:
                 raise TeleopError("a run is in progress: the speed level is chosen before it (SPEC §2)")
             self._button_law = law
@@ -368,11 +385,19 @@ class Teleop:
         }
 
     # --- the thread ------------------------------------------------------------------------------
+    def _make_arm(self) -> Arm:
+        if self.config.arm_link is not None:
+            return EgmArm(self.config.arm, self.config.arm_link)
+        from app.sim.arm import ArmSim  # pybullet: only a loop that simulates the arm loads it
+
+        return ArmSim(self.config.arm)
+
     def _main(self) -> None:
         try:
-            arm = ArmSim(self.config.arm)
+            arm = self._make_arm()
             arm.load_board(self._peg_spec.board(0))
-            self._state = arm.reset()
+            # an arm over EGM is where its controller says, from its first message on
+            self._state = None if isinstance(arm, EgmArm) else arm.reset()
             self._arm = arm
         except BaseException as exc:  # report to start(), never die silently
             self._startup_error = exc
@@ -381,46 +406,11 @@ class Teleop:
             return
         self._ready.set()
         self._tick_figures = TickFigures(self._clock())  # the first second starts with the first tick
-        period = int(1e9 / self.config.rate_hz)
-        deadline = self._clock()
-        last = deadline
-        excused = False
-        due: int | None = None  # a tick's due time from before a resync (the watchdog measures from it)
         try:
-            while not self._stop.is_set():
-                scheduled = deadline if due is None else due  # when this tick was due
-                due = None
-                deadline += period
-                now = self._clock()
-                self._late_ns = now - scheduled
-                if excused:  # the last tick served a request (a board load): its own time, not a stall
-                    excused = False
-                    self._late_ns = None
-                else:
-                    late = self.watchdog.observe(self._late_ns, period)
-                    if late is not None:
-                        self._late_stop(now, late)
-                dt = min(max((now - last) / 1e9, 0.2 / self.config.rate_hz), 3.0 / self.config.rate_hz)
-                last = now
-                t0 = time.perf_counter()
-                try:
-                    self._tick(arm, now, dt)
-                except Exception as exc:  # a bug must not leave the arm moving or kill the loop
-                    self._tick_failed(exc)
-                tick_us = (time.perf_counter() - t0) * 1e6
-                self._tick_us.append(tick_us)
-                self.ticks += 1
-                after = self._clock()
-                missed = after > deadline
-                self._count_figures(now, tick_us, missed)
-                if missed:
-                    self.missed += 1
-                    if self._served:  # a request's work (loading a board) is not the loop falling behind
-                        excused, deadline = True, after
-                    elif after - deadline > 20 * period:  # a long stall: resync instead of bursting
-                        due, deadline = deadline, after
-                    continue
-                self._wait_until(deadline)
+            if isinstance(arm, EgmArm):
+                self._loop_clocked_by_arm(arm)
+            else:
+                self._loop_periodic(arm)
         finally:
             try:
                 if self._run is not None:
@@ -431,6 +421,125 @@ class Teleop:
                     _, fut = self._requests.popleft()
                     if fut.set_running_or_notify_cancel():
                         fut.set_exception(TeleopError("the control loop stopped"))
+
+    def _loop_periodic(self, arm: ArmSim) -> None:
+        """The simulated arm: a tick every 1/rate_hz on absolute deadlines."""
+        period = int(1e9 / self.config.rate_hz)
+        deadline = self._clock()
+        last = deadline
+        excused = False
+        due: int | None = None  # a tick's due time from before a resync (the watchdog measures from it)
+        while not self._stop.is_set():
+            scheduled = deadline if due is None else due  # when this tick was due
+            due = None
+            deadline += period
+            now = self._clock()
+            self._late_ns = now - scheduled
+            if excused:  # the last tick served a request (a board load): its own time, not a stall
+                excused = False
+                self._late_ns = None
+            else:
+                late = self.watchdog.observe(self._late_ns, period)
+                if late is not None:
+                    self._late_stop(now, late)
+            dt = min(max((now - last) / 1e9, 0.2 / self.config.rate_hz), 3.0 / self.config.rate_hz)
+            last = now
+            t0 = time.perf_counter()
+            try:
+                self._tick(arm, now, dt)
+            except Exception as exc:  # a bug must not leave the arm moving or kill the loop
+                self._tick_failed(exc)
+            tick_us = (time.perf_counter() - t0) * 1e6
+            self._tick_us.append(tick_us)
+            self.ticks += 1
+            after = self._clock()
+            missed = after > deadline
+            self._count_figures(now, tick_us, missed)
+            if missed:
+                self.missed += 1
+                if self._served:  # a request's work (loading a board) is not the loop falling behind
+                    excused, deadline = True, after
+                elif after - deadline > 20 * period:  # a long stall: resync instead of bursting
+                    due, deadline = deadline, after
+                continue
+            self._wait_until(deadline)
+
+    def _loop_clocked_by_arm(self, arm: EgmArm) -> None:
+        """An arm over EGM: one tick per controller message, answered in the tick (SPEC §8).
+
+        Between messages the loop waits on the arm's socket (the control process reads the serial ports
+        meanwhile) and, every 10 ms of silence, still serves requests and publishes; a controller
+        silent for `lost_after_s` is a lost arm (SPEC §9): the arm is held and a run is interrupted.
+        A tick "misses" when its answer leaves more than one cycle after the message was read; messages
+        superseded in the socket before the loop read them are never answered and count as missed too."""
+        cycle = round(ROBOT_CYCLE_S * 1e9)
+        lost_ns = round(arm.link_config.lost_after_s * 1e9)
+        idle_ns = 10_000_000
+        self._publish_every = 4  # snapshots at 62.5 Hz (views draw at 30 Hz)
+        arm.waiter = self._wait_readable  # a move to a start keeps reading the serial ports too
+        prev_t: int | None = None
+        prev_tm: int | None = None
+        skipped = 0
+        next_idle = self._clock() + idle_ns
+        while not self._stop.is_set():
+            woke = self._wait_readable(arm.fileno(), min(next_idle, self._clock() + idle_ns))
+            msg = arm.wait(0.0) if woke else None
+            now = self._clock()
+            if msg is None:
+                silent = arm.silent_ns(now)
+                if arm.connected and silent is not None and silent >= lost_ns:
+                    self._arm_lost(arm, now, silent)
+                    prev_t = prev_tm = None  # the next message starts a new session: not a late tick
+                if now >= next_idle:
+                    next_idle = now + idle_ns
+                    try:
+                        self._idle(arm, now)
+                    except Exception as exc:
+                        self._tick_failed(exc)
+                continue
+            next_idle = now + idle_ns
+            self._late_ns = None if prev_t is None else msg.t_ns - prev_t - cycle
+            if self._late_ns is not None and not self._served:
+                late = self.watchdog.observe(self._late_ns, cycle)
+                if late is not None:
+                    self._late_stop(now, late)
+            step_ms = None if prev_tm is None else (msg.tm_ms - prev_tm) % (1 << 32)
+            dt = ROBOT_CYCLE_S if not step_ms or step_ms > 1000 else step_ms / 1000.0
+            dt = min(dt, 5 * ROBOT_CYCLE_S)
+            prev_t, prev_tm = msg.t_ns, msg.tm_ms
+            t0 = time.perf_counter()
+            try:
+                self._tick(arm, now, dt)
+            except Exception as exc:  # a bug must not leave the arm moving or kill the loop
+                self._tick_failed(exc)
+            tick_us = (time.perf_counter() - t0) * 1e6
+            answer_ns = self._clock() - msg.t_ns
+            self.answer_ns.append(answer_ns)
+            self._tick_us.append(tick_us)
+            self.ticks += 1
+            st = arm.link.status()
+            superseded, skipped = st.skipped - skipped, st.skipped
+            missed = (answer_ns > cycle and not self._served) or superseded > 0
+            self._count_figures(now, answer_ns / 1e3, missed)
+            if missed:
+                self.missed += 1 + superseded
+
+    def _idle(self, arm: EgmArm, now: int) -> None:
+        """No message: serve requests (they fail if they need the arm) and keep the snapshot current."""
+        self._now = now
+        self._serve(arm)
+        if self._state is None:
+            self._state = arm.model_state()
+        self._publish(now, self._state)
+
+    def _arm_lost(self, arm: EgmArm, now: int, silent_ns: int) -> None:
+        arm.mark_lost()
+        reason = f"lost arm: no EGM message from the controller for {silent_ns / 1e6:.0f} ms"
+        self.gate.hold(reason=reason)
+        log.warning("%s; the arm holds and a running trial is interrupted", reason)
+        self._emit("arm_lost", {"reason": reason})
+        if self._run is not None:
+            self._finish(now, status="interrupted", reason=reason)
 
     def served_request(self) -> None:
         """A pre_tick hook performed a request on this tick: its time does not count against the loop."""
@@ -477,20 +586,9 @@ class Teleop:
                 log.exception("could not close the run after a control error")
                 self._run, self._scoring = None, None
 
-    def _tick(self, arm: ArmSim, now: int, dt: float) -> None:
+    def _tick(self, arm: Arm, now: int, dt: float) -> None:
         self._now = now
-        self._served = False
-        if self._pre_tick is not None:
-            self._pre_tick()
-        self._served = self._served or bool(self._requests)
-        while self._requests:
-            fn, fut = self._requests.popleft()
-            if not fut.set_running_or_notify_cancel():
-                continue  # its caller gave up waiting
-            try:
-                fut.set_result(fn(arm))
-            except Exception as exc:
-                fut.set_exception(exc)
+        self._serve(arm)
 
         cmd, fresh_ns, connected, neutral, new_frame_ns = self._input(now)
         prev = self._state
@@ -522,8 +620,25 @@ class Teleop:
                 self._finish(now, status="completed")
             elif self._practice_over(now):
                 self._finish(now, status="completed", reason="practice time over")
-        if self.ticks % self.config.publish_every == 0:
+        if self.ticks % self._publish_every == 0:
             self._publish(now, state)
+
+    def _serve(self, arm: Arm) -> None:
+        """The tick's first part: the pre-tick hook (the control process's hand-over) and the requests."""
+        self._served = False
+        if self._pre_tick is not None:
+            self._pre_tick()
+        self._served = self._served or bool(self._requests)
+        while self._requests:
+            fn, fut = self._requests.popleft()
+            if not fut.set_running_or_notify_cancel():
+                continue  # its caller gave up waiting
+            try:
+                fut.set_result(fn(arm))
+            except ArmLinkError as exc:  # the arm could not do it: refused, like any request (409)
+                fut.set_exception(TeleopError(str(exc)))
+            except Exception as exc:
+                fut.set_exception(exc)
 
     def _input(self, now: int) -> tuple[np.ndarray, int | None, bool, bool, int | None]:
         """(command, freshest frame time, link connected, neutral, arrival of a frame new this tick).
@@ -571,7 +686,7 @@ class Teleop:
         return self.statics(tared)
 
     # --- runs ------------------------------------------------------------------------------------
-    def _do_start(self, arm: ArmSim, spec: RunSpec) -> dict:
+    def _do_start(self, arm: Arm, spec: RunSpec) -> dict:
         if self._run is not None:
             raise TeleopError(f"a {self._run.task} {self._run.kind} is already running; stop it first")
         if spec.interface not in ("pedal", "buttons"):
@@ -724,6 +839,7 @@ class Teleop:
             # the console's line on the loop's own timing: how often it stopped the arm, and the last why
             "watchdog": {"stops": self.watchdog.trips, "last": self._last_late,
                          "bound_ms": self.config.watchdog.late_after_ms, "late_run": self.config.watchdog.late_run},
+            "arm": self._arm.status() if isinstance(self._arm, EgmArm) else {"kind": "virtual", "connected": True},
             "run": None,
         }
         if self._run is not None and self._scoring is not None:
@@ -741,5 +857,16 @@ class Teleop:
             self._on_snapshot(snap)
 
 
+def move_timeout(config: TeleopConfig) -> float:
+    """How long a request that moves the arm to a start may take: a real arm is driven there."""
+    return 5.0 if config.arm_link is None else 5.0 + config.arm_link.start_timeout_s
+
+
 def _sleep_until(deadline_ns: int) -> None:
     time.sleep(max(deadline_ns - time.monotonic_ns(), 0) / 1e9)
+
+
+def _select_until(fd: int, deadline_ns: int) -> bool:
+    """Wait until `fd` is readable (True) or the deadline passes (False)."""
+    ready, _, _ = select.select([fd], [], [], max(deadline_ns - time.monotonic_ns(), 0) / 1e9)
+    return bool(ready)

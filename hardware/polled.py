@@ -137,6 +137,7 @@ class LinkPoller:
         self._sel = selectors.DefaultSelector()
         self._fds: dict[int, tuple[Any, int]] = {}  # id(link) -> (its port object, descriptor) registered
         self._next_service = 0.0
+        self._wake: set[int] = set()  # descriptors that end a wait (registered with no link)
 
     def _sync(self, now_s: float) -> None:
         nxt = now_s + 1.0
@@ -162,21 +163,33 @@ class LinkPoller:
                 return True
         return False
 
-    def wait_until(self, deadline_ns: int) -> None:
-        """Read every frame that arrives before `deadline_ns` (monotonic), then return."""
+    def wait_until(self, deadline_ns: int, wake_fd: int | None = None) -> bool:
+        """Read every frame that arrives before `deadline_ns` (monotonic), then return False.
+
+        With `wake_fd` (the arm's EGM socket, whose messages clock the loop): return True as soon as it
+        is readable, having read the frames that came with it."""
+        if wake_fd is not None and wake_fd not in self._wake:
+            self._sel.register(wake_fd, selectors.EVENT_READ, None)
+            self._wake.add(wake_fd)
         while True:
             now_s = time.monotonic()
             if now_s >= self._next_service or self._changed():
                 self._sync(now_s)
             timeout_ns = deadline_ns - time.monotonic_ns()
             if timeout_ns <= 0:
-                return
+                return False
             timeout = min(timeout_ns / 1e9, max(self._next_service - now_s, 0.0))
-            if not self._fds:
+            if not self._fds and not self._wake:
                 time.sleep(timeout)
                 continue
+            woken = False
             for key, _ in self._sel.select(timeout):
-                key.data.on_readable(time.monotonic_ns())
+                if key.data is None:
+                    woken = woken or key.fd == wake_fd
+                else:
+                    key.data.on_readable(time.monotonic_ns())
+            if woken:
+                return True
 
     def close(self) -> None:
         self._sel.close()

@@ -35,23 +35,10 @@ from app.sim.events import (
     SimEvent,
 )
 from app.sim.irb120 import PinTool, RingTool
+from app.sim.kinematics import ContactConfig
 from app.sim.scene import FLANGE_LINK, PegBoardBody
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True, slots=True)
-class ContactConfig:
-    """Thresholds of contact classification."""
-
-    touch_mm: float = 0.0  # a surface distance <= this is a contact
-    release_mm: float = 0.2  # a contact ends only beyond this distance (no chatter when resting on it)
-    # Bullet reports a contact ~1 µm before the surfaces meet, and that contact's blocking normal stops
-    # the tool there: a tip this close above a cap top is on it, or a slow descent would never press
-    settle_mm: float = 0.01
-    side_normal_max_z: float = 0.7  # a button-cap contact whose normal has |z| below this hits its side
-    ring_samples: int = 64  # points on the ring's centre circle
-    query_distance_mm: float = 1.0  # pybullet closest-point search radius (>= release_mm)
 
 
 @dataclass(frozen=True, slots=True)

@@ -230,3 +230,34 @@ class EgmPeer:
             self._answered_last = True
             if stop_on_answer:
                 return True
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tests.hardware.egm_peer --port P --cycles N --q0 J1,...,J6`` (radians): the robot side
+    in a process of its own (it shares no GIL with the station under test). Its one stdout line, at the
+    end, is JSON: the seqnos sent, each answer's robot seqno and joints, and the arm at each message."""
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--cycles", type=int, default=250)
+    ap.add_argument("--q0", default=",".join(["0"] * N_JOINTS))
+    ap.add_argument("--pace", choices=("clock", "answered"), default="answered")
+    ap.add_argument("--answer-timeout", type=float, default=5.0)
+    args = ap.parse_args(argv)
+    peer = EgmPeer(args.port, cycles=args.cycles, q0_rad=[float(v) for v in args.q0.split(",")],
+                   pace=args.pace, answer_timeout_s=args.answer_timeout)
+    peer.start()
+    peer.join(args.cycles * CYCLE_S * 50 + 60)
+    print(json.dumps({
+        "sent": peer.sent_seqnos, "answer_timeouts": peer.answer_timeouts, "undecodable": peer.undecodable,
+        "answers": [[a.robot_seqno, list(a.joints_rad)] for a in peer.answers],
+        "positions": [p.tolist() for p in peer.positions],
+    }), flush=True)
+    peer.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
