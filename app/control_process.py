@@ -169,6 +169,7 @@ class TeleopProcess:
         pedal: LinkMirror | None,
         buttons: LinkMirror | None,
         config: TeleopConfig,
+        board: LinkMirror | None = None,
         calibration: Calibration | None = None,
         geometry: PedalGeometry = DEFAULT_GEOMETRY,
         on_sample: Callable[[dict], None] | None = None,
@@ -179,8 +180,9 @@ class TeleopProcess:
 
         self.config = config
         self.pedal, self.buttons = pedal, buttons
-        self._mirrors = {link.name: link for link in (pedal, buttons) if link is not None}
-        self._kinds = {"pedal": pedal, "buttons": buttons}
+        self.board = board
+        self._mirrors = {link.name: link for link in (pedal, buttons, board) if link is not None}
+        self._kinds = {"pedal": pedal, "buttons": buttons, "board": board}
         self._on_sample, self._on_event, self._on_finish = on_sample, on_event, on_finish
         self.peg_spec = load_peg_board()
         self.wire_boards = load_wire_boards()
@@ -319,8 +321,7 @@ class TeleopProcess:
         if kind == "frames":
             mirror = self._mirrors.get(msg[1])
             if mirror is not None:
-                make = protocol.Sample if mirror.kind == protocol.KIND_PEDAL else protocol.Buttons
-                mirror.feed([TimedMessage(make(seq, t_us, data), t_ns) for seq, t_us, data, t_ns in msg[2]])
+                mirror.feed([TimedMessage(_frame(mirror.kind, seq, t_us, data), t_ns) for seq, t_us, data, t_ns in msg[2]])
         elif kind == "link":
             mirror = self._mirrors.get(msg[1])
             if mirror is not None:
@@ -343,6 +344,25 @@ class TeleopProcess:
                 self._on_finish(msg[1])
 
 
+def _frame_data(kind: int, msg: Any) -> Any:
+    """What a frame carries beyond seq and t_us, small for the pipe: counts, a mask, or the board's bytes."""
+    if kind == protocol.KIND_PEDAL:
+        return cast(protocol.Sample, msg).adc  # a pedal link publishes SAMPLE frames only
+    if kind == protocol.KIND_BUTTONS:
+        return cast(protocol.Buttons, msg).mask
+    b = cast(protocol.Board, msg)
+    return (b.pressed, b.leds, b.wire)
+
+
+def _frame(kind: int, seq: int, t_us: int, data: Any) -> Any:
+    """The frame again from `_frame_data`."""
+    if kind == protocol.KIND_PEDAL:
+        return protocol.Sample(seq, t_us, data)
+    if kind == protocol.KIND_BUTTONS:
+        return protocol.Buttons(seq, t_us, data)
+    return protocol.Board(seq, t_us, *data)
+
+
 # ------------------------------------------------------------------------------------ the child
 def _open_links(specs: dict[str, LinkSpec | None]) -> dict[str, PolledLink | None]:
     return {role: None if spec is None else PolledLink(
@@ -362,12 +382,9 @@ class _Handover:
         self._flushed_at = time.monotonic()
         self._status_now = False
         for link in self.links:
-            pedal = link.kind == protocol.KIND_PEDAL
             frames = self.frames[link.name]
-            def keep(tm: TimedMessage, frames: list[tuple] = frames, pedal: bool = pedal) -> None:
-                msg = tm.msg  # a pedal link publishes SAMPLE frames, a button box BUTTONS frames
-                data = cast(protocol.Sample, msg).adc if pedal else cast(protocol.Buttons, msg).mask
-                frames.append((msg.seq, msg.t_us, data, tm.t_ns))
+            def keep(tm: TimedMessage, frames: list[tuple] = frames, kind: int = link.kind) -> None:
+                frames.append((tm.msg.seq, tm.msg.t_us, _frame_data(kind, tm.msg), tm.t_ns))
 
             link.add_listener(keep)
             link.add_state_listener(lambda _up: setattr(self, "_status_now", True))
@@ -435,7 +452,8 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
                 done.set()
         handover.tick()
 
-    teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], tared=tares.tared, config=config,
+    teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], board=links["board"], tared=tares.tared,
+                    config=config,
                     on_sample=handover.sample, on_event=lambda k, ev: out.put(("event", k, ev)),
                     on_finish=on_finish, on_snapshot=lambda snap: out.put_snapshot(("snap", snap)),
                     pre_tick=pre_tick, on_figures=lambda bucket: out.put(("fig", bucket)),

@@ -34,6 +34,13 @@ class Settings(BaseSettings):
         description="Serial device or URL of the six-button foot box; 'virtual' spawns one; 'sim' runs its "
         "firmware on an emulated Mega; 'none' disables it.",
     )
+    board_port: str = Field(
+        "none",
+        description="Serial device or URL of the task boards' Mega (SPEC §5 BOARD frames: peg presses, wire "
+        "contacts); 'virtual' spawns a virtual board (driven at /api/virtual/board); 'sim' runs its firmware "
+        "on an emulated Mega; 'none': the simulated arm's contacts score the tasks. With a board, presses and "
+        "wire contacts are the board's (docs/ARM.md).",
+    )
     host: str = Field("127.0.0.1", description="Address the web server binds to.")
     port: int = Field(8000, ge=1, le=65535, description="Port of the web server.")
     viser_port: int = Field(8080, ge=0, le=65535, description="Port of the viser 3D view; 0 disables it.")
@@ -114,7 +121,7 @@ class Settings(BaseSettings):
         "development", description="'production' refuses virtual devices."
     )
 
-    @field_validator("pedal_port", "buttons_port")
+    @field_validator("pedal_port", "buttons_port", "board_port")
     @classmethod
     def _port_not_blank(cls, v: str) -> str:
         if not v.strip():

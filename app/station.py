@@ -55,6 +55,7 @@ class Station:
         self.virtual: dict[str, VirtualProcess] = {}
         self.pedal: SerialLink | None = None
         self.buttons: SerialLink | None = None
+        self.board: SerialLink | None = None  # the task boards' Mega (STATION_BOARD_PORT), if any
         self.teleop: ControlLoop | None = None  # Teleop, or TeleopProcess: the same contract
         # the recorded pedal trial running now: every pedal frame the link receives is kept for it, beside
         # the loop's ticks (a late loop maps only the newest frame; the record keeps them all)
@@ -69,6 +70,7 @@ class Station:
         try:
             pedal_url = self._device_url("pedal", s.pedal_port, s.pedal_rate_hz)
             buttons_url = self._device_url("buttons", s.buttons_port, s.buttons_rate_hz)
+            board_url = self._device_url("board", s.board_port, protocol.BOARD_RATE_HZ)
         except Exception:
             self.stop()
             raise
@@ -83,6 +85,10 @@ class Station:
             self.buttons = link_cls(buttons_url, kind=protocol.KIND_BUTTONS, baudrate=s.baudrate,
                                     desired_rate_hz=s.buttons_rate_hz, name="buttons")
             self.buttons.start()
+        if board_url:
+            self.board = link_cls(board_url, kind=protocol.KIND_BOARD, baudrate=s.baudrate, desired_rate_hz=None,
+                                  name="board")
+            self.board.start()
         arm_link = None if s.arm == "virtual" else EgmArmConfig(
             port=s.arm_port, controller=s.arm_controller, start_speed_mm_s=s.arm_start_speed_mm_s)
         config = TeleopConfig(rate_hz=s.control_rate_hz, arm_link=arm_link, watchdog=WatchdogConfig(
@@ -93,7 +99,9 @@ class Station:
             pedal, buttons = self.pedal, self.buttons  # LinkMirrors here (link_cls above)
             assert pedal is None or isinstance(pedal, LinkMirror)
             assert buttons is None or isinstance(buttons, LinkMirror)
-            self.teleop = TeleopProcess(pedal=pedal, buttons=buttons,
+            board = self.board
+            assert board is None or isinstance(board, LinkMirror)
+            self.teleop = TeleopProcess(pedal=pedal, buttons=buttons, board=board,
                                         config=config,
                                         calibration=self.calibration, geometry=self.geometry,
                                         on_sample=self._on_sample, on_event=self._on_event,
@@ -101,7 +109,8 @@ class Station:
             self.teleop.start()
             self._send_tare()
         else:
-            self.teleop = Teleop(pedal=self.pedal, buttons=self.buttons, tared=self.tared, config=config,
+            self.teleop = Teleop(pedal=self.pedal, buttons=self.buttons, board=self.board, tared=self.tared,
+                                 config=config,
                                  on_sample=self._on_sample, on_event=self._on_event, on_finish=self._on_finish)
             self.teleop.start()
         if self.recorder is not None and self.sessionmaker is not None:
@@ -123,7 +132,7 @@ class Station:
         return CaptureRecorder(link, recorder=self.recorder, sessionmaker=self.sessionmaker, tared=self.tared,
                                geometry=self.geometry, interface=interface).start()
 
-    def _device_url(self, kind: Literal["pedal", "buttons"], port: str, rate: int) -> str | None:
+    def _device_url(self, kind: Literal["pedal", "buttons", "board"], port: str, rate: int) -> str | None:
         if port == "none":
             return None
         if port not in ("virtual", "sim"):
@@ -144,7 +153,7 @@ class Station:
             if follower is not None:
                 follower.stop()
         self.captures = self.button_captures = None
-        for link in (self.pedal, self.buttons):
+        for link in (self.pedal, self.buttons, self.board):
             if link is not None:
                 link.stop()
         for vp in self.virtual.values():

@@ -30,10 +30,14 @@ from app.control.ratelaw import ForceRateLaw, RateLaw, ZeroRegion
 from app.control.safety import SafetyConfig, SafetyEvent, SafetyGate
 from app.control.watchdog import Bucket, FigureWindow, TickFigures, Watchdog, WatchdogConfig
 from app.sim.boards import load_peg_board, load_wire_boards
+from app.sim.events import PinOffButton, PinOnButton, RingTouchesWire
 from app.sim.kinematics import ArmConfig, ArmState
+from app.tasks.board_events import BoardEvents
 from app.tasks.peg import PegScoring, PegScoringConfig
 from app.tasks.wire import WireScoring
+from hardware import protocol
 from hardware.arm.egm import ROBOT_CYCLE_S
+from hardware.link import TimedMessage
 from hardware.pedal.fast_statics import StaticsFastPath
 from hardware.pedal.geometry import DEFAULT_GEOMETRY
 
@@ -48,6 +52,9 @@ if TYPE_CHECKING:
     from hardware.protocol import Buttons, Sample
 
 log = logging.getLogger(__name__)
+
+# the simulation's contacts a task board reports itself: with a board, scoring takes the board's
+SIM_TWINS_OF_BOARD_EVENTS = (PinOnButton, PinOffButton, RingTouchesWire)
 
 Task = Literal["peg", "wire"]
 Interface = Literal["pedal", "buttons"]
@@ -138,6 +145,7 @@ class Teleop:
         clock: Callable[[], int] = time.monotonic_ns,
         wait_until: Callable[[int], object] | None = None,
         wait_readable: Callable[[int, int], bool] | None = None,
+        board: Any = None,
     ) -> None:
         self.config = config or TeleopConfig()
         self.pedal = pedal
@@ -158,6 +166,14 @@ class Teleop:
         # ports meanwhile (the control process) or not (a thread beside the station's link threads)
         self._wait_readable = wait_readable or _select_until
         self._publish_every = self.config.publish_every
+        # the task board's link (STATION_BOARD_PORT): with one, presses and wire contacts are the board's
+        # (every frame, from the link's listener: a tap shorter than a tick is two frames), not the sim's
+        self.board = board
+        self._board_events = BoardEvents()
+        self._board_t_fed = 0
+        self._board_frames: deque[TimedMessage] = deque(maxlen=10_000)
+        if board is not None:
+            board.add_listener(self._board_frames.append)
         self._requests: deque[tuple[Callable[[Arm], Any], concurrent.futures.Future]] = deque()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -610,7 +626,10 @@ class Teleop:
             if self._last_tcp is not None:
                 self._path_mm += float(np.linalg.norm(tcp - self._last_tcp))
             self._last_tcp = tcp
-            self._scoring.feed_all(state.events, now)
+            if self.board is None:
+                self._scoring.feed_all(state.events, now)
+            else:
+                self._feed_board(self._scoring, state.events, now)
             self._scoring.tick(now)
             self._emit_measures()
             if self._on_sample is not None:
@@ -725,6 +744,13 @@ class Teleop:
         self._state = state
         self._run, self._scoring = spec, scoring
         self._run_started_ns = now
+        if self.board is not None:
+            self._board_frames.clear()
+            latest = self.board.latest
+            self._board_events.restart(None if latest is None else cast("protocol.Board", latest.msg))
+            self._board_t_fed = now
+            if spec.task == "peg":  # A3.4.1: every LED on, or every LED off, at the start
+                self.board.send(protocol.SetLeds(protocol.PEG_MASK_ALL if spec.led_start == "on" else 0))
         self._measures_sent = 0
         self._path_mm = 0.0
         self._last_tcp = np.asarray(state.tcp_mm)
@@ -737,6 +763,20 @@ class Teleop:
                 "start_plate": spec.start_plate if spec.task == "wire" else None,
                 "finish_plate": spec.finish_plate, "tool": spec.tool,
                 "arrangement": spec.arrangement if spec.task == "peg" else None}
+
+    def _feed_board(self, scoring: PegScoring | WireScoring, sim_events: tuple, now: int) -> None:
+        """Presses and wire contacts from the board's frames (each at its arrival, never before the last
+        event fed nor after this tick); the simulation's other contacts (wrong hits, the wire's plates)."""
+        t_last = self._board_t_fed
+        while self._board_frames:
+            tm = self._board_frames.popleft()
+            for t_ns, ev in self._board_events.feed(cast("protocol.Board", tm.msg), tm.t_ns):
+                t_last = min(max(t_ns, t_last), now)
+                scoring.feed(ev, t_last)
+        self._board_t_fed = t_last
+        for ev in sim_events:
+            if not isinstance(ev, SIM_TWINS_OF_BOARD_EVENTS):
+                scoring.feed(ev, now)
 
     def _run_done(self) -> bool:
         s = self._scoring
@@ -777,6 +817,8 @@ class Teleop:
         if reason:
             res["stop_reason"] = reason
         res["stopped_by"] = by
+        # where the presses and wire contacts came from: the task board's Mega (or virtual board) or pybullet
+        res["contacts_from"] = "board" if self.board is not None else "simulation"
         res["task_clock_s"] = scoring.clock_s(now)
         if detached:
             spec = replace(spec, trial_id=None)  # the caller writes it to the trial; on_finish must not

@@ -53,6 +53,7 @@ BUTTON_MASK_ALL = 0x3F
 # (60, 40, 35, 25, 20 mm); wire bit 0 is the ring touching the wire, bit 1 the buzzer sounding.
 BOARD_PEGS = 5
 PEG_MASK_ALL = (1 << BOARD_PEGS) - 1  # 0x1F
+BOARD_RATE_HZ = 200  # SPEC §5: a board sends at 200 Hz, and at once on any change
 WIRE_TOUCHING = 1 << 0
 WIRE_BUZZER = 1 << 1
 WIRE_MASK_ALL = WIRE_TOUCHING | WIRE_BUZZER

@@ -95,11 +95,27 @@ def virtual_buttons(body: ButtonsIn, station: StationDep) -> dict:
     return _command(station, "buttons", mask=body.mask)
 
 
+class BoardIn(StrictIn):
+    """What the virtual task board's hardware does now: pegs held, one peg tapped, the ring on the wire."""
+
+    pegs: int | None = Field(None, ge=0, le=31, description="bit i: peg i + 1's button held")
+    tap: int | None = Field(None, ge=1, le=5, description="peg 1..5 pressed and released (two frames)")
+    wire: bool | None = Field(None, description="the ring touches the wire (true) or not")
+
+
+@router.put("/api/virtual/board", tags=["virtual devices"], summary="Press pegs or touch the wire of the virtual board")
+def virtual_board(body: BoardIn, station: StationDep) -> dict:
+    cmd = body.model_dump(exclude_none=True)
+    if not cmd:
+        raise HTTPException(422, "give pegs, tap or wire")
+    return _command(station, "board", **cmd)
+
+
 @router.post("/api/virtual/{kind}/{action}", tags=["virtual devices"],
              summary="Unplug or replug a virtual device")
 def virtual_plug(kind: str, action: str, station: StationDep) -> dict:
-    if kind not in ("pedal", "buttons"):
-        raise HTTPException(404, f"no virtual device {kind!r}; use pedal or buttons")
+    if kind not in ("pedal", "buttons", "board"):
+        raise HTTPException(404, f"no virtual device {kind!r}; use pedal, buttons or board")
     if action not in ("unplug", "replug"):
         raise HTTPException(404, f"unknown action {action!r}; use unplug or replug")
     return _command(station, kind, action=action)

@@ -94,6 +94,7 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("POST", "/api/pedal/tare"): "run",
     ("PUT", "/api/virtual/foot"): "run",
     ("PUT", "/api/virtual/buttons"): "run",
+    ("PUT", "/api/virtual/board"): "run",
     ("POST", "/api/virtual/{kind}/{action}"): "run",
     ("WS", "/ws/live"): "read",
     # the control loop

@@ -36,8 +36,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from app.sim.boards import Box, PegBoard, WireBoard, load_tools
+from app.sim.events import SimEvent
 from app.sim.irb120 import N_JOINTS, ToolName, ToolSet
 from app.sim.kinematics import ArmConfig, ArmState, DLSController, clip_to_workspace, tool_yaw
+from app.sim.wire_contacts import WireContacts
 from app.transforms import quat_xyzw_from_matrix
 from hardware.arm.egm import DEFAULT_PORT, ROBOT_CYCLE_S, EgmSensorLink, RobotState
 
@@ -82,6 +84,7 @@ class EgmArm:
         self._tool: ToolName = tool
         self._ctl = DLSController(self.config, self.tools.T_flange_tcp(tool))
         self._workspace: Box = self.config.workspace
+        self._wire: WireContacts | None = None  # the wire board's plates, found from the measured pose
         self.link = EgmSensorLink(port=self.link_config.port, host=self.link_config.host)
         self._msg: RobotState | None = None  # the message this tick answers (None until one came)
         self._answered_seqno: int | None = None
@@ -221,6 +224,8 @@ class EgmArm:
         for wp in waypoints:
             self._move_to(wp, yaw_rad, deadline)
         self.hold()
+        if self._wire is not None:
+            self._wire.reset()  # the start's contacts as edges from "touching nothing", as ArmSim.reset does
         return self._state(self._msg, False, False, False, self._ctl.manipulability())
 
     def _move_to(self, goal: np.ndarray, yaw_rad: float, deadline: float) -> None:
@@ -262,10 +267,13 @@ class EgmArm:
         self._ctl.set_q(q)
 
     def load_board(self, board: PegBoard | WireBoard, *, use_board_workspace: bool = True) -> None:
-        """A real board is on the table already: only its workspace box applies (contacts come from the
-        board's own Mega, STATION_BOARD_PORT)."""
+        """A real board is on the table already: its workspace box applies, and on the wire board the
+        ring's end plates are found from the measured pose (the presses and the wire circuit are the
+        board's own Mega's, STATION_BOARD_PORT)."""
         if use_board_workspace:
             self._workspace = board.workspace
+        self._wire = (WireContacts(board=board, ring=self.tools.ring, config=self.config.contact)
+                      if isinstance(board, WireBoard) else None)
 
     def close(self) -> None:
         self.link.close()
@@ -301,11 +309,12 @@ class EgmArm:
         if self._prev_tcp is not None and msg.t_ns > self._prev_t_ns:
             vel = (tcp - self._prev_tcp) / ((msg.t_ns - self._prev_t_ns) / 1e9)
         self._prev_tcp, self._prev_t_ns = tcp.copy(), msg.t_ns
+        events: tuple[SimEvent, ...] = () if self._wire is None else self._wire.update(T).events
         return ArmState(
             q_rad=tuple(q.tolist()), qd_rad_s=(0.0,) * N_JOINTS,
             tcp_mm=(float(tcp[0]), float(tcp[1]), float(tcp[2])),
             tcp_quat_xyzw=quat_xyzw_from_matrix(T[:3, :3]), tool_yaw_rad=tool_yaw(T[:3, :3]),
             tcp_velocity_mm_s=(float(vel[0]), float(vel[1]), float(vel[2])),
             limited=limited, singular=singular, outside_workspace=outside, blocked=False,
-            manipulability=w, events=(),
+            manipulability=w, events=events,
         )

@@ -1,4 +1,4 @@
-"""Typed contact events produced by the simulation for the pure scoring state machines.
+"""Typed contact events, from the simulation or a task board, for the pure scoring state machines.
 
 Why a module of its own: the scoring machines (``app/tasks``) must be testable without pybullet, so the
 only thing they share with the simulation is this vocabulary of small frozen dataclasses. The events
@@ -78,9 +78,26 @@ class RingOnPlate:
     touching: bool
 
 
-SimEvent = PinOnButton | PinOffButton | PinHitWrong | RingTouchesWire | RingOnPlate
+@dataclass(frozen=True, slots=True)
+class ButtonClosed:
+    """A task board's peg button ``button_id`` closed its switch (edge): a press, as the board's Mega
+    reports it (SPEC §5 ``BOARD``, `app.tasks.board_events`). The button's own travel is the criterion."""
+
+    button_id: int
+
+
+@dataclass(frozen=True, slots=True)
+class ButtonOpened:
+    """A task board's peg button ``button_id`` opened again (edge; follows its ButtonClosed)."""
+
+    button_id: int
+
+
+SimEvent = PinOnButton | PinOffButton | PinHitWrong | RingTouchesWire | RingOnPlate | ButtonClosed | ButtonOpened
 
 __all__ = [
+    "ButtonClosed",
+    "ButtonOpened",
     "PinHitWrong",
     "PinOffButton",
     "PinOnButton",

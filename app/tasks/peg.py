@@ -34,7 +34,15 @@ import logging
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
-from app.sim.events import PinHitWrong, PinOffButton, PinOnButton, SimEvent, WrongKind
+from app.sim.events import (
+    ButtonClosed,
+    ButtonOpened,
+    PinHitWrong,
+    PinOffButton,
+    PinOnButton,
+    SimEvent,
+    WrongKind,
+)
 from app.tasks.clock import Stopwatch, ns_to_s, s_to_ns
 
 logger = logging.getLogger(__name__)
@@ -233,9 +241,14 @@ class PegScoring:
         self._advance(now_ns)
         if isinstance(event, PinOnButton):
             self._on_button(event, now_ns)
-        elif isinstance(event, PinOffButton):
+        elif isinstance(event, PinOffButton | ButtonOpened):
             self._check_id(event.button_id)
             self._contacts.pop(event.button_id, None)
+        elif isinstance(event, ButtonClosed):  # a board's switch: the press is the button's own
+            self._check_id(event.button_id)
+            if event.button_id not in self._contacts:
+                self._contacts[event.button_id] = _Contact(onset_ns=now_ns)
+                self._count_press(event.button_id, now_ns, depth_mm=0.0, force_n=0.0, dwell_ms=0.0)
         elif isinstance(event, PinHitWrong):
             self._on_wrong(event, now_ns)
         self._check_time_limit(now_ns)
@@ -331,24 +344,27 @@ class PegScoring:
         if not self.config.press.met(depth_mm=c.peak_depth_mm, force_n=c.peak_force_n, dwell_ms=dwell_ms):
             return
         c.counted = True
-        repeat = self._done[ev.button_id]
+        self._count_press(ev.button_id, now_ns, depth_mm=c.peak_depth_mm, force_n=c.peak_force_n, dwell_ms=dwell_ms)
+
+    def _count_press(self, button_id: int, now_ns: int, *, depth_mm: float, force_n: float, dwell_ms: float) -> None:
+        repeat = self._done[button_id]
         if not repeat:
-            self._done[ev.button_id] = True
-            self._order.append(ev.button_id)
+            self._done[button_id] = True
+            self._order.append(button_id)
             self._clock.start(now_ns)  # first light: time 0 (no-op afterwards)
         self._presses.append(
             Press(
-                button_id=ev.button_id,
+                button_id=button_id,
                 t_ns=now_ns,
                 t_s=self._t_s(now_ns),
                 clock_s=self._clock.elapsed_s(now_ns),
-                depth_mm=c.peak_depth_mm,
-                force_n=c.peak_force_n,
+                depth_mm=depth_mm,
+                force_n=force_n,
                 dwell_ms=dwell_ms,
                 repeat=repeat,
             )
         )
-        logger.debug("peg press button=%d repeat=%s t=%.3fs", ev.button_id, repeat, self._t_s(now_ns))
+        logger.debug("peg press button=%d repeat=%s t=%.3fs", button_id, repeat, self._t_s(now_ns))
         if all(self._done):
             self._clock.stop(now_ns)  # last light: the end
             self._check_time_limit(now_ns)

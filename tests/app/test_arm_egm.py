@@ -54,7 +54,8 @@ def egm_station(request, tmp_path_factory) -> Iterator[tuple[TestClient, int]]:
     port = _free_udp_port()
     settings = Settings(data_dir=tmp_path_factory.mktemp(request.param) / "data", viser_port=0,
                         control_process=request.param == "process", arm="egm", arm_port=port,
-                        arm_start_speed_mm_s=100.0, buttons_port="none", _env_file=None)
+                        arm_start_speed_mm_s=100.0, buttons_port="none", board_port="virtual",
+                        _env_file=None)
     for client in started(settings):
         def first_snapshot(c: TestClient = client) -> bool:
             return "arm" in c.get("/api/teleop/state").json()["snapshot"]
@@ -149,6 +150,43 @@ def test_a_run_starts_with_a_move_over_the_boards_and_a_lost_arm_interrupts_it(e
     last = (last if isinstance(last, list) else last["results"])[-1]
     assert last["status"] == "interrupted" and "lost arm" in last["result"]["stop_reason"]
     assert c.post("/api/teleop/run", json={"task": "peg", "interface": "pedal"}).status_code == 409
+
+
+def test_on_a_real_bench_the_board_scores_presses_and_wire_contacts(egm_station) -> None:
+    """No simulation at all: the presses and the wire contact are the board's frames (SPEC §5)."""
+    c, port = egm_station
+    ctl = _model()
+    peer = _peer(port, cycles=3000, q0=ctl.solve_ik(np.asarray(ArmConfig().home_tcp_mm), 0.0))
+    try:
+        wait_for(lambda: _arm(c)["connected"], 30)
+        r = c.post("/api/teleop/run", json={"task": "peg", "interface": "pedal", "kind": "trial"})
+        assert r.status_code == 200, r.text
+        board = {}
+        for peg in (3, 1, 5, 2, 4):
+            board = c.put("/api/virtual/board", json={"tap": peg}).json()
+        assert board["board"]["leds"] == 0b11111  # the board toggled each LED itself (SPEC §5)
+        wait_for(lambda: c.get("/api/teleop/state").json()["snapshot"]["run"] is None, 10)
+        peg_result = c.get("/api/teleop/results").json()[-1]
+        assert peg_result["status"] == "completed", peg_result
+        presses = peg_result["result"]["presses"]
+        assert [p["button_id"] for p in presses] == [2, 0, 4, 1, 3] and peg_result["result"]["contacts_from"] == "board"
+
+        r = c.post("/api/teleop/run", json={"task": "wire", "interface": "pedal", "kind": "practice"})
+        assert r.status_code == 200, r.text
+        def alarm() -> bool:
+            return bool(c.get("/api/teleop/state").json()["snapshot"]["run"]["alarm"])
+
+        assert not alarm()
+        c.put("/api/virtual/board", json={"wire": True})  # the board's circuit closes: scoring hears it
+        wait_for(alarm, 5)
+        c.put("/api/virtual/board", json={"wire": False})
+        wait_for(lambda: not alarm(), 5)
+        stopped = c.post("/api/teleop/stop").json()
+        assert stopped["result"]["contacts_from"] == "board"
+        _report(peer, 120)
+    finally:
+        if peer.poll() is None:
+            peer.kill()
 
 
 def test_a_loop_on_an_egm_arm_never_loads_pybullet() -> None:
