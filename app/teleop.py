@@ -529,7 +529,8 @@ class Teleop:
             except Exception as exc:  # a bug must not leave the arm moving or kill the loop
                 self._tick_failed(exc)
             tick_us = (time.perf_counter() - t0) * 1e6
-            answer_ns = self._clock() - msg.t_ns
+            answered = arm.answered_ns if arm.answered_seqno == msg.seqno else None
+            answer_ns = (answered if answered is not None else self._clock()) - msg.t_ns
             self.answer_ns.append(answer_ns)
             self._tick_us.append(tick_us)
             self.ticks += 1
@@ -604,7 +605,11 @@ class Teleop:
 
     def _tick(self, arm: Arm, now: int, dt: float) -> None:
         self._now = now
-        self._serve(arm)
+        # an arm over EGM is answered first and the requests and the hand-over come after: the answer
+        # waits for nothing but the input (an e-stop queued now takes the next message, 4 ms on)
+        answer_first = isinstance(arm, EgmArm)
+        if not answer_first:
+            self._serve(arm)
 
         cmd, fresh_ns, connected, neutral, new_frame_ns = self._input(now)
         prev = self._state
@@ -621,6 +626,9 @@ class Teleop:
             self._latency_now = self._clock() - new_frame_ns
             self.latency_ns.append(self._latency_now)
         self._state = state
+        if answer_first:
+            self._serve(arm)
+            state = self._state  # a request (a run's start) may have moved the arm
         tcp = np.asarray(state.tcp_mm)
         if self._run is not None and self._scoring is not None:
             if self._last_tcp is not None:

@@ -88,6 +88,7 @@ class EgmArm:
         self.link = EgmSensorLink(port=self.link_config.port, host=self.link_config.host)
         self._msg: RobotState | None = None  # the message this tick answers (None until one came)
         self._answered_seqno: int | None = None
+        self.answered_ns = 0  # when the latest answer went out (monotonic): the loop's message -> answer
         self._last_msg_ns: int | None = None
         self._seated = False  # the model sits on the measured joints (a fresh session, after a loss)
         self._held = False
@@ -146,6 +147,11 @@ class EgmArm:
             self.link.reset_target()
 
     @property
+    def answered_seqno(self) -> int | None:
+        """The controller's seqno of the message answered last."""
+        return self._answered_seqno
+
+    @property
     def connected(self) -> bool:
         return not self._lost
 
@@ -195,6 +201,7 @@ class EgmArm:
             return
         sent = self.link.answer(msg, self._ctl.q)
         if sent is not None:
+            self.answered_ns = time.monotonic_ns()
             self._answered_seqno = msg.seqno
             if not np.array_equal(sent, self._ctl.q):
                 # the link's limits cut the step: the model follows what the controller was told
