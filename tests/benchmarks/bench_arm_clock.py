@@ -44,6 +44,17 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _home_joints() -> str:
+    """The joints of the station's home pose with the pin, where the 1 kHz runs' arm starts too."""
+    import numpy as np
+
+    from app.sim.boards import load_tools
+    from app.sim.kinematics import ArmConfig, DLSController
+
+    ctl = DLSController(ArmConfig(), load_tools().T_flange_tcp("pin"))
+    return ",".join(f"{v:.12f}" for v in ctl.solve_ik(np.asarray(ArmConfig().home_tcp_mm), 0.0))
+
+
 def _tree(root: int) -> dict[int, str]:
     """pid -> short name of `root` and every process under it."""
     parents: dict[int, int] = {}
@@ -102,8 +113,7 @@ def measure(*, arm: str, loaded: bool) -> dict:
         if arm == "egm":
             cycles = int((WINDOW_S + 6.0) / 0.004)
             peer = subprocess.Popen([sys.executable, "-m", "tests.hardware.egm_peer", "--port", str(egm_port),
-                                     "--cycles", str(cycles), "--pace", "clock",
-                                     "--q0=0,0.1,0.35,0,1.12,-1.5707963"],
+                                     "--cycles", str(cycles), "--pace", "clock", "--q0=" + _home_joints()],
                                     cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.PIPE, text=True)
         stop_view = threading.Event()
         view_rate: list[float] = []
@@ -130,7 +140,9 @@ def measure(*, arm: str, loaded: bool) -> dict:
             time.sleep(0.2)
         cpu1, t1 = _cpu_ticks(pids), time.monotonic()
         fig = http.get("/api/teleop/state").json()["figures"]
-        snap_arm = http.get("/api/teleop/state").json()["snapshot"].get("arm", {})
+        snap = http.get("/api/teleop/state").json()["snapshot"]
+        snap_arm = snap.get("arm", {})
+        row_watchdog = snap.get("watchdog", {}).get("stops")
         results = [q.get(timeout=60) for _ in procs]
         for p in procs:
             p.join(10)
@@ -149,6 +161,7 @@ def measure(*, arm: str, loaded: bool) -> dict:
         if pid in cpu0 and pid in cpu1:
             cpu[name] = cpu.get(name, 0.0) + 100.0 * (cpu1[pid] - cpu0[pid]) / CLK_TCK / (t1 - t0)
     row["cpu"] = cpu
+    row["watchdog_stops_total"] = row_watchdog
     if rep is not None:
         answered = {a[0] for a in rep["answers"]}
         row["robot_sent"] = len(rep["sent"])
