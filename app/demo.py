@@ -37,6 +37,7 @@ import argparse
 import json
 import logging
 import math
+import socket
 import sys
 import time
 from collections.abc import Callable
@@ -46,8 +47,10 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from app.control.buttons import BACKWARD, DOWN, FORWARD, LEFT, RIGHT, UP, ButtonLawConfig
+from app.control.egm_arm import EgmArmConfig
 from app.control.ratelaw import ForceRateConfig
 from app.sim.boards import PegBoard, WireBoard, load_peg_board, load_tools, load_wire_boards
+from app.sim.controller_process import VirtualControllerProcess
 from app.teleop import RunResult, RunSpec, Teleop, TeleopConfig
 from hardware import protocol
 from hardware.link import SerialLink
@@ -366,6 +369,14 @@ class DemoOptions:
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     # "sim": the real Mega firmware on the emulated board (hardware.firmware) instead of the imitation
     device: Literal["virtual", "sim"] = "virtual"
+    # "sim": pybullet's arm inside the loop; "virtual": the virtual controller over EGM, scored by its board
+    arm: Literal["sim", "virtual"] = "sim"
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
 
 
 def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -387,7 +398,19 @@ def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
     link: SerialLink | None = None
     teleop: Teleop | None = None
     hand: Hand | None = None
+    controller: VirtualControllerProcess | None = None
+    board: SerialLink | None = None
     try:
+        config = TeleopConfig()
+        if opts.arm == "virtual":  # the arm and its board in their own process, as STATION_ARM=virtual
+            port = _free_udp_port()
+            controller = VirtualControllerProcess(station_port=port)
+            controller.start()
+            board = SerialLink(controller.url, kind=protocol.KIND_BOARD, name="board")
+            board.start()
+            _wait(lambda: board is not None and board.connected, 15.0, "the virtual controller's board")
+            config = TeleopConfig(arm_link=EgmArmConfig(port=port, host="127.0.0.1", controller="127.0.0.1",
+                                                        scene=controller.control_path, start_speed_mm_s=200.0))
         device = VirtualProcess(opts.interface, rate_hz=rate, seed=opts.seed, firmware=opts.device == "sim").start()
         kind = protocol.KIND_PEDAL if opts.interface == "pedal" else protocol.KIND_BUTTONS
         link = SerialLink(device.url, kind=kind, desired_rate_hz=rate, name=opts.interface).start()
@@ -401,7 +424,7 @@ def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
                 raise DemoError(str(exc)) from None
         teleop = Teleop(pedal=link if opts.interface == "pedal" else None,
                         buttons=link if opts.interface == "buttons" else None, tared=tares.tared,
-                        config=TeleopConfig()).start()
+                        board=board, config=config).start()
         if opts.interface == "pedal":
             hand = PedalHand(device)
         else:
@@ -439,6 +462,10 @@ def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
             link.stop()
         if device is not None:
             device.stop()
+        if board is not None:
+            board.stop()
+        if controller is not None:
+            controller.stop()
 
 
 def _operate(teleop: Teleop, hand: Hand, opts: DemoOptions, start_tcp: np.ndarray, t_wall: float,
@@ -571,6 +598,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="buttons: speed level index into ButtonLawConfig.levels_mm_s (default: the station's)")
     d.add_argument("--device", choices=("virtual", "sim"), default="virtual",
                    help="virtual: the Python device; sim: the Mega firmware on simavr (docs/FIRMWARE.md)")
+    d.add_argument("--arm", choices=("sim", "virtual"), default="sim",
+                   help="sim: pybullet's arm inside the loop; virtual: the virtual controller over EGM, the "
+                        "presses and wire contacts scored from its board's frames (docs/ARM.md)")
     d.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
     return d
 
@@ -602,7 +632,8 @@ def parse_options(argv: list[str] | None = None) -> DemoOptions:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     return DemoOptions(task=a.task, interface=a.interface, seed=a.seed, rate_hz=a.rate, timeout_s=a.timeout,
-                       arrangement=a.arrangement, wire_path=a.wire_path, level=a.level, device=a.device)
+                       arrangement=a.arrangement, wire_path=a.wire_path, level=a.level, device=a.device,
+                       arm=a.arm)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -76,10 +76,11 @@ class Settings(BaseSettings):
     calibration_file: Path | None = Field(
         None, description="Pedal calibration JSON; default the shipped hardware/calibration/pedal_v1.json."
     )
-    arm: Literal["virtual", "egm"] = Field(
-        "virtual", description="The slave arm: 'virtual' simulates the IRB120 inside the control loop "
-        "(pybullet, ticking at control_rate_hz); 'egm' drives an IRC5 (or a virtual controller) over EGM, "
-        "the station answering each of its messages (docs/ARM.md).")
+    arm: Literal["virtual", "egm", "sim"] = Field(
+        "sim", description="The slave arm. 'egm': an IRC5 over EGM, the loop answering each of its 4 ms "
+        "messages; 'virtual': the same with the virtual controller, a process owning pybullet's IRB120 and "
+        "the task board (python -m app.sim.controller); 'sim': pybullet's IRB120 inside the control loop, "
+        "ticking at control_rate_hz (docs/ARM.md).")
     arm_port: int = Field(
         6510, ge=0, le=65535, description="UDP port the station listens on for the controller's EGM "
         "messages (the IRC5's UDPUC remote port, hardware/arm/rapid/SIO.cfg); 0 picks a free one.")

@@ -7,6 +7,7 @@ tare, and later the control loop and the recorder. Routes and the viewer only re
 from __future__ import annotations
 
 import logging
+import socket
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, cast
@@ -20,6 +21,7 @@ from app.db.recorder import Recorder, SampleRecord, record_loop_event, sample_fr
 from app.db.records import record_run_result
 from app.loop import ControlLoop
 from app.settings import Settings
+from app.sim.controller_process import VirtualControllerProcess
 from app.teleop import RunResult, Teleop, TeleopConfig
 from hardware import protocol
 from hardware.link import SerialLink
@@ -34,6 +36,14 @@ if TYPE_CHECKING:
     from app.viewer import Viewer
 
 log = logging.getLogger(__name__)
+
+VIRTUAL_START_SPEED_MM_S = 200.0  # the virtual arm's way to a start: nobody's hand is near it
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
 
 
 class Station:
@@ -71,6 +81,9 @@ class Station:
             pedal_url = self._device_url("pedal", s.pedal_port, s.pedal_rate_hz)
             buttons_url = self._device_url("buttons", s.buttons_port, s.buttons_rate_hz)
             board_url = self._device_url("board", s.board_port, protocol.BOARD_RATE_HZ)
+            arm_link = self._arm_link()
+            if s.arm == "virtual" and board_url is None:  # the virtual controller's own board
+                board_url = self.virtual["arm"].url
         except Exception:
             self.stop()
             raise
@@ -89,8 +102,6 @@ class Station:
             self.board = link_cls(board_url, kind=protocol.KIND_BOARD, baudrate=s.baudrate, desired_rate_hz=None,
                                   name="board")
             self.board.start()
-        arm_link = None if s.arm == "virtual" else EgmArmConfig(
-            port=s.arm_port, controller=s.arm_controller, start_speed_mm_s=s.arm_start_speed_mm_s)
         config = TeleopConfig(rate_hz=s.control_rate_hz, arm_link=arm_link, watchdog=WatchdogConfig(
             late_after_ms=s.control_late_ms, late_run=s.control_late_run))
         if s.control_process:
@@ -131,6 +142,21 @@ class Station:
             return None
         return CaptureRecorder(link, recorder=self.recorder, sessionmaker=self.sessionmaker, tared=self.tared,
                                geometry=self.geometry, interface=interface).start()
+
+    def _arm_link(self) -> EgmArmConfig | None:
+        """The arm the loop drives: None for pybullet's inside the loop (`sim`), else an EGM link: to the
+        lab's IRC5 (`egm`) or to the virtual controller this starts (`virtual`)."""
+        s = self.settings
+        if s.arm == "sim":
+            return None
+        if s.arm == "egm":
+            return EgmArmConfig(port=s.arm_port, controller=s.arm_controller, start_speed_mm_s=s.arm_start_speed_mm_s)
+        port = _free_udp_port()
+        vc = VirtualControllerProcess(station_port=port, run_dir=self.run_dir)
+        vc.start()
+        self.virtual["arm"] = vc
+        return EgmArmConfig(port=port, host="127.0.0.1", controller="127.0.0.1", scene=vc.control_path,
+                            start_speed_mm_s=max(s.arm_start_speed_mm_s, VIRTUAL_START_SPEED_MM_S))
 
     def _device_url(self, kind: Literal["pedal", "buttons", "board"], port: str, rate: int) -> str | None:
         if port == "none":

@@ -25,18 +25,24 @@ Nothing here imports pybullet: a station on a real arm loads no simulation in it
 
 from __future__ import annotations
 
+import contextlib
+import json
 import logging
 import math
+import os
+import select
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from app.sim.boards import Box, PegBoard, WireBoard, load_tools
-from app.sim.events import SimEvent
+from app.sim.events import PinHitWrong, SimEvent
 from app.sim.irb120 import N_JOINTS, ToolName, ToolSet
 from app.sim.kinematics import ArmConfig, ArmState, DLSController, clip_to_workspace, tool_yaw
 from app.sim.wire_contacts import WireContacts
@@ -44,6 +50,66 @@ from app.transforms import quat_xyzw_from_matrix
 from hardware.arm.egm import DEFAULT_PORT, ROBOT_CYCLE_S, EgmSensorLink, RobotState
 
 log = logging.getLogger(__name__)
+
+
+class VirtualScene:
+    """The station's side of the virtual controller's scene socket (``app.sim.controller --control``).
+
+    A real bench's boards and tools are changed by hand; the virtual controller's are changed by
+    `load` (the board, the tool), and its simulated wrong hits (a peg's side, the board plate, which no
+    board signals) come back as datagrams that `events` drains without waiting, on the loop's thread."""
+
+    def __init__(self, controller_path: Path, own_path: Path) -> None:
+        self.controller_path = controller_path
+        self.own_path = own_path
+        with contextlib.suppress(FileNotFoundError):
+            own_path.unlink()
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._sock.bind(str(own_path))
+        self._sock.setblocking(False)
+        self._pending: list[SimEvent] = []
+
+    def command(self, cmd: dict, timeout_s: float = 10.0) -> dict:
+        """Send one scene command and wait for its answer (wrong hits read meanwhile are kept)."""
+        try:
+            self._sock.sendto(json.dumps(cmd).encode(), str(self.controller_path))
+        except OSError as exc:
+            raise ArmLinkError(f"the virtual controller's scene socket: {exc}") from None
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise ArmLinkError(f"the virtual controller did not answer {cmd} in {timeout_s:g} s")
+            ready, _, _ = select.select([self._sock], [], [], remaining)
+            if not ready:
+                continue
+            msg = json.loads(self._sock.recv(65536))
+            if "event" in msg:
+                self._keep(msg)
+                continue
+            if not msg.get("ok"):
+                raise ArmLinkError(f"the virtual controller refused {cmd}: {msg.get('error')}")
+            return dict(msg)
+
+    def events(self) -> list[SimEvent]:
+        while True:
+            try:
+                msg = json.loads(self._sock.recv(65536))
+            except (BlockingIOError, InterruptedError):
+                break
+            if "event" in msg:
+                self._keep(msg)
+        out, self._pending = self._pending, []
+        return out
+
+    def _keep(self, msg: dict) -> None:
+        if msg.get("event") == "wrong_hit" and msg.get("kind") in ("peg_side", "board"):
+            self._pending.append(PinHitWrong(kind=msg["kind"], body=str(msg.get("body", ""))))
+
+    def close(self) -> None:
+        self._sock.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.own_path.unlink()
 
 
 class ArmLinkError(RuntimeError):
@@ -62,6 +128,8 @@ class EgmArmConfig:
     safe_height_mm: float = 150.0  # the move to a start goes over the boards at least this high (world z)
     start_tolerance_mm: float = 0.5  # the start counts as reached when the measured TCP is this close
     start_timeout_s: float = 20.0  # a move to the start that takes longer has failed (the arm is held)
+    # the virtual controller's scene socket (STATION_ARM=virtual): boards and tools are changed through it
+    scene: Path | None = None
 
     def __post_init__(self) -> None:
         if not 0 <= self.port < 65536:
@@ -86,6 +154,8 @@ class EgmArm:
         self._workspace: Box = self.config.workspace
         self._wire: WireContacts | None = None  # the wire board's plates, found from the measured pose
         self.link = EgmSensorLink(port=self.link_config.port, host=self.link_config.host)
+        scene = self.link_config.scene
+        self.scene = None if scene is None else VirtualScene(scene, scene.with_name(f"{scene.stem}.{os.getpid()}.station"))
         self._msg: RobotState | None = None  # the message this tick answers (None until one came)
         self._answered_seqno: int | None = None
         self.answered_ns = 0  # when the latest answer went out (monotonic): the loop's message -> answer
@@ -269,6 +339,8 @@ class EgmArm:
         if tool not in ("pin", "ring"):
             raise ValueError(f"tool must be 'pin' or 'ring', got {tool!r}")
         q = self._ctl.q
+        if self.scene is not None:
+            self.scene.command({"tool": tool})
         self._tool = tool
         self._ctl = DLSController(self.config, self.tools.T_flange_tcp(tool))
         self._ctl.set_q(q)
@@ -277,6 +349,9 @@ class EgmArm:
         """A real board is on the table already: its workspace box applies, and on the wire board the
         ring's end plates are found from the measured pose (the presses and the wire circuit are the
         board's own Mega's, STATION_BOARD_PORT)."""
+        if self.scene is not None:
+            self.scene.command({"board": "peg", "arrangement": board.arrangement_index} if isinstance(board, PegBoard)
+                               else {"board": f"wire:{board.name}"})
         if use_board_workspace:
             self._workspace = board.workspace
         self._wire = (WireContacts(board=board, ring=self.tools.ring, config=self.config.contact)
@@ -284,6 +359,8 @@ class EgmArm:
 
     def close(self) -> None:
         self.link.close()
+        if self.scene is not None:
+            self.scene.close()
 
     def status(self) -> dict[str, object]:
         st = self.link.status()
@@ -317,6 +394,8 @@ class EgmArm:
             vel = (tcp - self._prev_tcp) / ((msg.t_ns - self._prev_t_ns) / 1e9)
         self._prev_tcp, self._prev_t_ns = tcp.copy(), msg.t_ns
         events: tuple[SimEvent, ...] = () if self._wire is None else self._wire.update(T).events
+        if self.scene is not None:
+            events += tuple(self.scene.events())  # the virtual controller's wrong hits
         return ArmState(
             q_rad=tuple(q.tolist()), qd_rad_s=(0.0,) * N_JOINTS,
             tcp_mm=(float(tcp[0]), float(tcp[1]), float(tcp[2])),

@@ -21,6 +21,7 @@ pybullet (``ArmSim.place``) and counted but not yet sent as board events.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -30,13 +31,15 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from app.sim.arm import ArmSim
-from app.sim.boards import load_peg_board, load_wire_boards
+from app.sim.arm import ArmSim, ArmState
+from app.sim.boards import PegBoard, WireBoard, load_peg_board, load_wire_boards
+from app.sim.events import PinHitWrong, PinOffButton, PinOnButton, RingTouchesWire
 from app.sim.irb120 import forward_kinematics
 from app.transforms import quat_xyzw_from_matrix
 from hardware import lifeline
@@ -54,10 +57,12 @@ from hardware.arm.egm import (
 )
 from hardware.arm.irc5 import COMM_TIMEOUT_S, RESUME_REACH_S, EgmFollower, FrameClock, Irc5Config
 from hardware.arm.limits import N_JOINTS
+from hardware.virtual.device import EmbeddedBoard
 
 log = logging.getLogger(__name__)
 
 ToolChoice = Literal["pin", "ring"]
+SWITCH_DEPTH_MM = 0.5  # a peg button's switch closes this far into its travel (PressCriterion's depth)
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,8 +123,20 @@ class VirtualController:
         *,
         config: Irc5Config | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        board: EmbeddedBoard | None = None,
+        control: Path | None = None,
     ) -> None:
         self.sim = sim
+        self.board = board  # the task boards' Mega, pressed and touched by the simulated tool
+        self._ctl: socket.socket | None = None
+        self._ctl_path = control
+        self._listener: str | None = None  # who asked last on the control socket: sim events go there
+        if control is not None:
+            with contextlib.suppress(FileNotFoundError):
+                control.unlink()
+            self._ctl = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            self._ctl.bind(str(control))
+            self._ctl.setblocking(False)
         self.station = station
         self.config = config or Irc5Config()
         self._clock_ns = clock_ns
@@ -147,6 +164,11 @@ class VirtualController:
 
     def close(self) -> None:
         self._sock.close()
+        if self._ctl is not None:
+            self._ctl.close()
+            with contextlib.suppress(FileNotFoundError, TypeError):
+                if self._ctl_path is not None:
+                    self._ctl_path.unlink()
 
     def run(self, *, frames: int | None = None) -> ControllerStatus:
         """Send frames until `stop()` (or ``frames`` of them); returns the counters."""
@@ -170,6 +192,7 @@ class VirtualController:
             self._contact_events += len(state.events)
             prev_ms = tm_ms
             self._send(tm_ms, q)
+            self._contacts(state)
         return self.status()
 
     # --- the cycle's parts -----------------------------------------------------------------------
@@ -179,12 +202,74 @@ class VirtualController:
             remaining_s = (due_ns - self._clock_ns()) / 1e9
             if remaining_s <= 0.0:
                 return
+            fds: list[Any] = [self._sock] if self._ctl is None else [self._sock, self._ctl]
             try:
-                ready, _, _ = select.select([self._sock], [], [], remaining_s)
+                ready, _, _ = select.select(fds, [], [], remaining_s)
             except InterruptedError:  # a signal: check the flag, wait on
                 continue
-            if ready:
+            if self._sock in ready:
                 self._read_answers()
+            if self._ctl is not None and self._ctl in ready:
+                self._commands()
+
+    # --- the scene: boards, tool, contacts (the virtual bench's; a real IRC5 has none of this) -----
+    def _contacts(self, state: ArmState) -> None:
+        """The tool's contacts of this frame: presses and the wire on the board's pty (SPEC §5), wrong hits
+        (a peg's side, the board plate) to the station's scene socket, marked as the simulation's."""
+        board = self.board
+        changed = False
+        for ev in state.events:
+            if board is not None and isinstance(ev, PinOnButton):
+                # the button's switch closes 0.5 mm into its travel (PressCriterion's depth)
+                if ev.depth_mm >= SWITCH_DEPTH_MM:
+                    changed |= board.state.press(board.state.pressed | (1 << ev.button_id))
+            elif board is not None and isinstance(ev, PinOffButton):
+                changed |= board.state.press(board.state.pressed & ~(1 << ev.button_id))
+            elif board is not None and isinstance(ev, RingTouchesWire):
+                changed |= board.state.touch(ev.touching)
+            elif isinstance(ev, PinHitWrong):
+                self._tell({"event": "wrong_hit", "kind": ev.kind, "body": ev.body})
+        if board is not None:
+            if changed:
+                board.changed()
+            board.service()
+
+    def _tell(self, msg: dict) -> None:
+        if self._ctl is None or self._listener is None:
+            return
+        try:
+            self._ctl.sendto(json.dumps(msg).encode(), self._listener)
+        except OSError as exc:  # the station's socket went away: it asks again when it is back
+            log.debug("virtual controller: scene event not delivered: %s", exc)
+            self._listener = None
+
+    def _commands(self) -> None:
+        assert self._ctl is not None
+        while True:
+            try:
+                data, addr = self._ctl.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            try:
+                reply = self.scene_command(json.loads(data))
+            except (ValueError, TypeError, KeyError) as exc:
+                reply = {"ok": False, "error": str(exc)}
+            if addr:
+                self._listener = addr
+                with contextlib.suppress(OSError):
+                    self._ctl.sendto(json.dumps(reply).encode(), addr)
+
+    def scene_command(self, cmd: dict) -> dict:
+        """``{"tool": "pin"|"ring"}``, ``{"board": "peg", "arrangement": k}`` or ``{"board": "wire:<name>"}``
+        (what the experimenter changes on a real bench by hand), ``{}``: the status. The board's buttons
+        and wire are released with the old board."""
+        if "tool" in cmd:
+            self.sim.set_tool(cmd["tool"])
+        if "board" in cmd:
+            self.sim.load_board(_board(str(cmd["board"]), int(cmd.get("arrangement", 0))))
+            if self.board is not None and (self.board.state.press(0) | self.board.state.touch(False)):
+                self.board.changed()
+        return {"ok": True, "tool": self.sim.tool, "status": self.status().as_dict()}
 
     def _read_answers(self) -> None:
         while True:
@@ -243,22 +328,26 @@ def make_sim(*, tool: ToolChoice, board: str, arrangement: int, q0_deg: list[flo
     """pybullet's IRB120 with its tool, the board (``none``, ``peg``, ``wire:<name>``) and start joints."""
     sim = ArmSim(tool=tool)
     try:
-        if board == "peg":
-            sim.load_board(load_peg_board().board(arrangement))
-        elif board.startswith("wire:"):
-            boards = load_wire_boards()
-            name = board.split(":", 1)[1]
-            if name not in boards:
-                raise ValueError(f"no wire board {name!r}; there are {sorted(boards)}")
-            sim.load_board(boards[name])
-        elif board != "none":
-            raise ValueError(f"--board must be none, peg or wire:<name>, got {board!r}")
+        if board != "none":
+            sim.load_board(_board(board, arrangement))
         if q0_deg is not None:
             sim.reset(q=np.radians(q0_deg))
     except BaseException:
         sim.close()
         raise
     return sim
+
+
+def _board(board: str, arrangement: int) -> PegBoard | WireBoard:
+    if board == "peg":
+        return load_peg_board().board(arrangement)
+    if board.startswith("wire:"):
+        boards = load_wire_boards()
+        name = board.split(":", 1)[1]
+        if name not in boards:
+            raise ValueError(f"no wire board {name!r}; there are {sorted(boards)}")
+        return boards[name]
+    raise ValueError(f"board must be none, peg or wire:<name>, got {board!r}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -274,6 +363,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--board", default="none", help="none, peg or wire:<name> (experiments/boards)")
     p.add_argument("--arrangement", type=int, default=0, help="the peg board's arrangement")
     p.add_argument("--q0", help="start joints, six comma-separated degrees (default: the sim's home)")
+    p.add_argument("--board-link", type=Path,
+                   help="open the task boards' Mega as a pty (SPEC §5 BOARD frames, pressed and touched by the "
+                        "simulated tool) and keep a symlink to it here")
+    p.add_argument("--control", type=Path,
+                   help="UNIX datagram socket for the scene: the tool and the board in use (JSON), and the "
+                        "simulation's wrong hits back to whoever asked last")
     p.add_argument("--watch-stdin", action="store_true",
                    help="exit when stdin closes (the parent holds a pipe, so its death ends the controller)")
     return p
@@ -294,19 +389,25 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    board = None
     try:
-        controller = VirtualController(sim, station, config=config)
+        if args.board_link is not None:
+            board = EmbeddedBoard(link=args.board_link)
+        controller = VirtualController(sim, station, config=config, board=board, control=args.control)
         lifeline.on_sigterm(controller.stop)  # ends the process within a second even if the loop is stuck
         if args.watch_stdin:
             lifeline.watch_parent(fd=sys.stdin.fileno())
         host, port = controller.address
-        print(f"EGM {host}:{port} -> {station[0]}:{station[1]}", flush=True)
+        print(f"EGM {host}:{port} -> {station[0]}:{station[1]}"
+              + (f" BOARD {board.port}" if board is not None else ""), flush=True)
         try:
             status = controller.run()
         finally:
             controller.close()
         print(f"STATUS {json.dumps(status.as_dict())}", flush=True)
     finally:
+        if board is not None:
+            board.close()
         sim.close()
     return 0
 

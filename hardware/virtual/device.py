@@ -643,3 +643,35 @@ def main_device(kind: DeviceKind, args: argparse.Namespace) -> int:  # called by
         lifeline.watch_parent(fd=sys.stdin.fileno())  # the station holds the other end: its death is EOF
     dev.run()
     return 0
+
+
+class EmbeddedBoard:
+    """A virtual task board behind a pty, driven by another loop (the virtual controller's, whose simulated
+    contacts press its buttons and touch its wire): the same frames, INFO and SET_LEDS as `python -m
+    hardware.virtual board`, with no loop of its own. Call `service` often (every 4 ms cycle), `changed`
+    after changing `state`, `close` at the end."""
+
+    def __init__(self, link: Path | None = None) -> None:
+        self.device = VirtualDevice("board", rate_hz=protocol.BOARD_RATE_HZ, link=link)
+        self.port = self.device.plug()
+        self._next = time.monotonic()
+
+    @property
+    def state(self) -> BoardState:
+        return self.device.state.board
+
+    def service(self, now: float | None = None) -> None:
+        """Read what the host sent (SET_LEDS, REQUEST_INFO) and send the scheduled 200 Hz frame when due."""
+        now = time.monotonic() if now is None else now
+        self.device._read_host()
+        if now >= self._next:
+            period = 1.0 / self.device.state.rate_hz
+            self._next = max(self._next + period, now - period)  # after a stall: on from now, no burst
+            self.device._send_now()
+
+    def changed(self) -> None:
+        """The board's state changed: a frame at once (SPEC §5)."""
+        self.device._send_now()
+
+    def close(self) -> None:
+        self.device.unplug()

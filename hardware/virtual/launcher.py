@@ -36,7 +36,7 @@ class VirtualProcess:
 
     def __init__(
         self,
-        kind: Literal["pedal", "buttons", "board"],
+        kind: Literal["pedal", "buttons", "board", "arm"],
         *,
         rate_hz: int,
         run_dir: Path | None = None,
@@ -74,7 +74,10 @@ class VirtualProcess:
         self._cmd_lock = threading.Lock()
         self._reply_path: Path | None = None
 
-    def start(self) -> VirtualProcess:
+    ready_prefix = "PORT "  # the first stdout line of a started device
+
+    def command_line(self) -> list[str]:
+        """The device's command (a subclass starts another program speaking the same way)."""
         if self.firmware:  # the firmware boots at its own default rate; the link asks for rate_hz
             cmd = [sys.executable, "-m", "hardware.firmware", "sim", self.kind]
         else:
@@ -87,6 +90,10 @@ class VirtualProcess:
             cmd += ["--noise", str(self.noise_counts)]
         if self.calibration_file is not None and self.kind == "pedal":
             cmd += ["--calibration", str(self.calibration_file)]
+        return cmd
+
+    def start(self) -> VirtualProcess:
+        cmd = self.command_line()
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -109,14 +116,14 @@ class VirtualProcess:
             if self.proc.poll() is not None:
                 break
             time.sleep(0.01)
-        if not line.startswith("PORT "):
+        if not line.startswith(self.ready_prefix):
             err = ""
             if self.proc.poll() is not None:
                 log_file.flush()
                 err = self.log_path.read_text(errors="replace")[-2000:]
             self.stop()
             raise VirtualDeviceError(f"virtual {self.kind} did not start (got {line!r}) {err}".strip())
-        self.port = line.split(" ", 1)[1]
+        self.port = line.split(" ")[-1]  # the last word: the pty
         log.info("virtual %s on %s (link %s)", self.kind, self.port, self.link)
         return self
 
