@@ -77,7 +77,7 @@ class Settings(BaseSettings):
         None, description="Pedal calibration JSON; default the shipped hardware/calibration/pedal_v1.json."
     )
     arm: Literal["virtual", "egm", "sim"] = Field(
-        "sim", description="The slave arm. 'egm': an IRC5 over EGM, the loop answering each of its 4 ms "
+        "virtual", description="The slave arm. 'egm': an IRC5 over EGM, the loop answering each of its 4 ms "
         "messages; 'virtual': the same with the virtual controller, a process owning pybullet's IRB120 and "
         "the task board (python -m app.sim.controller); 'sim': pybullet's IRB120 inside the control loop, "
         "ticking at control_rate_hz (docs/ARM.md).")

@@ -498,8 +498,10 @@ class Teleop:
         skipped = 0
         next_idle = self._clock() + idle_ns
         while not self._stop.is_set():
-            woke = self._wait_readable(arm.fileno(), min(next_idle, self._clock() + idle_ns))
-            msg = arm.wait(0.0) if woke else None
+            self._wait_readable(arm.fileno(), min(next_idle, self._clock() + idle_ns))
+            # read even when the wait timed out: after a stall of this process (not of the controller) its
+            # messages are waiting, and the arm is not lost; the watchdog sees the late tick instead
+            msg = arm.wait(0.0)
             now = self._clock()
             if msg is None:
                 silent = arm.silent_ns(now)
@@ -630,7 +632,8 @@ class Teleop:
             self._serve(arm)
             state = self._state  # a request (a run's start) may have moved the arm
         tcp = np.asarray(state.tcp_mm)
-        if self._run is not None and self._scoring is not None:
+        # (a run a request started in this very tick, after an EGM arm's answer, begins with the next one)
+        if self._run is not None and self._scoring is not None and now >= self._run_started_ns:
             if self._last_tcp is not None:
                 self._path_mm += float(np.linalg.norm(tcp - self._last_tcp))
             self._last_tcp = tcp
@@ -720,12 +723,13 @@ class Teleop:
             raise ValueError("interface must be pedal or buttons")
         if (self.pedal if spec.interface == "pedal" else self.buttons) is None:
             raise TeleopError(f"the station has no {spec.interface} (its port is 'none')")
-        now = self._now
+        now = self._now  # (an EGM arm's run starts once the arm is at its start: below)
         if spec.task == "peg":
             board = self._peg_spec.board(spec.arrangement)
             arm.set_tool("pin")
             arm.load_board(board)
             state = arm.reset(tcp_mm=arm.config.home_tcp_mm)
+            now = self._started_at(arm)
             if spec.time_limit_s is None:
                 raise ValueError("a peg run needs a time limit (the study definition's tasks.peg.time_limit_s)")
             scoring: PegScoring | WireScoring = PegScoring(replace(
@@ -740,6 +744,7 @@ class Teleop:
             arm.set_tool("ring")
             arm.load_board(wboard)
             state = arm.reset(tcp_mm=wboard.start_tcp_mm(spec.start_plate))
+            now = self._started_at(arm)
             scoring = WireScoring()
             scoring.start(now, on_plate=spec.start_plate)
             spec = replace(spec, wire_path=name)  # the path it actually ran on, for the record
@@ -786,6 +791,11 @@ class Teleop:
             if not isinstance(ev, SIM_TWINS_OF_BOARD_EVENTS):
                 scoring.feed(ev, now)
 
+    def _started_at(self, arm: Arm) -> int:
+        """When a run starts: this tick for the simulated arm (put at its start at once), the end of the
+        move for an arm over EGM (driven there; the tick it began in belongs to before the run)."""
+        return self._clock() if isinstance(arm, EgmArm) else self._now
+
     def _run_done(self) -> bool:
         s = self._scoring
         return s is not None and s.phase == "completed"
@@ -818,6 +828,7 @@ class Teleop:
         spec, scoring = self._run, self._scoring
         if spec is None or scoring is None:
             return None
+        now = max(now, self._run_started_ns)  # stopped in the tick that started it: at its start
         if status != "completed":
             scoring.abort(max(now, self._now))
         self._emit_measures()  # a collision still open is closed by the abort: it is recorded too

@@ -176,6 +176,9 @@ def test_on_a_real_bench_the_board_scores_presses_and_wire_contacts(egm_station)
         def alarm() -> bool:
             return bool(c.get("/api/teleop/state").json()["snapshot"]["run"]["alarm"])
 
+        # the snapshot the web process holds follows the loop's by up to a few of its ticks
+        wait_for(lambda: (c.get("/api/teleop/state").json()["snapshot"]["run"] or {}).get("task") == "wire", 5)
+
         assert not alarm()
         c.put("/api/virtual/board", json={"wire": True})  # the board's circuit closes: scoring hears it
         wait_for(alarm, 5)

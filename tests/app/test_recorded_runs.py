@@ -176,7 +176,10 @@ def test_estop_stops_the_arm_within_a_tick_and_it_moves_again_only_from_neutral(
     time.sleep(0.2)
     s2 = client.get("/api/teleop/state").json()["snapshot"]
     # from the tick that took the e-stop on, the joints stay where they are: no lagging move is finished
-    assert s1["tcp_velocity_mm_s"] == [0.0, 0.0, 0.0] and s2["tcp_mm"] == s1["tcp_mm"], "still under e-stop"
+    # (exactly, but for the rounding of an EGM arm's joints to the wire's degrees and back: far below the
+    # IRB120's 0.01 mm repeatability, SPEC §2)
+    assert np.allclose(s1["tcp_velocity_mm_s"], 0.0, atol=1e-6), "still under e-stop"
+    assert np.allclose(s2["tcp_mm"], s1["tcp_mm"], atol=1e-9), "still under e-stop"
     client.post("/api/teleop/estop/reset")
     time.sleep(0.2)
     s3 = client.get("/api/teleop/state").json()["snapshot"]
@@ -246,6 +249,7 @@ def test_the_control_loop_in_its_own_process_runs_and_records_a_trial_and_stops_
         c.put("/api/virtual/foot", json={})
         assert c.post("/api/teleop/stop").status_code == 200
         wait_for(lambda: c.get(f"/api/trials/{tid}").json()["status"] == "interrupted", 3)
-        assert _samples(c, trial_id=tid) > 100, "the child's ticks are recorded by the station"
+        # the push to 5 mm alone takes more than 0.2 s: at least that many of the arm's 250 ticks a second
+        assert _samples(c, trial_id=tid) >= 50, "the child's ticks are recorded by the station"
         figures = c.get("/api/teleop/state").json()["figures"]
         assert figures["ticks"] > 0

@@ -1,0 +1,93 @@
+"""The virtual controller as the arm (`STATION_ARM=virtual`, `python -m app demo --arm virtual`, issue 21).
+
+Here nothing of the simulation runs in the control loop: the virtual controller is a process of its own
+that speaks EGM like an IRC5 (a message every 4 ms by its clock), owns pybullet's IRB120 and the board, and
+opens the task boards' Mega as a pty. The loop answers its messages, and the A3 scoring reads the board's
+`BOARD` frames (presses, the wire circuit) and the controller's wrong hits from its scene socket. The
+assertions come from A3.4 and the geometry of the boards, not from an earlier output.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.control.egm_arm import VirtualScene
+from app.sim.boards import load_peg_board, load_tools
+from app.sim.controller_process import VirtualControllerProcess
+from app.sim.events import PinHitWrong
+from app.sim.kinematics import ArmConfig, DLSController
+from hardware.arm.egm import EgmSensorLink
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _demo(*args: str) -> dict:
+    out = subprocess.run([sys.executable, "-m", "app", "demo", *args, "--arm", "virtual"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout)
+
+
+@pytest.mark.parametrize(("task", "interface"), [("peg", "buttons"), ("wire", "pedal")])
+def test_a_whole_trial_on_the_virtual_controller_is_scored_from_the_board(task: str, interface: str) -> None:
+    rep = _demo(task, "--interface", interface)
+    assert rep["status"] == "completed" and rep["success"] is True, rep
+    res = rep["result"]
+    assert res["contacts_from"] == "board"
+    if task == "peg":
+        # A3.4.1: every one of the five LEDs lit once, in the order the operator went, no wrong hit
+        assert sorted(p["button_id"] for p in res["presses"]) == [0, 1, 2, 3, 4]
+        assert res["leds"] == ["on"] * 5 and res["n_wrong_hits"] == 0
+        assert 0 < res["completion_time_s"] <= 300.0
+    else:
+        # A3.4.2: from plate a to plate b (found from the measured pose), the ring never on the wire
+        assert res["phase"] == "completed" and res["collisions"] == 0 and res["intervals"] == []
+        assert res["completion_time_s"] > 0
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_a_pin_driven_into_a_peg_is_a_wrong_hit_from_the_controllers_scene(tmp_path: Path) -> None:
+    """No board signals a peg's side: the simulation finds it and says so on the scene socket."""
+    port = _free_udp_port()
+    vc = VirtualControllerProcess(station_port=port, run_dir=tmp_path / "run")
+    link = EgmSensorLink(port=port, host="127.0.0.1")
+    vc.start()
+    scene = VirtualScene(vc.control_path, vc.scene_path)
+    try:
+        board = load_peg_board().board(0)
+        assert scene.command({"tool": "pin"})["tool"] == "pin"
+        scene.command({"board": "peg", "arrangement": 0})
+        # the tip 2 mm into the side of the tallest peg, 10 mm below its cap: no way in but through it
+        peg = max(board.pegs, key=lambda p: p.height_mm)
+        body_r = board.spec.peg_diameter_mm / 2
+        inside = np.array([peg.x_mm + body_r - 2.0, peg.y_mm, peg.button_top_z_mm - board.spec.button_height_mm - 10.0])
+        ctl = DLSController(ArmConfig(), load_tools().T_flange_tcp("pin"))
+        goal = ctl.solve_ik(inside, 0.0)
+        hits: list[PinHitWrong] = []
+        deadline = time.monotonic() + 30.0
+        while not hits and time.monotonic() < deadline:
+            state = link.receive(timeout_s=0.5)
+            if state is not None:
+                link.answer(state, goal)  # the link's limits make it a walk at the SPEC §2 speeds
+            hits += [ev for ev in scene.events() if isinstance(ev, PinHitWrong)]
+        assert hits, "the controller reported no wrong hit with the pin inside a peg"
+        assert hits[0].kind in ("peg_side", "board") and hits[0].body
+    finally:
+        scene.close()
+        link.close()
+        vc.stop()
