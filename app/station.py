@@ -259,7 +259,7 @@ class Station:
 
     def health(self) -> dict:
         links = {}
-        for name, link in (("pedal", self.pedal), ("buttons", self.buttons)):
+        for name, link in (("pedal", self.pedal), ("buttons", self.buttons), ("board", self.board)):
             links[name] = link.status().as_dict() if link is not None else None
         out = {"status": "ok", "time_ns": time.monotonic_ns(), "links": links,
                "virtual": {k: v.alive for k, v in self.virtual.items()}}

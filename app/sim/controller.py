@@ -14,8 +14,11 @@ pybullet arm and its boards (`app.sim.arm.ArmSim`), and nothing in ``hardware/``
 First stdout line ``EGM <local host>:<port> -> <station host>:<port>``; with ``--watch-stdin`` it ends
 when stdin closes (its parent died), and SIGTERM or Ctrl-C end it within a second
 (`hardware.lifeline`). Its last stdout line is ``STATUS {json}``: its counters (`ControllerStatus`).
-Not done yet: the station does not start it or use it, and the board's contacts are computed by
-pybullet (``ArmSim.place``) and counted but not yet sent as board events.
+With ``--board-link PATH`` it also opens the task boards' Mega as a pty (SPEC §5 BOARD frames at 200 Hz
+and on every change, SET_LEDS obeyed) whose buttons the simulated pin presses and whose wire the ring
+touches; with ``--control PATH`` it takes scene commands (the board and tool in use, JSON on a UNIX
+datagram socket) and sends the simulation's wrong hits back to whoever asked last. The station starts it
+so with ``STATION_ARM=virtual`` (`app.sim.controller_process`).
 """
 
 from __future__ import annotations

@@ -3,10 +3,15 @@
 Four runs of `python -m app` (`tests/app/station_process.py`, the control loop in its own process, virtual
 pedal at 1 kHz behind a pty), the virtual foot pushed left and right every second as in bench_loop:
 
-- **1 kHz**: ``STATION_ARM=virtual``, today's default: pybullet's IRB120 inside the loop, a tick every 1 ms;
+- **1 kHz**: ``STATION_ARM=sim``, the earlier design: pybullet's IRB120 inside the loop, a tick every 1 ms;
+- **virtual arm**: ``STATION_ARM=virtual``, the default: the virtual controller (its own process, pybullet
+  and the board, counted in the station's CPU) sends EGM every 4 ms and the loop answers each message;
 - **arm-clocked**: ``STATION_ARM=egm``: the robot side is `tests.hardware.egm_peer` in a process of its
   own, sending an EgmRobot message every 4 ms by its own clock (as an IRC5 does, answered or not); the
-  loop answers each one.
+  loop answers each one. Its CPU is the IRC5's on a real bench and is not counted.
+
+A fifth run measures the default station at rest (nothing pushed, no client, no trial) for the CPU of each
+of its processes.
 
 The load is bench_loop's (issue #12): the 3D view with one viser client, 20 `/ws/state` + 20 `/ws/live`
 websocket clients and 50 GET/s of `/api/teleop/state`, from a client process. Figures per run: loop ticks/s,
@@ -101,6 +106,22 @@ def _cpu_ticks(pids: dict[int, str]) -> dict[int, int]:
     return out
 
 
+def at_rest(seconds: float = 10.0) -> dict[str, float]:
+    """CPU per process (% of one core) of the default station doing nothing, after it settled."""
+    with tempfile.TemporaryDirectory() as tmp, station_process(Path(tmp), extra_env={"STATION_VISER_PORT": str(free_port())},
+                                                               start_timeout_s=300) as (proc, _):
+        time.sleep(3.0)
+        pids = _tree(proc.pid)
+        cpu0, t0 = _cpu_ticks(pids), time.monotonic()
+        time.sleep(seconds)
+        cpu1, t1 = _cpu_ticks(pids), time.monotonic()
+    out: dict[str, float] = {}
+    for pid, name in pids.items():
+        if pid in cpu0 and pid in cpu1:
+            out[name] = out.get(name, 0.0) + 100.0 * (cpu1[pid] - cpu0[pid]) / CLK_TCK / (t1 - t0)
+    return out
+
+
 def measure(*, arm: str, loaded: bool) -> dict:
     ctx = mp.get_context("spawn")
     viser_port = free_port() if loaded else 0
@@ -179,10 +200,15 @@ def measure(*, arm: str, loaded: bool) -> dict:
 
 def main() -> None:
     print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    rest = at_rest()
+    print("default station at rest, CPU per process (% of one core): "
+          + ", ".join(f"{k} {v:.1f}%" for k, v in sorted(rest.items(), key=lambda kv: -kv[1]))
+          + f"; all together {sum(rest.values()):.1f}%", flush=True)
     rows = {}
-    for arm in ("virtual", "egm"):
+    for arm in ("sim", "virtual", "egm"):
         for loaded in (False, True):
-            name = f"{'1 kHz' if arm == 'virtual' else 'arm-clocked'} {'loaded' if loaded else 'bare'}"
+            label = {"sim": "1 kHz", "virtual": "virtual arm", "egm": "arm-clocked"}[arm]
+            name = f"{label} {'loaded' if loaded else 'bare'}"
             rows[name] = measure(arm=arm, loaded=loaded)
             print(f"{name}: {json.dumps(rows[name], default=float)}", flush=True)
     print(f"\n{'condition':19s} {'ticks/s':>8s} {'missed':>7s} {'tick p50':>9s} {'tick p99':>9s} {'unanswered':>11s} "
@@ -198,7 +224,8 @@ def main() -> None:
     print("\nCPU per process over the window (% of one core):")
     for name, f in rows.items():
         print(f"  {name}: " + ", ".join(f"{k} {v:.0f}%" for k, v in sorted(f["cpu"].items(), key=lambda kv: -kv[1])))
-    print("(the arm-clocked rows exclude the robot side, which on a real bench is the IRC5)")
+    print("(the arm-clocked rows exclude the robot side, which on a real bench is the IRC5; the virtual arm's "
+          "rows include the virtual controller)")
 
 
 if __name__ == "__main__":

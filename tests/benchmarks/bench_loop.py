@@ -1,7 +1,7 @@
 """The control loop side by side: thread against process, each bare and under a full station's load.
 
-Each of the four runs is `python -m app` (`tests/app/station_process.py`: virtual pedal at 1 kHz behind a
-pty, link, control loop with pybullet, recorder), the virtual foot pushed left and right every second
+Each of the four runs is `python -m app` with `STATION_ARM=sim` (`tests/app/station_process.py`: virtual
+pedal at 1 kHz behind a pty, link, the 1 kHz control loop with pybullet's arm inside it, recorder), the virtual foot pushed left and right every second
 (0.2 s of neutral between pushes, so the arm moves again after a watchdog stop), measured over 10 s (the station's `last_10s` figures). The load is what issue #12 measured:
 the 3D view with one viser client, 20 `/ws/state` + 20 `/ws/live` websocket clients and 50 requests/s of
 `GET /api/teleop/state`, all from a client process of their own. Beside each run a plain 1 kHz sleeper
@@ -126,7 +126,9 @@ def _viser_client(port: int, stop: threading.Event, rate_out: list[float]) -> No
 def measure(*, process: bool, loaded: bool) -> dict:
     ctx = mp.get_context("spawn")
     viser_port = free_port() if loaded else 0
-    env = {"STATION_CONTROL_PROCESS": str(process).lower(), "STATION_VISER_PORT": str(viser_port)}
+    # the 1 kHz loop on pybullet's arm, thread against process (bench_arm_clock compares the arm's clock)
+    env = {"STATION_CONTROL_PROCESS": str(process).lower(), "STATION_VISER_PORT": str(viser_port),
+           "STATION_ARM": "sim"}
     # a shared machine under load may take minutes to start pybullet and the devices
     with tempfile.TemporaryDirectory() as tmp, station_process(Path(tmp), extra_env=env, start_timeout_s=300) as (_, base):
         http = httpx.Client(base_url=base, timeout=10, headers=auth(base))  # every route needs a sign-in
@@ -176,7 +178,7 @@ def profile_tick(seconds: float = 3.0) -> str:
 
     prof = cProfile.Profile()
     with tempfile.TemporaryDirectory() as tmp:
-        station = Station(Settings(data_dir=Path(tmp), viser_port=0, control_process=False, _env_file=None))
+        station = Station(Settings(data_dir=Path(tmp), viser_port=0, control_process=False, arm="sim", _env_file=None))
         station.start()
         try:
             t0 = time.monotonic()

@@ -122,6 +122,10 @@ def test_the_console_shows_its_parts_and_the_estop_button_stops_the_arm(browser,
         part.wait_for(state="visible")  # some are drawn once the page's first poll answers
         assert part.is_visible(), testid
     page.wait_for_function("Number(document.querySelector('[data-testid=force-plot]').dataset.draws || 0) > 10")
+    # the arm's controller (the virtual one, over EGM) is answered, and its board's Mega is read (SPEC §5)
+    page.wait_for_function("document.querySelector('#st-link-arm span:last-child').textContent.startsWith('EGM ·')")
+    assert page.locator("#st-link-arm .dot").get_attribute("class") == "dot ok"
+    page.wait_for_function("document.querySelector('#st-board span:last-child').textContent.includes('Hz')")
     # every column of the trial list shows at 1280x800 (it cut off collisions and eye checks): nothing to scroll
     page.wait_for_function("document.querySelector('#trial-list table') !== null")
     cut = page.evaluate("(() => { const w = document.getElementById('trial-list'); return w.scrollWidth - w.clientWidth; })()")

@@ -266,11 +266,21 @@
     dot.className = "dot " + (!l.connected ? "bad" : l.stale ? "warn" : "ok");
     text.textContent = l.connected ? `${fmt(l.rate_hz, 0)} Hz · ${errors} errors` : `disconnected${l.last_error ? ": " + l.last_error : ""}`;
   }
+  function armLink(a) {
+    // the arm's controller over EGM (SPEC §9: a controller silent for 100 ms is a lost arm, and says so here)
+    const node = $("st-link-arm");
+    const dot = node.querySelector(".dot"), text = node.querySelector("span:last-child");
+    if (!a || a.kind !== "egm") { dot.className = "dot ok"; text.textContent = a ? "simulated in the loop" : "…"; return; }
+    dot.className = "dot " + (a.connected ? "ok" : "bad");
+    text.textContent = a.connected ? `EGM · ${a.answered} answered · ${a.skipped} skipped`
+      : a.received ? "lost: no message for 100 ms (a trial is interrupted)" : "waiting for the controller's first message";
+  }
   async function status() {
     try {
       const h = await api("GET", "/api/health", undefined, { quiet: true });
-      link("st-pedal", h.links.pedal); link("st-buttons", h.links.buttons);
+      link("st-pedal", h.links.pedal); link("st-buttons", h.links.buttons); link("st-board", h.links.board);
       const s = await api("GET", "/api/teleop/state", undefined, { quiet: true });
+      armLink((s.snapshot || {}).arm);
       const f = s.figures;
       $("st-loop").querySelector("span").textContent = `${fmt(f.ticks_per_s, 0)} ticks/s · latency p99 ${fmt(f.latency_ms_p99, 1)} ms · missed ${fmt(100 * f.missed_fraction, 1)} %`;
     } catch (e) { /* the next poll tells */ }
