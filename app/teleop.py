@@ -536,8 +536,8 @@ class Teleop:
             self.answer_ns.append(answer_ns)
             self._tick_us.append(tick_us)
             self.ticks += 1
-            st = arm.link.status()
-            superseded, skipped = st.skipped - skipped, st.skipped
+            now_skipped = arm.link.skipped
+            superseded, skipped = now_skipped - skipped, now_skipped
             missed = (answer_ns > cycle and not self._served) or superseded > 0
             self._count_figures(now, answer_ns / 1e3, missed)
             if missed:

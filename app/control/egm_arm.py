@@ -162,6 +162,7 @@ class EgmArm:
         self._last_msg_ns: int | None = None
         self._seated = False  # the model sits on the measured joints (a fresh session, after a loss)
         self._held = False
+        self._w_held: float | None = None  # the held arm's manipulability, computed once per hold
         self._prev_tcp: np.ndarray | None = None
         self._prev_t_ns = 0
         self.foreign = 0  # messages from another address than the configured controller's
@@ -227,6 +228,7 @@ class EgmArm:
 
     def _seat(self, joints_rad: tuple[float, ...]) -> None:
         self._ctl.set_q(np.asarray(joints_rad, dtype=float))
+        self._w_held = None
         self.link.reset_target()
         self._seated = True
 
@@ -258,9 +260,12 @@ class EgmArm:
         v = c[:3].copy()
         outside = clip_to_workspace(v, self._ctl.p_d, self._workspace, dt)
         limited = singular = False
-        if self._held and not c.any():
-            w = self._ctl.manipulability()
+        if self._held and not c.any():  # the joints do not move: nor does their manipulability
+            if self._w_held is None:
+                self._w_held = self._ctl.manipulability()
+            w = self._w_held
         else:
+            self._w_held = None
             self._held = False
             _, limited, singular, w = self._ctl.step(v, float(c[3]), dt)
         self._answer(msg)
@@ -344,6 +349,7 @@ class EgmArm:
         self._tool = tool
         self._ctl = DLSController(self.config, self.tools.T_flange_tcp(tool))
         self._ctl.set_q(q)
+        self._w_held = None
 
     def load_board(self, board: PegBoard | WireBoard, *, use_board_workspace: bool = True) -> None:
         """A real board is on the table already: its workspace box applies, and on the wire board the

@@ -509,6 +509,11 @@ class EgmSensorLink:
         self._prev_target = None
 
     # --- counters --------------------------------------------------------------------------------
+    @property
+    def skipped(self) -> int:
+        """Messages read but superseded before they were answered (the loop reads this every tick)."""
+        return self._skipped
+
     def status(self) -> EgmLinkStatus:
         g = self._gaps
         return EgmLinkStatus(
