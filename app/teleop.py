@@ -460,12 +460,7 @@ class Teleop:
                     self._late_stop(now, late)
             dt = min(max((now - last) / 1e9, 0.2 / self.config.rate_hz), 3.0 / self.config.rate_hz)
             last = now
-            t0 = time.perf_counter()
-            try:
-                self._tick(arm, now, dt)
-            except Exception as exc:  # a bug must not leave the arm moving or kill the loop
-                self._tick_failed(exc)
-            tick_us = (time.perf_counter() - t0) * 1e6
+            tick_us = self._timed_tick(arm, now, dt)
             self._tick_us.append(tick_us)
             self.ticks += 1
             after = self._clock()
@@ -525,12 +520,7 @@ class Teleop:
             dt = ROBOT_CYCLE_S if not step_ms or step_ms > 1000 else step_ms / 1000.0
             dt = min(dt, 5 * ROBOT_CYCLE_S)
             prev_t, prev_tm = msg.t_ns, msg.tm_ms
-            t0 = time.perf_counter()
-            try:
-                self._tick(arm, now, dt)
-            except Exception as exc:  # a bug must not leave the arm moving or kill the loop
-                self._tick_failed(exc)
-            tick_us = (time.perf_counter() - t0) * 1e6
+            tick_us = self._timed_tick(arm, now, dt)
             answered = arm.answered_ns if arm.answered_seqno == msg.seqno else None
             answer_ns = (answered if answered is not None else self._clock()) - msg.t_ns
             self.answer_ns.append(answer_ns)
@@ -542,6 +532,15 @@ class Teleop:
             self._count_figures(now, answer_ns / 1e3, missed)
             if missed:
                 self.missed += 1 + superseded
+
+    def _timed_tick(self, arm: Arm, now: int, dt: float) -> float:
+        """One tick, whatever it raises (a bug must not leave the arm moving or kill the loop); its µs."""
+        t0 = time.perf_counter()
+        try:
+            self._tick(arm, now, dt)
+        except Exception as exc:
+            self._tick_failed(exc)
+        return (time.perf_counter() - t0) * 1e6
 
     def _idle(self, arm: EgmArm, now: int) -> None:
         """No message: serve requests (they fail if they need the arm) and keep the snapshot current."""

@@ -38,7 +38,7 @@ from pathlib import Path
 import httpx
 
 from tests.app.station_process import REPO, auth, free_port, station_process
-from tests.benchmarks.bench_loop import WINDOW_S, _load, _sleeper, _viser_client
+from tests.benchmarks.bench_loop import WINDOW_S, _load, _sleeper, _viser_client, add_clients
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -188,13 +188,7 @@ def measure(*, arm: str, loaded: bool) -> dict:
         row["robot_sent"] = len(rep["sent"])
         row["robot_unanswered"] = sum(1 for s in rep["sent"] if s not in answered)
         row["egm"] = {k: snap_arm.get(k) for k in ("received", "answered", "skipped", "lost")}
-    if view_rate:
-        row["view_updates_per_s"] = view_rate[0]
-    for r in results:
-        if "wake_us_p50" in r:
-            row.update({f"sleeper_{k}": v for k, v in r.items()})
-        else:
-            row.update(r)
+    add_clients(row, view_rate, results)
     return row
 
 

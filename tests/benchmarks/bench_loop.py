@@ -161,14 +161,19 @@ def measure(*, process: bool, loaded: bool) -> dict:
             viewer.join(5)
         http.put("/api/virtual/foot", json={"fx": 0.0})
     out = dict(fig["last_10s"])
+    add_clients(out, view_rate, results)
+    return out
+
+
+def add_clients(row: dict, view_rate: list[float], results: list[dict]) -> None:
+    """Into a run's row: the viser client's update rate, the sleeper's and the load clients' figures."""
     if view_rate:
-        out["view_updates_per_s"] = view_rate[0]
+        row["view_updates_per_s"] = view_rate[0]
     for r in results:
         if "wake_us_p50" in r:
-            out.update({f"sleeper_{k}": v for k, v in r.items()})
+            row.update({f"sleeper_{k}": v for k, v in r.items()})
         else:
-            out.update(r)
-    return out
+            row.update(r)
 
 
 def profile_tick(seconds: float = 3.0) -> str:
