@@ -443,7 +443,19 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
         handover.flush_samples()  # the result follows its samples
         out.put(("finish", result))
 
+    # STATION_CONTROL_PROFILE=<file>: cProfile of the control thread, written there when the loop stops
+    # (a developer's tool: docs/STATION.md "Where the control process's time goes")
+    profile_path = os.environ.get("STATION_CONTROL_PROFILE")
+    profiler = None
+    if profile_path:
+        import cProfile
+
+        profiler = cProfile.Profile()
+
     def pre_tick() -> None:  # on the control thread, first thing in every tick
+        if profiler is not None and not getattr(profiler, "_on", False):
+            profiler.enable()
+            profiler._on = True  # type: ignore[attr-defined]
         _drain_control(ctl, tares, teleop)
         while req.poll():
             method, args, kwargs = req.recv()
@@ -461,6 +473,8 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
     teleop.start()
     done.wait()  # this thread sleeps: the control thread is the only busy one in this process
     teleop.stop()  # interrupts a run still going; its result is handed over before we leave
+    if profiler is not None and profile_path:
+        profiler.dump_stats(profile_path)
     for link in links.values():
         if link is not None:
             link.stop()

@@ -11,7 +11,8 @@ Where the kinematics run: the station keeps its own model of the commanded joint
 squares of `app.sim.kinematics`, as the simulation does) and integrates the foot's velocity on it, so
 the commanded motion is smooth whatever the controller's tracking lag; it is re-seated on the
 *measured* joints whenever the arm must stop (`hold`: the target becomes where the arm is, so a stop
-does not finish a lagging move), at the first message of a session and after the link was lost. What
+does not finish a lagging move) and whenever the command is zero (the foot in its zero region), at the
+first message of a session and after the link was lost. What
 the loop records and shows is the measured arm (the feedback's joints through the same forward
 kinematics), not the command.
 
@@ -260,6 +261,10 @@ class EgmArm:
         v = c[:3].copy()
         outside = clip_to_workspace(v, self._ctl.p_d, self._workspace, dt)
         limited = singular = False
+        if not c.any() and not self._held:
+            # the input in its zero region: the arm stops where it is (the model on the measured joints),
+            # instead of closing the last few cycles' lag; and a still arm costs no solve per message
+            self.hold()
         if self._held and not c.any():  # the joints do not move: nor does their manipulability
             if self._w_held is None:
                 self._w_held = self._ctl.manipulability()

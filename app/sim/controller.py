@@ -160,6 +160,7 @@ class VirtualController:
         self._socket_errors = self._contact_events = 0
         self._last_tm_ms = 0
         self._clock: FrameClock | None = None
+        self._placed: NDArray[np.float64] | None = None  # the joints pybullet's arm was last placed at
 
     def stop(self) -> None:
         """Ask `run` to end after the current frame (safe from a signal handler)."""
@@ -191,8 +192,11 @@ class VirtualController:
             if pending is not None:
                 self.follower.answer(pending.joints_rad, tm_ms)
             q = self.follower.advance(tm_ms)
-            state = self.sim.place(q, dt=(tm_ms - prev_ms) / 1000.0 if self._sent else None)
-            self._contact_events += len(state.events)
+            state = None
+            if self._placed is None or not np.array_equal(q, self._placed):  # still: the same contacts
+                state = self.sim.place(q, dt=(tm_ms - prev_ms) / 1000.0 if self._sent else None)
+                self._contact_events += len(state.events)
+                self._placed = q.copy()
             prev_ms = tm_ms
             self._send(tm_ms, q)
             self._contacts(state)
@@ -216,12 +220,13 @@ class VirtualController:
                 self._commands()
 
     # --- the scene: boards, tool, contacts (the virtual bench's; a real IRC5 has none of this) -----
-    def _contacts(self, state: ArmState) -> None:
-        """The tool's contacts of this frame: presses and the wire on the board's pty (SPEC §5), wrong hits
-        (a peg's side, the board plate) to the station's scene socket, marked as the simulation's."""
+    def _contacts(self, state: ArmState | None) -> None:
+        """The tool's contacts of this frame (None: the arm did not move, nothing changed): presses and the
+        wire on the board's pty (SPEC §5), wrong hits (a peg's side, the board plate) to the station's scene
+        socket, marked as the simulation's."""
         board = self.board
         changed = False
-        for ev in state.events:
+        for ev in (state.events if state is not None else ()):
             if board is not None and isinstance(ev, PinOnButton):
                 # the button's switch closes 0.5 mm into its travel (PressCriterion's depth)
                 if ev.depth_mm >= SWITCH_DEPTH_MM:
@@ -266,6 +271,7 @@ class VirtualController:
         """``{"tool": "pin"|"ring"}``, ``{"board": "peg", "arrangement": k}`` or ``{"board": "wire:<name>"}``
         (what the experimenter changes on a real bench by hand), ``{}``: the status. The board's buttons
         and wire are released with the old board."""
+        self._placed = None  # a new tool or board: the next frame finds the contacts afresh
         if "tool" in cmd:
             self.sim.set_tool(cmd["tool"])
         if "board" in cmd:
