@@ -2,7 +2,8 @@
 
 Why: the tasks are only done when a trial runs end to end exactly as a subject's would - a device process
 behind a real pty, the serial link, the mapping (statics for the pedal), the rate law, the safety gate,
-the simulated arm, its contact events and the A3 scoring - and that needs someone to drive it. This module
+the arm (by default the virtual controller over EGM, `--arm virtual`; `--arm sim` is pybullet's arm inside
+the loop), its board's frames or the simulation's contact events, and the A3 scoring - and that needs someone to drive it. This module
 is that someone: an automatic operator steering the virtual foot (a wrench pushed into the virtual pedal)
 or holding buttons on the virtual button box, closed-loop on the tool position the control loop
 publishes, the way a subject watches the robot.
@@ -370,7 +371,7 @@ class DemoOptions:
     # "sim": the real Mega firmware on the emulated board (hardware.firmware) instead of the imitation
     device: Literal["virtual", "sim"] = "virtual"
     # "sim": pybullet's arm inside the loop; "virtual": the virtual controller over EGM, scored by its board
-    arm: Literal["sim", "virtual"] = "sim"
+    arm: Literal["sim", "virtual"] = "virtual"
 
 
 def _free_udp_port() -> int:
@@ -598,7 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="buttons: speed level index into ButtonLawConfig.levels_mm_s (default: the station's)")
     d.add_argument("--device", choices=("virtual", "sim"), default="virtual",
                    help="virtual: the Python device; sim: the Mega firmware on simavr (docs/FIRMWARE.md)")
-    d.add_argument("--arm", choices=("sim", "virtual"), default="sim",
+    d.add_argument("--arm", choices=("sim", "virtual"), default="virtual",
                    help="sim: pybullet's arm inside the loop; virtual: the virtual controller over EGM, the "
                         "presses and wire contacts scored from its board's frames (docs/ARM.md)")
     d.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")

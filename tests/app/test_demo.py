@@ -1,7 +1,8 @@
 """`python -m app demo`: whole trials through the full path, run as a user runs them (a subprocess).
 
 Each demo starts a virtual device process behind a real pty, the serial link, the control loop with the
-pybullet arm, and the A3 scoring; the assertions come from A3.4 and from geometry, not from a previous
+arm (the virtual controller over EGM and its board, by default; pybullet's arm in the loop with `--arm
+sim`), and the A3 scoring; the assertions come from A3.4 and from geometry, not from a previous
 output. The pure parts of the operator (the inverse of the rate law through the pedal's statics, the
 button modulation, the peg route) are checked on their own first, with no process.
 """
@@ -141,9 +142,11 @@ def _press_bound_mm(order: list[int], arrangement: int = 0) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("interface", ["pedal", "buttons"])
-def test_peg_demo_completes_a_clean_successful_trial(interface: str) -> None:
-    r = run_demo("peg", "--interface", interface)
+@pytest.mark.parametrize(("interface", "arm"), [("pedal", "virtual"), ("buttons", "sim")])
+def test_peg_demo_completes_a_clean_successful_trial(interface: str, arm: str) -> None:
+    """On the default virtual controller the board's switch is the press; in the 1 kHz loop on pybullet's
+    own arm (`--arm sim`) the press criterion is the scoring's (depth and dwell)."""
+    r = run_demo("peg", "--interface", interface, "--arm", arm)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
     assert out["status"] == "completed"
@@ -157,7 +160,11 @@ def test_peg_demo_completes_a_clean_successful_trial(interface: str) -> None:
     assert 0.0 < out["completion_time_s"] <= PEG_LIMIT_S
     first, last = res["presses"][0], res["presses"][-1]
     assert last["t_s"] - first["t_s"] == pytest.approx(out["completion_time_s"], abs=1e-6)  # first to last light
-    assert all(p["depth_mm"] >= 0.5 and p["dwell_ms"] >= 30.0 for p in res["presses"])  # the press criterion
+    if arm == "sim":
+        assert res["contacts_from"] == "simulation"
+        assert all(p["depth_mm"] >= 0.5 and p["dwell_ms"] >= 30.0 for p in res["presses"])  # the press criterion
+    else:
+        assert res["contacts_from"] == "board"  # each press is a BOARD frame's button closing (SPEC §5)
     assert out["path_length_mm"] >= _press_bound_mm(out["order"])
 
 
