@@ -67,6 +67,29 @@ def audit_verify(database_url: str | None) -> int:
     return 0 if report.ok else 1
 
 
+def arm_program(action: str, *, url: str | None, user: str | None, password: str | None) -> int:
+    """One RWS action on the IRC5; prints the controller's state after it as JSON. Exit 1 when refused."""
+    import json
+
+    from hardware.arm.rws import DEFAULT_URL, ArmProgram, RwsError
+
+    if url is None:
+        settings = _settings()
+        if settings is None:
+            return 2
+        url = settings.arm_rws_url or DEFAULT_URL
+    program = ArmProgram(url, username=user, password=password)
+    do = {"status": program.state, "motors-on": program.motors_on, "start": program.start, "end": program.end,
+          "stop": program.stop}[action]
+    try:
+        state = do()
+    except RwsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(state.as_dict()))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args:
@@ -85,6 +108,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     # listed for --help only: `users` and `demo` parse their own options and are dispatched above
     commands.add_parser("users", help="accounts: add, token, list, disable")
     commands.add_parser("demo", help="run one peg or wire trial headless with the virtual operator; print JSON")
+    arm = commands.add_parser("arm", help="the IRC5's program over Robot Web Services: status, motors-on, "
+                              "start, end, stop (docs/ARM.md)")
+    arm.add_argument("action", choices=("status", "motors-on", "start", "end", "stop"))
+    arm.add_argument("--url", default=None, help="the controller's RWS address (default STATION_ARM_RWS_URL, "
+                     "else http://192.168.125.1, the service port)")
+    arm.add_argument("--user", default=None, help="RWS user (default the controller's 'Default User')")
+    arm.add_argument("--password", default=None, help="RWS password (default the controller's default)")
     audit = commands.add_parser("audit", help="the audit log")
     audit_commands = audit.add_subparsers(dest="audit_command", required=True)
     verify = audit_commands.add_parser("verify", help="check the audit log's hash chain")
@@ -93,6 +123,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns = parser.parse_args(args)
     if ns.command == "serve":
         return serve()
+    if ns.command == "arm":
+        return arm_program(ns.action, url=ns.url, user=ns.user, password=ns.password)
     return audit_verify(ns.database_url)
 
 

@@ -87,6 +87,9 @@ class Settings(BaseSettings):
     arm_controller: str | None = Field(
         None, description="The IRC5's IP address: with STATION_ARM=egm, EGM messages from any other "
         "address are ignored (default: whoever sends).")
+    arm_rws_url: str | None = Field(
+        None, description="The IRC5's Robot Web Services address for `python -m app arm` (motors on, start "
+        "and end FootStationEGM, its state); default http://192.168.125.1, the service port.")
     arm_start_speed_mm_s: float = Field(
         50.0, gt=0, le=250, description="STATION_ARM=egm: the tool's speed on the way to a run's start "
         "(over a safe height, across, down; docs/ARM.md).")
