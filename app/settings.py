@@ -122,7 +122,7 @@ class Settings(BaseSettings):
         "<data_dir>/secret_key (created on the first start, readable by its owner only).")
     session_hours: float = Field(12.0, gt=0, le=24 * 7, description="A page sign-in lasts this long.")
     environment: Literal["development", "production"] = Field(
-        "development", description="'production' refuses virtual devices."
+        "development", description="'production' refuses virtual and emulated devices and a simulated arm."
     )
 
     @field_validator("pedal_port", "buttons_port", "board_port")
@@ -134,10 +134,13 @@ class Settings(BaseSettings):
 
     @model_validator(mode="after")
     def _refuse_unsafe_production(self) -> Settings:
-        emulated = {"virtual", "sim"} & {self.pedal_port, self.buttons_port}
+        emulated = {"virtual", "sim"} & {self.pedal_port, self.buttons_port, self.board_port}
         if self.environment == "production" and emulated:
             raise ValueError(f"production refuses a {'/'.join(sorted(emulated))} device: set "
-                             "STATION_PEDAL_PORT and STATION_BUTTONS_PORT to the Megas' ports")
+                             "STATION_PEDAL_PORT, STATION_BUTTONS_PORT and STATION_BOARD_PORT to the Megas' ports")
+        if self.environment == "production" and self.arm != "egm":
+            raise ValueError(f"production refuses a simulated arm (STATION_ARM={self.arm}): set STATION_ARM=egm "
+                             "and STATION_ARM_CONTROLLER to the IRC5's address")
         return self
 
     @model_validator(mode="after")
