@@ -172,13 +172,16 @@ def test_estop_stops_the_arm_within_a_tick_and_it_moves_again_only_from_neutral(
     assert client.post("/api/teleop/estop").status_code == 200
     wait_for(lambda: client.get("/api/teleop/state").json()["snapshot"]["safety"]["estop"], 1)
     s1 = client.get("/api/teleop/state").json()["snapshot"]
-    assert s1["command"] == [0.0, 0.0, 0.0, 0.0]
+    assert s1["command"] == [0.0, 0.0, 0.0, 0.0]  # the command is zero from the tick that took the e-stop
+    # the arm's feedback shows the stop a cycle later (the controller was already moving to the target sent
+    # before it); from then on the joints stay where they are: no lagging move is finished (exactly, but for
+    # the rounding of an EGM arm's joints to the wire's degrees and back, far below the IRB120's 0.01 mm
+    # repeatability, SPEC §2)
+    wait_for(lambda: np.allclose(client.get("/api/teleop/state").json()["snapshot"]["tcp_velocity_mm_s"], 0.0,
+                                 atol=1e-6), 1)
+    s1 = client.get("/api/teleop/state").json()["snapshot"]
     time.sleep(0.2)
     s2 = client.get("/api/teleop/state").json()["snapshot"]
-    # from the tick that took the e-stop on, the joints stay where they are: no lagging move is finished
-    # (exactly, but for the rounding of an EGM arm's joints to the wire's degrees and back: far below the
-    # IRB120's 0.01 mm repeatability, SPEC §2)
-    assert np.allclose(s1["tcp_velocity_mm_s"], 0.0, atol=1e-6), "still under e-stop"
     assert np.allclose(s2["tcp_mm"], s1["tcp_mm"], atol=1e-9), "still under e-stop"
     client.post("/api/teleop/estop/reset")
     time.sleep(0.2)

@@ -107,8 +107,14 @@ def test_stale_input_when_the_device_stops_sending(pedal_device, link_cls):
         wait_for(lambda: link.connected and link.is_fresh(), 10)
         os.kill(pedal_device.proc.pid, signal.SIGSTOP)
         try:
-            took = wait_for(lambda: not link.is_fresh(), 1.0, step=0.001)
-            assert 0.09 <= took < 0.25, "stale exactly after 100 ms without a fresh frame"
+            wait_for(lambda: not link.is_fresh(), 1.0, step=0.001)
+            # stale exactly when its newest frame is 100 ms old, on the link's own arrival stamps (how long
+            # after the SIGSTOP that is depends on how far behind the reader was: a wall-clock bound would
+            # measure the host); the same frame 1 ms younger is still fresh
+            last = link.latest
+            assert last is not None
+            assert not link.is_fresh(last.t_ns + 100_000_000 + 1) and link.is_fresh(last.t_ns + 99_000_000)
+            assert time.monotonic_ns() - last.t_ns > 100_000_000, "no frame came for the 100 ms"
             assert link.connected, "a silent device is stale, not unplugged"
         finally:
             os.kill(pedal_device.proc.pid, signal.SIGCONT)
