@@ -38,7 +38,6 @@ import argparse
 import json
 import logging
 import math
-import socket
 import sys
 import time
 from collections.abc import Callable
@@ -51,7 +50,7 @@ from app.control.buttons import BACKWARD, DOWN, FORWARD, LEFT, RIGHT, UP, Button
 from app.control.egm_arm import EgmArmConfig
 from app.control.ratelaw import ForceRateConfig
 from app.sim.boards import PegBoard, WireBoard, load_peg_board, load_tools, load_wire_boards
-from app.sim.controller_process import VirtualControllerProcess
+from app.sim.controller_process import VirtualControllerProcess, free_udp_port
 from app.teleop import RunResult, RunSpec, Teleop, TeleopConfig
 from hardware import protocol
 from hardware.link import SerialLink
@@ -374,12 +373,6 @@ class DemoOptions:
     arm: Literal["sim", "virtual"] = "virtual"
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while not cond():
@@ -404,7 +397,7 @@ def run_demo(opts: DemoOptions) -> tuple[int, dict[str, Any]]:
     try:
         config = TeleopConfig()
         if opts.arm == "virtual":  # the arm and its board in their own process, as STATION_ARM=virtual
-            port = _free_udp_port()
+            port = free_udp_port()
             controller = VirtualControllerProcess(station_port=port)
             controller.start()
             board = SerialLink(controller.url, kind=protocol.KIND_BOARD, name="board")

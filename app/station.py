@@ -7,7 +7,6 @@ tare, and later the control loop and the recorder. Routes and the viewer only re
 from __future__ import annotations
 
 import logging
-import socket
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, cast
@@ -21,7 +20,7 @@ from app.db.recorder import Recorder, SampleRecord, record_loop_event, sample_fr
 from app.db.records import record_run_result
 from app.loop import ControlLoop
 from app.settings import Settings
-from app.sim.controller_process import VirtualControllerProcess
+from app.sim.controller_process import VirtualControllerProcess, free_udp_port
 from app.teleop import RunResult, Teleop, TeleopConfig
 from hardware import protocol
 from hardware.link import SerialLink
@@ -38,12 +37,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 VIRTUAL_START_SPEED_MM_S = 200.0  # the virtual arm's way to a start: nobody's hand is near it
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 class Station:
@@ -151,7 +144,7 @@ class Station:
             return None
         if s.arm == "egm":
             return EgmArmConfig(port=s.arm_port, controller=s.arm_controller, start_speed_mm_s=s.arm_start_speed_mm_s)
-        port = _free_udp_port()
+        port = free_udp_port()
         vc = VirtualControllerProcess(station_port=port, run_dir=self.run_dir)
         vc.start()
         self.virtual["arm"] = vc

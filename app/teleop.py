@@ -216,7 +216,6 @@ class Teleop:
         self.missed = 0
         self._tick_us: deque[float] = deque(maxlen=20_000)
         self.latency_ns: deque[int] = deque(maxlen=self.config.latency_window)
-        self.answer_ns: deque[int] = deque(maxlen=self.config.latency_window)  # EGM message -> answer
         self._t_fig = clock()
         self.watchdog = Watchdog(self.config.watchdog)
         self._tick_figures = TickFigures(clock())
@@ -520,11 +519,10 @@ class Teleop:
             dt = ROBOT_CYCLE_S if not step_ms or step_ms > 1000 else step_ms / 1000.0
             dt = min(dt, 5 * ROBOT_CYCLE_S)
             prev_t, prev_tm = msg.t_ns, msg.tm_ms
-            tick_us = self._timed_tick(arm, now, dt)
+            self._timed_tick(arm, now, dt)
             answered = arm.answered_ns if arm.answered_seqno == msg.seqno else None
             answer_ns = (answered if answered is not None else self._clock()) - msg.t_ns
-            self.answer_ns.append(answer_ns)
-            self._tick_us.append(tick_us)
+            self._tick_us.append(answer_ns / 1e3)  # on an EGM arm a tick's time is message -> answer
             self.ticks += 1
             now_skipped = arm.link.skipped
             superseded, skipped = now_skipped - skipped, now_skipped

@@ -9,10 +9,18 @@ use; `app.control.egm_arm.VirtualScene` is the station's side).
 
 from __future__ import annotations
 
+import socket
 import sys
 from pathlib import Path
 
 from hardware.virtual.launcher import VirtualProcess
+
+
+def free_udp_port() -> int:
+    """A UDP port free on 127.0.0.1 now: where the station listens for the controller it starts."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
 
 
 class VirtualControllerProcess(VirtualProcess):
