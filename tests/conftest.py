@@ -92,6 +92,15 @@ def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
         metafunc.parametrize("backend", params, indirect=True)
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # matplotlib lists the system's fonts with `fc-list` the first time it is imported on a machine (then
+    # caches them): do it here, once, so a fast-tier report test does not start that process itself
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.font_manager  # noqa: F401
+
+
 class FastTierViolation(AssertionError):
     pass
 

@@ -129,13 +129,16 @@ class EgmArmConfig:
     safe_height_mm: float = 150.0  # the move to a start goes over the boards at least this high (world z)
     start_tolerance_mm: float = 0.5  # the start counts as reached when the measured TCP is this close
     start_timeout_s: float = 20.0  # a move to the start that takes longer has failed (the arm is held)
+    # the commanded pose runs at most this far ahead of the measured one: a controller's lag at full speed
+    # (a few 4 ms cycles) is far less, and an arm that something stopped is not pushed on into it
+    max_lead_mm: float = 3.0
     # the virtual controller's scene socket (STATION_ARM=virtual): boards and tools are changed through it
     scene: Path | None = None
 
     def __post_init__(self) -> None:
         if not 0 <= self.port < 65536:
             raise ValueError(f"port out of range: {self.port}")
-        for name in ("lost_after_s", "start_speed_mm_s", "start_tolerance_mm", "start_timeout_s"):
+        for name in ("lost_after_s", "start_speed_mm_s", "start_tolerance_mm", "start_timeout_s", "max_lead_mm"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
@@ -260,6 +263,7 @@ class EgmArm:
             raise ArmLinkError("no message from the arm's controller yet")
         v = c[:3].copy()
         outside = clip_to_workspace(v, self._ctl.p_d, self._workspace, dt)
+        lagging = self._bound_lead(v, msg)
         limited = singular = False
         if not c.any() and not self._held:
             # the input in its zero region: the arm stops where it is (the model on the measured joints),
@@ -274,7 +278,21 @@ class EgmArm:
             self._held = False
             _, limited, singular, w = self._ctl.step(v, float(c[3]), dt)
         self._answer(msg)
-        return self._state(msg, limited, singular or w < self.config.manipulability_threshold, outside, w)
+        return self._state(msg, limited, singular or w < self.config.manipulability_threshold, outside, w,
+                           blocked=lagging)
+
+    def _bound_lead(self, v: np.ndarray, msg: RobotState) -> bool:
+        """Take out of ``v`` (in place) the part that would take the commanded TCP further than
+        `EgmArmConfig.max_lead_mm` ahead of the measured one; True when the lead is at the bound."""
+        lead = self._ctl.T_world_tcp[:3, 3] - self._measured_tcp(msg)
+        size = float(np.linalg.norm(lead))
+        if size < self.link_config.max_lead_mm:
+            return False
+        u = lead / size
+        vu = float(v @ u)
+        if vu > 0.0:
+            v -= vu * u
+        return True
 
     def _answer(self, msg: RobotState) -> None:
         if self._answered_seqno == msg.seqno:  # one answer per message (a request served in the tick)
@@ -396,7 +414,8 @@ class EgmArm:
         T, _ = self._ctl.world_fk(np.asarray(msg.joints_rad, dtype=float))
         return T[:3, 3]
 
-    def _state(self, msg: RobotState, limited: bool, singular: bool, outside: bool, w: float) -> ArmState:
+    def _state(self, msg: RobotState, limited: bool, singular: bool, outside: bool, w: float, *,
+               blocked: bool = False) -> ArmState:
         q = np.asarray(msg.joints_rad, dtype=float)
         T, _ = self._ctl.world_fk(q)
         tcp = T[:3, 3]
@@ -412,6 +431,6 @@ class EgmArm:
             tcp_mm=(float(tcp[0]), float(tcp[1]), float(tcp[2])),
             tcp_quat_xyzw=quat_xyzw_from_matrix(T[:3, :3]), tool_yaw_rad=tool_yaw(T[:3, :3]),
             tcp_velocity_mm_s=(float(vel[0]), float(vel[1]), float(vel[2])),
-            limited=limited, singular=singular, outside_workspace=outside, blocked=False,
+            limited=limited, singular=singular, outside_workspace=outside, blocked=blocked,
             manipulability=w, events=events,
         )

@@ -46,6 +46,11 @@ from app.transforms import quat_xyzw_from_matrix
 
 logger = logging.getLogger(__name__)
 
+# A placed arm's move is checked for contacts every this many mm of the TCP (under a cap's 1 mm margin
+# past its travel), in at most this many steps a frame (200 mm: more than a frame at joint speed carries).
+PLACE_STEP_MM = 0.5
+_PLACE_MAX_STEPS = 400
+
 __all__ = ["Q_SEED", "R_DOWN", "ArmConfig", "ArmSim", "ArmState", "DLSController", "WrongThreadError", "tool_yaw"]
 
 
@@ -213,15 +218,23 @@ class ArmSim:
         singular = w < self.config.manipulability_threshold
         return self._state(np.zeros(N_JOINTS), np.zeros(3), False, singular, False, False, w, res.events)
 
-    def place(self, q: ArrayLike, dt: float | None = None) -> ArmState:
-        """Put the arm at joints ``q`` and find its contacts there, keeping the contact state.
+    def place(self, q: ArrayLike, dt: float | None = None, *, solids: bool = True) -> ArmState:
+        """Move the arm to joints ``q`` and find its contacts on the way, keeping the contact state.
 
         The joint-mode arm of the virtual EGM controller (app/sim/controller.py), whose motion the
         controller's own limits already shaped; ``step`` is the Cartesian rate law's. ``q`` is clipped
         to the SPEC §2 ranges (``limited`` says when that changed it); unlike ``reset`` the contacts go
-        on from the previous pose, so the events are the edges of this move. Contacts do not stop a
-        placed arm (``blocked`` stays False); the desired pose follows, so a later ``step`` starts
-        here. ``dt``, the seconds since the previous placement, gives the state's velocities."""
+        on from the previous pose, so the events are the edges of this move.
+
+        With ``solids`` (and ``block_on_contact``), solids stop a placed arm as they stop a stepped one; without,
+        the tool passes through them, each contact found and scored. The move is taken in
+        steps of at most `PLACE_STEP_MM` of the TCP (a frame after a stall can carry a joint-speed jump
+        of several mm, which would pass through a cap), each checked for contacts; where a step would go
+        into a surface touched before it (a bottomed cap, a peg's side, the plate), its inward part is
+        taken out and the rest (a slide along the surface) kept, and the joints are solved for that pose.
+        The state is then ``blocked`` and its ``q_rad`` is not ``q``: the controller reports it as the
+        measured joints. The desired pose follows, so a later ``step`` starts here. ``dt``, the seconds
+        since the previous placement, gives the state's velocities."""
         self._check_thread()
         qa = np.asarray(q, dtype=float)
         if qa.shape != (N_JOINTS,) or not np.all(np.isfinite(qa)):
@@ -229,18 +242,50 @@ class ArmSim:
         q_before = self._ctl.q
         p_before = self._ctl.T_world_tcp[:3, 3].copy()
         self._ctl.set_q(qa)
-        self._held = False
-        self._push_joints()
-        res = self._contacts.update(self._ctl.T_world_tcp)
-        self._normals = res.blocking_normals if self.config.block_on_contact else ()
         limited = not np.array_equal(self._ctl.q, qa)
+        q_goal = self._ctl.q
+        T_goal = self._ctl.T_world_tcp.copy()
+        self._ctl.set_q(q_before)
+        self._held = False
+        events: list[SimEvent] = []
+        blocked = False
+        for _ in range(_PLACE_MAX_STEPS):
+            q_c = self._ctl.q
+            p_c = self._ctl.T_world_tcp[:3, 3]
+            d = T_goal[:3, 3] - p_c
+            cut = False
+            for n in self._normals if solids else ():
+                dn = float(d @ n)
+                if dn < 0.0:
+                    d = d - dn * n
+                    cut = True
+            dist = float(np.linalg.norm(d))
+            last = dist <= PLACE_STEP_MM
+            if not cut:  # free: on along the joints' own path toward the goal
+                self._ctl.set_q(q_goal if last else q_c + (q_goal - q_c) * (PLACE_STEP_MM / dist))
+            else:
+                blocked = True
+                if dist < 1e-6:
+                    break  # pressed straight into the surface: the arm stays
+                target = p_c + (d if last else d * (PLACE_STEP_MM / dist))
+                try:
+                    self._ctl.set_q(self._ctl.solve_ik(target, tool_yaw(T_goal[:3, :3]), q_seed=q_c,
+                                                       iterations=50, tol_mm=1e-4))
+                except ValueError:  # no joints for the slid pose: the arm stays where it was
+                    break
+            self._push_joints()
+            res = self._contacts.update(self._ctl.T_world_tcp)
+            self._normals = res.blocking_normals if self.config.block_on_contact else ()
+            events.extend(res.events)
+            if last:
+                break
         rate = 1.0 / dt if dt is not None and dt > 0 and math.isfinite(dt) else 0.0
         qd = (self._ctl.q - q_before) * rate
         vel = (self._ctl.T_world_tcp[:3, 3] - p_before) * rate
         w = self._ctl.manipulability()
         singular = w < self.config.manipulability_threshold
         outside = not self._workspace.contains(self._ctl.T_world_tcp[:3, 3])
-        return self._state(qd, vel, limited, singular, outside, False, w, res.events)
+        return self._state(qd, vel, limited, singular, outside, blocked, w, tuple(events))
 
     def hold(self) -> None:
         """Stop where the arm is: the desired pose, which may run up to ``max_tracking_error_mm`` ahead of

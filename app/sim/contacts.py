@@ -37,6 +37,9 @@ from app.sim.wire_contacts import ContactResult, WireContacts
 
 logger = logging.getLogger(__name__)
 
+# A tool standing on a bottomed cap, placed there by an IK solve, is within this of the travel's end.
+_ROUND_OFF_MM = 1e-3
+
 
 class PegContacts:
     """Pin vs peg board. The board body must already be in the client (app.sim.scene.build_peg_board)."""
@@ -112,7 +115,7 @@ class PegContacts:
         for i in sorted(on_now):
             d = max(0.0, depth[i])
             events.append(PinOnButton(button_id=i, depth_mm=d, force_proxy=self._k * d))
-            if d >= self._travel:
+            if d >= self._travel - _ROUND_OFF_MM:
                 normals.append(np.array([0.0, 0.0, 1.0]))  # the cap has bottomed out
         for i in sorted(self._on - on_now):
             events.append(PinOffButton(button_id=i))

@@ -85,6 +85,7 @@ class ControllerStatus:
     resumes: int  # following again after a comm timeout
     socket_errors: int  # failed sends and reads (the station's port closed, say)
     contact_events: int  # contact events pybullet found (not yet sent as board frames)
+    blocked: int  # frames a solid (a bottomed cap, a peg's side, the plate) stopped part of the arm's move
     egm_state: int  # the egm.proto MCI state of the latest message
     joints_deg: tuple[float, ...]  # where the arm is
 
@@ -157,7 +158,7 @@ class VirtualController:
         self._running = True
         self._pending: SensorTarget | None = None
         self._sent = self._answers = self._superseded = self._corrupt = self._foreign = 0
-        self._socket_errors = self._contact_events = 0
+        self._socket_errors = self._contact_events = self._blocked = 0
         self._last_tm_ms = 0
         self._clock: FrameClock | None = None
         self._placed: NDArray[np.float64] | None = None  # the joints pybullet's arm was last placed at
@@ -194,7 +195,14 @@ class VirtualController:
             q = self.follower.advance(tm_ms)
             state = None
             if self._placed is None or not np.array_equal(q, self._placed):  # still: the same contacts
-                state = self.sim.place(q, dt=(tm_ms - prev_ms) / 1000.0 if self._sent else None)
+                # the pin stands on a bottomed cap and stops at a peg's side or the plate; the ring passes
+                # through the wire (each touch scored): the station's move to a wire run's start goes up,
+                # across and down, which on the real bench the experimenter does by hand off the wire
+                state = self.sim.place(q, dt=(tm_ms - prev_ms) / 1000.0 if self._sent else None,
+                                       solids=self.sim.tool == "pin")
+                if state.blocked:  # a solid stopped the tool: the arm is where it stands, not where it was sent
+                    q = self.follower.q = np.array(state.q_rad)
+                    self._blocked += 1
                 self._contact_events += len(state.events)
                 self._placed = q.copy()
             prev_ms = tm_ms
@@ -328,7 +336,7 @@ class VirtualController:
             sent=self._sent, skipped_cycles=self._clock.skipped if self._clock else 0, last_tm_ms=self._last_tm_ms,
             answers=self._answers, superseded=self._superseded, followed=f.followed, refused=f.refused,
             corrupt=self._corrupt, foreign=self._foreign, comm_timeouts=f.comm_timeouts, resumes=f.resumes,
-            socket_errors=self._socket_errors, contact_events=self._contact_events, egm_state=f.egm_state,
+            socket_errors=self._socket_errors, contact_events=self._contact_events, blocked=self._blocked, egm_state=f.egm_state,
             joints_deg=tuple(round(math.degrees(v), 6) for v in self.follower.q),
         )
 

@@ -10,7 +10,7 @@ import pytest
 
 from app.sim.arm import ArmConfig, ArmSim, WrongThreadError
 from app.sim.boards import Box, PegBoardSpec
-from app.sim.events import PinOffButton, PinOnButton
+from app.sim.events import PinHitWrong, PinOffButton, PinOnButton
 from app.sim.irb120 import JOINT_LOWER_RAD, JOINT_SPEED_RAD_S, JOINT_UPPER_RAD, forward_kinematics
 
 DT = 0.001  # SPEC §8: 1 kHz control tick
@@ -218,6 +218,32 @@ def test_tool_quaternion_matches_pybullets_rotation_for_random_orientations() ->
         R = np.array(pb.getMatrixFromQuaternion(q.tolist())).reshape(3, 3)
         got = np.array(quat_xyzw_from_matrix(R))
         assert min(np.abs(got - q).max(), np.abs(got + q).max()) < 1e-12  # q and -q are one rotation
+
+
+def test_a_placed_pin_stops_at_the_bottomed_cap_and_slides_along_it(pin_sim: ArmSim, peg_spec: PegBoardSpec) -> None:
+    """The virtual controller's arm meets solids as the stepped arm does: a station that sends the pin
+    3 mm past the cap's travel finds it standing on the bottomed cap, on the button, no wrong hit."""
+    board = peg_spec.board(0)
+    pin_sim.load_board(board)
+    top, travel = board.pegs[2].button_top_z_mm, peg_spec.button_travel_mm
+    x, y, _ = board.above_button_mm(2, 3.0)
+    bottom = np.array(pin_sim.reset(tcp_mm=[x, y, top - travel]).q_rad)
+    deep = np.array(pin_sim.reset(tcp_mm=[x, y, top - travel - 3.0]).q_rad)
+    aside_deep = np.array(pin_sim.reset(tcp_mm=[x + 1.0, y, top - travel - 3.0]).q_rad)
+    above = np.array(pin_sim.reset(tcp_mm=[x, y, top + 3.0]).q_rad)
+    st = pin_sim.place(bottom, dt=0.004)
+    assert not st.blocked and st.tcp_mm[2] == pytest.approx(top - travel, abs=1e-6)
+    st = pin_sim.place(deep, dt=0.004)
+    assert st.blocked  # the cap bottomed out last frame: no further down
+    assert st.tcp_mm[2] == pytest.approx(top - travel, abs=1e-3)
+    assert not np.allclose(st.q_rad, deep)
+    assert not any(isinstance(e, PinHitWrong) for e in st.events)
+    st = pin_sim.place(aside_deep, dt=0.004)
+    assert st.blocked and st.tcp_mm[0] == pytest.approx(x + 1.0, abs=1e-3)  # the sideways part is kept
+    assert st.tcp_mm[2] == pytest.approx(top - travel, abs=1e-3)
+    assert not any(isinstance(e, PinHitWrong) for e in st.events)
+    up = pin_sim.place(above, dt=0.004)  # away from the cap: nothing holds it
+    assert not up.blocked and up.tcp_mm[2] == pytest.approx(top + 3.0, abs=1e-4)
 
 
 def test_place_puts_the_joints_and_keeps_the_contacts_going(pin_sim: ArmSim, peg_spec: PegBoardSpec) -> None:

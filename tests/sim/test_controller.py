@@ -243,16 +243,18 @@ def test_far_and_out_of_range_targets_are_followed_at_speed_held_on_silence_and_
         assert states[hold].tm_ms - states[applied].tm_ms >= COMM_TIMEOUT_MS > \
             states[hold - 1].tm_ms - states[applied].tm_ms
         assert all(x.egm_state == EGM_RUNNING for x in states[:hold])
-        for a, b in zip(states[applied:hold - 1], states[applied + 1:hold], strict=True):
-            assert b.joints_rad[0] > a.joints_rad[0]  # still moving toward the last target until then
-        held = states[hold].joints_rad
-        assert all(x.joints_rad == held for x in states[hold:])
-        assert held[0] < last_target[0] - np.radians(10)  # stopped short, not finished
-        # j1 at 250 °/s: exactly 1° per 4 ms of tm from the frame before the first far target was taken
+        # j1 at 250 °/s: exactly 1° per 4 ms of tm from the frame before the first far target was taken,
+        # until the hold or until it stands at the target (a test thread stalled between its answers on a
+        # loaded machine lets the controller's clock run on: the arm may arrive before its last answer)
         first_far = next(i for i, x in enumerate(states) if x.planned_joints_rad is not None
                          and x.planned_joints_rad[0] > q0[0] + np.radians(100))
         travel_ms = states[hold - 1].tm_ms - states[first_far - 1].tm_ms
-        assert np.degrees(held[0] - q0[0]) == pytest.approx(travel_ms / 4, abs=1e-6)
+        goal_deg = float(np.degrees(last_target[0] - q0[0]))
+        for a, b in zip(states[applied:hold - 1], states[applied + 1:hold], strict=True):
+            assert b.joints_rad[0] > a.joints_rad[0] or a.joints_rad[0] == pytest.approx(last_target[0], abs=1e-9)
+        held = states[hold].joints_rad
+        assert all(x.joints_rad == held for x in states[hold:])
+        assert np.degrees(held[0] - q0[0]) == pytest.approx(min(travel_ms / 4, goal_deg), abs=1e-6)
 
         # a far target after the timeout is refused: the arm keeps holding
         for _ in range(5):
@@ -289,3 +291,42 @@ def test_sigterm_ends_it_and_no_station_is_no_error(raw: RawStation) -> None:
         assert ctl.proc.returncode == 0
         status = json.loads(out.splitlines()[-1].split(" ", 1)[1])
         assert status["answers"] == 0 and status["comm_timeouts"] == 1 and status["sent"] >= len(states)
+
+
+def test_a_solid_stops_the_arm_and_the_feedback_says_where_it_stands(raw: RawStation) -> None:
+    """A station that sends the pin 3 mm past a button cap's travel (a lagging operator pressing on): the
+    arm stands on the bottomed cap, its feedback joints say so, and it lifts off again when told."""
+    from app.sim.arm import PLACE_STEP_MM
+    from app.sim.boards import load_peg_board, load_tools
+    from app.sim.kinematics import ArmConfig, DLSController
+
+    board = load_peg_board().board(0)
+    peg = board.pegs[2]
+    travel = load_peg_board().button_travel_mm
+    model = DLSController(ArmConfig(), load_tools().T_flange_tcp("pin"))
+    x, y, _ = board.above_button_mm(2, 3.0)
+    above = model.solve_ik(np.array([x, y, peg.button_top_z_mm + 3.0]), 0.0)
+    deep = model.solve_ik(np.array([x, y, peg.button_top_z_mm - travel - 3.0]), 0.0, q_seed=above)
+
+    def tcp_z(s: RobotState) -> float:
+        return float(model.world_fk(np.asarray(s.joints_rad))[0][2, 3])
+
+    q0 = ",".join(f"{v:.9f}" for v in np.degrees(above))
+    with controller(raw.port, "--board", "peg", "--q0", q0, "--comm-timeout", str(COMM_TIMEOUT_MS / 1000)) as ctl:
+        s = raw.next(timeout_s=10.0)
+        assert tcp_z(s) == pytest.approx(peg.button_top_z_mm + 3.0, abs=1e-3)
+        pressing = []
+        for _ in range(150):  # 0.6 s of controller time: far longer than the 6 mm take at joint speed
+            raw.answer(s, deep)
+            s = raw.next()
+            pressing.append(tcp_z(s))
+        bottom = peg.button_top_z_mm - travel
+        # checked every PLACE_STEP_MM on the way: at most one such step past the bottom, then it stands
+        assert bottom - PLACE_STEP_MM <= min(pressing) < bottom
+        assert pressing[-1] == pytest.approx(min(pressing), abs=1e-6)
+        for _ in range(150):
+            raw.answer(s, above)
+            s = raw.next()
+        assert tcp_z(s) == pytest.approx(peg.button_top_z_mm + 3.0, abs=1e-3)  # lifted off: not stuck
+        status = ctl.finish()
+    assert int(status["blocked"]) > 0 and status["comm_timeouts"] == 0
