@@ -66,7 +66,7 @@ check: lint
 TEST_WORKERS ?= 2
 test: setup firmware-tools lint
 	@bash scripts/setup-browser.sh
-	$(PY) -m pytest $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadgroup)
+	$(PY) -m pytest $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder)
 
 bench: setup
 	$(PY) -m tests.benchmarks

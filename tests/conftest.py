@@ -75,13 +75,30 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker("integration")
         if any(item.get_closest_marker(m) for m in SYSTEM_MARKERS) and not item.get_closest_marker("integration"):
             item.add_marker("integration")
-        # `make test` runs two pytest-xdist workers with --dist loadgroup: a module's tests stay on one
+        # `make test` runs two pytest-xdist workers with --dist loadgroup (in the order below): a module's tests stay on one
         # worker (its module-scoped station is started once), the browser tests share one Chromium on one
         # worker, and the PostgreSQL cases one server
         if not item.get_closest_marker("xdist_group"):
             group = ("browser" if item.get_closest_marker("browser")
                      else "postgres" if item.get_closest_marker("postgres") else item.nodeid.split("::")[0])
             item.add_marker(pytest.mark.xdist_group(group))
+    # Longest first: a worker takes the next group when it is done, so the browser group (a third of the
+    # run) starts at once rather than last, then the modules with slow tests, then the rest. Each group's
+    # tests keep their order (test_tiny_study.py's steps run in file order).
+    def rank(item: pytest.Item) -> int:
+        return 0 if item.get_closest_marker("browser") else 1 if item.get_closest_marker("slow") else 2
+
+    group_of = {id(item): _group(item) for item in items}
+    group_rank: dict[str, int] = {}
+    for item in items:
+        group = group_of[id(item)]
+        group_rank[group] = min(group_rank.get(group, 2), rank(item))
+    items.sort(key=lambda item: group_rank[group_of[id(item)]])
+
+
+def _group(item: pytest.Item) -> str:
+    mark = item.get_closest_marker("xdist_group")
+    return str(mark.args[0] if mark and mark.args else mark.kwargs.get("name", "") if mark else item.nodeid)
 
 
 def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:

@@ -76,15 +76,15 @@ def module_station_both_loops(request, tmp_path_factory) -> Iterator[TestClient]
 @pytest.fixture
 def shared_client(module_station) -> TestClient:
     """The module's station, checked to be as a test expects it: not e-stopped, no run on the loop."""
-    return _as_found(module_station)
+    return as_found(module_station)
 
 
 @pytest.fixture
 def shared_client_both_loops(module_station_both_loops) -> TestClient:
-    return _as_found(module_station_both_loops)
+    return as_found(module_station_both_loops)
 
 
-def _as_found(c: TestClient) -> TestClient:
+def as_found(c: TestClient) -> TestClient:
     snap = c.get("/api/teleop/state").json()["snapshot"]
     assert not snap["safety"]["estop"] and snap.get("run") is None, (
         f"an earlier test of this module left the shared station e-stopped or running: {snap['safety']}")

@@ -49,7 +49,13 @@ def _tcp(ctl: DLSController, q: list[float]) -> np.ndarray:
     return ctl.world_fk(np.asarray(q))[0][:3, 3]
 
 
-@pytest.fixture(scope="module", params=["thread", "process"])
+BOTH_LOOPS = pytest.mark.parametrize("egm_station", ["thread", "process"], indirect=True)
+# the EGM arm is the same Teleop in both loops (the process loop runs it in a child); the bench's runs and
+# scoring are checked on the default, the process loop, and the answered-message contract on both
+PROCESS_LOOP = pytest.mark.parametrize("egm_station", ["process"], indirect=True)
+
+
+@pytest.fixture(scope="module")
 def egm_station(request, tmp_path_factory) -> Iterator[tuple[TestClient, int]]:
     port = _free_udp_port()
     settings = Settings(data_dir=tmp_path_factory.mktemp(request.param) / "data", viser_port=0,
@@ -82,6 +88,7 @@ def _arm(c: TestClient) -> dict:
     return c.get("/api/teleop/state").json()["snapshot"]["arm"]
 
 
+@BOTH_LOOPS
 def test_every_message_is_answered_and_the_arm_goes_the_way_the_foot_pushes(egm_station) -> None:
     c, port = egm_station
     ctl = _model()
@@ -120,6 +127,7 @@ def test_every_message_is_answered_and_the_arm_goes_the_way_the_foot_pushes(egm_
     assert any(e["kind"] == "arm_lost" for e in (events if isinstance(events, list) else events["events"]))
 
 
+@PROCESS_LOOP
 def test_a_run_starts_with_a_move_over_the_boards_and_a_lost_arm_interrupts_it(egm_station) -> None:
     c, port = egm_station
     ctl = _model()
@@ -152,6 +160,7 @@ def test_a_run_starts_with_a_move_over_the_boards_and_a_lost_arm_interrupts_it(e
     assert c.post("/api/teleop/run", json={"task": "peg", "interface": "pedal"}).status_code == 409
 
 
+@PROCESS_LOOP
 def test_on_a_real_bench_the_board_scores_presses_and_wire_contacts(egm_station) -> None:
     """No simulation at all: the presses and the wire contact are the board's frames (SPEC §5)."""
     c, port = egm_station

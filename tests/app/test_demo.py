@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from app.__main__ import main as app_main
-from app.control.buttons import BACKWARD, DOWN, FORWARD, LEFT, RIGHT, UP
+from app.control.buttons import BACKWARD, DOWN, FORWARD, LEFT, RIGHT, UP, ButtonLawConfig
 from app.control.ratelaw import ForceRateLaw
 from app.demo import OperatorConfig, PegOperator, sigma_delta_mask, wrench_for_velocity
 from app.sim.arm import ArmConfig
@@ -142,13 +142,20 @@ def _press_bound_mm(order: list[int], arrangement: int = 0) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("interface", "arm"), [("pedal", "virtual"), ("buttons", "sim")])
+# the demo's four trials on the default arm (issue 21): the buttons' peg trial here, the pedal's on the
+# emulated pedal firmware (tests/firmware/test_station_on_firmware.py), both wire trials below; the pedal's
+# peg trial runs here with pybullet's arm in the loop, the other press source
+@pytest.mark.parametrize(("interface", "arm"), [("buttons", "virtual"), ("pedal", "sim")])
 def test_peg_demo_completes_a_clean_successful_trial(interface: str, arm: str) -> None:
     """On the default virtual controller the board's switch is the press; in the 1 kHz loop on pybullet's
     own arm (`--arm sim`) the press criterion is the scoring's (depth and dwell)."""
-    r = run_demo("peg", "--interface", interface, "--arm", arm)
+    # the buttons at their fastest level (ButtonLawConfig: 50 mm/s), so the operator's 45 mm/s cruise is not cut to 25
+    level = ["--level", "2"] if interface == "buttons" else []
+    r = run_demo("peg", "--interface", interface, "--arm", arm, *level)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
+    if interface == "buttons":
+        assert out["button_speed_mm_s"] == ButtonLawConfig().levels_mm_s[2]
     assert out["status"] == "completed"
     assert out["task"] == "peg" and out["interface"] == interface
     res = out["result"]
@@ -175,10 +182,13 @@ def test_wire_demo_rides_from_the_start_plate_to_the_other(interface: str) -> No
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
     assert out["status"] == "completed" and out["success"] is True
+    assert out["result"]["contacts_from"] == "board"  # the virtual controller's board circuit (SPEC §5)
     assert (out["start_plate"], out["finish_plate"]) == ("a", "b")  # the finish is the opposite plate
     t = out["completion_time_s"]
     assert t > 0
     assert out["collisions"] >= 0 and out["collisions"] == len(out["collision_intervals"])
+    if interface == "pedal":
+        assert out["collisions"] == 0  # the pedal operator's continuous push keeps the ring off the wire
     assert 0.0 <= out["collision_time_s"] <= t
     assert sum(c["duration_s"] for c in out["collision_intervals"]) == pytest.approx(out["collision_time_s"],
                                                                                       abs=1e-6)

@@ -21,9 +21,10 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]  # whole stations recor
 
 
 @pytest.fixture
-def station_settings(both_loops_settings):
-    """Every test here runs with the loop in a thread and in a process (app/loop.py's contract)."""
-    return both_loops_settings
+def client(shared_client_both_loops):
+    """Every test here runs with the loop in a thread and in a process (app/loop.py's contract), on one
+    station per loop kind: each test sets the interface it drives and leaves no run or e-stop behind."""
+    return shared_client_both_loops
 
 SINGLES = ("L", "R", "F", "B", "TU", "TD", "S", "P")
 
@@ -124,6 +125,9 @@ def test_captures_are_recorded_at_full_rate_and_fitted_into_the_subjects_mapping
 
 
 def test_a_recorded_trial_runs_on_the_loop_records_every_tick_and_an_experimenter_stop_interrupts_it(client):
+    loop = type(client.app.state.station.teleop).__name__
+    assert loop == ("TeleopProcess" if client.app.state.settings.control_process else "Teleop")
+    client.put("/api/teleop/interface", json={"interface": "buttons"})
     sid = _subject(client)
     trial = client.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "buttons",
                                                             "phase": "practice"})
@@ -207,6 +211,9 @@ def test_a_lost_pedal_link_stops_the_arm_and_the_event_is_recorded(client):
     assert any(e["type"] == "safety_stop" for e in ev)
     client.post("/api/virtual/pedal/replug")
     client.put("/api/virtual/foot", json={})
+    # as found for the next test: the link back and the arm free again from the neutral foot (SPEC §9)
+    wait_for(lambda: client.get("/api/health").json()["link"]["connected"], 15)
+    wait_for(lambda: not client.get("/api/teleop/state").json()["snapshot"]["safety"]["stopped"], 15)
 
 
 def test_while_a_trial_runs_its_interface_mapping_tare_and_level_stay_fixed_and_the_study_api_ends_it(client):
@@ -228,31 +235,3 @@ def test_while_a_trial_runs_its_interface_mapping_tare_and_level_stay_fixed_and_
     client.app.state.recorder.flush(5)
     assert client.get(f"/api/trials/{tid}").json()["status"] == "failed"
     assert client.put("/api/teleop/button-level", json={"level": 2}).status_code == 200
-
-
-def test_the_control_loop_in_its_own_process_runs_and_records_a_trial_and_stops_on_estop(tmp_path):
-    from app.main import create_app
-    from app.settings import Settings
-    from tests.signin import station_client
-
-    settings = Settings(data_dir=tmp_path / "data", viser_port=0, control_process=True, _env_file=None)
-    with station_client(create_app(settings)) as c:
-        wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 15)
-        wait_for(lambda: c.get("/api/pedal/latest").json()["tared_from"] == "auto", 5)
-        assert type(c.app.state.station.teleop).__name__ == "TeleopProcess"
-        sid = _subject(c)
-        tid = c.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "pedal",
-                                                         "phase": "practice"}).json()["id"]
-        assert c.post(f"/api/trials/{tid}/run", json={}).status_code == 200
-        x0 = c.get("/api/teleop/state").json()["snapshot"]["tcp_mm"][0]
-        hold_until(client_snapshot(c), *foot(c, fx=8.0), lambda s: s["tcp_mm"][0] > x0 + 5)  # right
-        assert c.post("/api/teleop/estop").status_code == 200
-        wait_for(lambda: c.get("/api/teleop/state").json()["snapshot"]["safety"]["estop"], 1)
-        assert c.get("/api/teleop/state").json()["snapshot"]["command"] == [0.0, 0.0, 0.0, 0.0]
-        c.put("/api/virtual/foot", json={})
-        assert c.post("/api/teleop/stop").status_code == 200
-        wait_for(lambda: c.get(f"/api/trials/{tid}").json()["status"] == "interrupted", 3)
-        # the push to 5 mm alone takes more than 0.2 s: at least that many of the arm's 250 ticks a second
-        assert _samples(c, trial_id=tid) >= 50, "the child's ticks are recorded by the station"
-        figures = c.get("/api/teleop/state").json()["figures"]
-        assert figures["ticks"] > 0

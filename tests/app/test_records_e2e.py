@@ -10,33 +10,44 @@ from __future__ import annotations
 import datetime as dt
 import json
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from app.control.buttons import DOWN, RIGHT
 from app.db.blocks import read_samples
 from app.db.models import Event
 from app.settings import Settings
-from tests.app.conftest import wait_for
+from tests.app.conftest import as_found, started, wait_for
 from tests.hold import buttons, client_snapshot, foot, hold_until
 from tests.signin import as_role
+
+pytestmark = pytest.mark.integration  # one station for the module
 
 TINY = Path(__file__).resolve().parents[2] / "experiments" / "tiny.json"
 
 
-@pytest.fixture
-def station_settings(tmp_path) -> Settings:
-    """The tiny study (practice 5 s), so a practice runs to its end within the test, with the board plate
-    counted as a wrong area too (Fig. A12's reading, an option of the definition): the pin is driven into
-    the plate between two holes for a wrong hit the simulation sees."""
+@pytest.fixture(scope="module")
+def station(tmp_path_factory) -> Iterator[TestClient]:
+    """One station for the module (each test makes its own subject and trials, and ends every run it
+    starts): the tiny study (practice 5 s), so a practice runs to its end within the test, with the board
+    plate counted as a wrong area too (Fig. A12's reading, an option of the definition): the pin is driven
+    into the plate between two holes for a wrong hit the simulation sees."""
+    folder = tmp_path_factory.mktemp("e2e")
     definition = json.loads(TINY.read_text())
     definition["tasks"]["peg"]["wrong_areas"] = ["peg_side", "board"]
-    study = tmp_path / "tiny_plate_wrong.json"
+    study = folder / "tiny_plate_wrong.json"
     study.write_text(json.dumps(definition))
-    return Settings(data_dir=tmp_path / "data", viser_port=0, study_file=study, _env_file=None)
+    yield from started(Settings(data_dir=folder / "data", viser_port=0, study_file=study, _env_file=None))
+
+
+@pytest.fixture
+def client(station: TestClient) -> TestClient:
+    return as_found(station)
 
 
 def _subject(client) -> int:

@@ -57,8 +57,15 @@ def test_a_push_to_the_right_reads_fx_positive_and_moves_the_pedal_right(client)
     # far past the 20 mm workspace: isometric, the pose stops at the limit and the force keeps rising
     client.put("/api/virtual/foot", json={"fx": 30.0})
     wait_for(lambda: client.get("/api/pedal/latest").json()["mode"] == "isometric", 30)
-    r = client.get("/api/pedal/latest").json()
-    assert r["pose"]["x_mm"] <= 20.5
+    # x and y go solid at exactly 20 mm (SPEC §4); one frame's pose carries the other guides' ADC noise
+    # (sigma 0.17 mm at the stop, 0.24 mm at rest: one frame in ~400 read past 20.5 and failed this), so the
+    # mean of 16 frames is held to 5 sigma of a mean at the larger figure: 20 + 5 * 0.24 / 4
+    frames: dict[int, dict] = {}
+    while len(frames) < 16:
+        r = client.get("/api/pedal/latest").json()
+        frames[r["seq"]] = r
+    assert all(f["mode"] == "isometric" for f in frames.values())
+    assert np.mean([f["pose"]["x_mm"] for f in frames.values()]) <= 20.0 + 5 * 0.24 / 4
     assert abs(r["wrench"]["Fx"] - 30.0) < 1.5
 
 

@@ -4,15 +4,13 @@ Here nothing of the simulation runs in the control loop: the virtual controller 
 that speaks EGM like an IRC5 (a message every 4 ms by its clock), owns pybullet's IRB120 and the board, and
 opens the task boards' Mega as a pty. The loop answers its messages, and the A3 scoring reads the board's
 `BOARD` frames (presses, the wire circuit) and the controller's wrong hits from its scene socket. The
-assertions come from A3.4 and the geometry of the boards, not from an earlier output.
+assertions come from A3.4 and the geometry of the boards, not from an earlier output. Whole trials on it,
+scored from the board, are `tests/app/test_demo.py`'s (the demo's default arm).
 """
 
 from __future__ import annotations
 
-import json
 import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -27,32 +25,6 @@ from app.sim.kinematics import ArmConfig, DLSController
 from hardware.arm.egm import EgmSensorLink
 
 pytestmark = pytest.mark.slow
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _demo(*args: str) -> dict:
-    out = subprocess.run([sys.executable, "-m", "app", "demo", *args, "--arm", "virtual"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return json.loads(out.stdout)
-
-
-@pytest.mark.parametrize(("task", "interface"), [("peg", "buttons"), ("wire", "pedal")])
-def test_a_whole_trial_on_the_virtual_controller_is_scored_from_the_board(task: str, interface: str) -> None:
-    rep = _demo(task, "--interface", interface)
-    assert rep["status"] == "completed" and rep["success"] is True, rep
-    res = rep["result"]
-    assert res["contacts_from"] == "board"
-    if task == "peg":
-        # A3.4.1: every one of the five LEDs lit once, in the order the operator went, no wrong hit
-        assert sorted(p["button_id"] for p in res["presses"]) == [0, 1, 2, 3, 4]
-        assert res["leds"] == ["on"] * 5 and res["n_wrong_hits"] == 0
-        assert 0 < res["completion_time_s"] <= 300.0
-    else:
-        # A3.4.2: from plate a to plate b (found from the measured pose), the ring never on the wire
-        assert res["phase"] == "completed" and res["collisions"] == 0 and res["intervals"] == []
-        assert res["completion_time_s"] > 0
 
 
 def _free_udp_port() -> int:

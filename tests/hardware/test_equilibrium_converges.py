@@ -5,8 +5,8 @@ warm (from the previous random wrench's solution, the farthest guess a caller ca
 The solves run in two worker processes (the machine's two cores); each returns how many it solved and
 the worst residual of the statics at its solutions, so a wrong answer fails as surely as no answer.
 The whole 10^5, pedal alone and strapped foot (4 x 10^5 solves), took 21 min 52 s on a shared 2-core host,
-all converged, none walked in from half the wrench; the suite runs 4 000 of them (10^4 took a minute
-of the suite's ten) and `STATION_EQ_WRENCHES=100000` runs them all.
+all converged, none walked in from half the wrench; the suite runs 2 000 of them (10^4 took a minute
+of the suite's ten, 4 000 about 25 s) and `STATION_EQ_WRENCHES=100000` runs them all.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from hardware.pedal.geometry import DEFAULT_GEOMETRY as G
 from hardware.pedal.kinematics import guide_lengths
 from hardware.pedal.statics import Equilibrium, FootWrench, equilibrium, resultant
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]  # 4 000 x 2 x 2 solves in two worker processes
+pytestmark = [pytest.mark.integration, pytest.mark.slow]  # 2 000 x 2 x 2 solves in two worker processes
 
-N_WRENCHES = int(os.environ.get("STATION_EQ_WRENCHES", "4000"))
+N_WRENCHES = int(os.environ.get("STATION_EQ_WRENCHES", "2000"))
 MAX_FORCE_N = 100.0
 MAX_TORQUE_NM = 10.0
 
