@@ -48,6 +48,10 @@ class Settings(BaseSettings):
         "127.0.0.1", description="Address the viser 3D view binds to. Loopback by default: viser has no "
         "sign-in, so pages reach it only through the station's /view/ (signed in, any role); another "
         "address lets other hosts watch without signing in.")
+    view_hz: float = Field(
+        30.0, gt=0, le=30, description="Most scene updates a second the 3D view sends (it sends only what "
+        "changed, and viser's page draws only on a change: this caps the frames a second a page draws, SPEC §8; "
+        "lower it on a machine without a GPU).")
     replay_port: int = Field(
         8081, ge=0, le=65535, description="Port of the trial replay's own viser view, bound to viser_host and relayed at "
         "/replay-view/ behind the sign-in (docs/REPLAY_AND_LSL.md), "

@@ -127,7 +127,7 @@ class Station:
             self.viewer = Viewer(loop=self.teleop, pedal_reading=self.pedal_reading,
                                  rest_forces_n=self.geometry.rest_forces_n,
                                  base_yaw_rad=self.teleop.config.arm.base_yaw_rad, host=s.viser_host,
-                                 port=s.viser_port).start()
+                                 port=s.viser_port, rate_hz=s.view_hz).start()
 
     def _capture_recorder(self, link: SerialLink | None,
                           interface: Literal["pedal", "buttons"]) -> CaptureRecorder | None:

@@ -1,9 +1,9 @@
-"""The 3D view: mirrors the control loop's snapshots into the viser scene at 30 Hz.
+"""The 3D view: mirrors the control loop's snapshots into the viser scene at 30 Hz (`STATION_VIEW_HZ`).
 
 viser's writes hold the GIL for a few milliseconds when much changes (and its server threads more), so
 the scene lives in a process of its own: a thread here turns the loop's snapshots into small
-`VizSnapshot`s at 40 Hz (the subject's screen needs at least 30, SPEC §8) and hands them over a queue; the
-control tick never shares a GIL with viser.
+`VizSnapshot`s at `rate_hz` (SPEC §8: 30, the subject's screen; the page draws on a change, so no faster)
+and hands them over a queue; the control tick never shares a GIL with viser.
 """
 
 from __future__ import annotations
@@ -116,7 +116,7 @@ class Viewer:
     converted reading (`pedal_reading`, None without a pedal) and the forces to draw at rest."""
 
     def __init__(self, *, loop: ControlLoop, pedal_reading: Callable[[], Any], rest_forces_n: Any,
-                 base_yaw_rad: float, host: str, port: int, rate_hz: float = 40.0,
+                 base_yaw_rad: float, host: str, port: int, rate_hz: float = 30.0,
                  in_process: bool = False) -> None:
         self.loop = loop
         self.pedal_reading = pedal_reading

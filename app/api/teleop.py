@@ -13,6 +13,7 @@ from app.auth.deps import Authorized
 from app.db.records import InvalidError
 from app.loop import ControlLoop
 from app.teleop import RunSpec
+from app.viz.plan import plan_scene
 
 router = APIRouter(prefix="/api/teleop", tags=["teleoperation"], route_class=RecordErrorRoute,
                    dependencies=[Authorized])
@@ -44,6 +45,12 @@ class RunIn(StrictIn):
 @router.get("/state", summary="The control loop's latest snapshot and figures")
 def state(teleop: TeleopDep) -> dict:
     return {"snapshot": teleop.snapshot(), "figures": teleop.figures()}
+
+
+@router.get("/plan", summary="What the console's 2D plan view draws besides the snapshots: arm, workspace, boards")
+def plan(teleop: TeleopDep) -> dict:
+    """The static half of the plan view (docs/PAGES.md); the moving half is `/ws/state`."""
+    return plan_scene(arm=teleop.config.arm, peg_spec=teleop.peg_spec, wire_boards=teleop.wire_boards)
 
 
 @router.post("/run", summary="Start a practice run or an unrecorded trial")

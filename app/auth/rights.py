@@ -99,6 +99,7 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("WS", "/ws/live"): "read",
     # the control loop
     ("GET", "/api/teleop/state"): "read",
+    ("GET", "/api/teleop/plan"): "read",
     ("POST", "/api/teleop/run"): "run",
     ("POST", "/api/teleop/stop"): "run",
     ("POST", "/api/teleop/estop"): "estop",

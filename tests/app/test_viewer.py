@@ -34,10 +34,18 @@ def test_the_view_shows_the_moving_robot(tmp_path):
         names = {m.get("name") for m in rec.messages() if m.get("name")}
         assert any("pedal" in n for n in names) and any("peg" in n or "board" in n for n in names), names
         # the arm moves: joint updates stream out, for two seconds of 30 Hz at least (a push held across a
-        # loaded host's stale-input stops, which hold the arm until the foot lets go)
+        # loaded host's stale-input stops, which hold the arm until the foot lets go); right, then left, then
+        # right again, turning 100 mm short of the workspace's x walls (±250 mm) so the arm never runs into one
+        # while a starved view process is slow to send
         n0 = len(rec.frames)
-        hold_until(client_snapshot(client), *foot(client, fx=10.0),
-                   lambda _: len(robot_update_times(rec.frames[n0:])) > 60, timeout=60)
+        enough = lambda: len(robot_update_times(rec.frames[n0:])) > 60  # noqa: E731
+        deadline = time.monotonic() + 120
+        push = 10.0
+        while not enough():
+            assert time.monotonic() < deadline, f"{len(robot_update_times(rec.frames[n0:]))} robot updates in 120 s"
+            hold_until(client_snapshot(client), *foot(client, fx=push),
+                       lambda s, push=push: enough() or s["tcp_mm"][0] * push / abs(push) > 150.0, timeout=60)
+            push = -push
         client.put("/api/virtual/foot", json={})
         rec.stop.set()
         t.join(3)

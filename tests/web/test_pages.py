@@ -44,13 +44,15 @@ def _without_the_3d_view(context, station) -> None:
 # What shows that a page's live parts have filled in (from the API and the websockets), by path
 VIEW_DRAWN = "(() => { const f = document.querySelector('[data-testid=view-3d]'); " \
              "return !!(f && f.contentDocument && f.contentDocument.querySelector('canvas')); })()"
+# the console in this Chromium (no GPU) draws the plan view, not viser's scene (tests/web/test_view.py)
+PLAN_DRAWN = "Number(document.querySelector('[data-testid=view-plan]').dataset.draws || 0) > 0"
 FILLED = {
     "/experimenter/subjects/": " && ".join([
         "document.getElementById('pa-instruction').textContent !== 'Loading…'",
         "!document.querySelector('#st-loop span').textContent.includes('…')",
         "!document.querySelector('#st-pedal span:last-child').textContent.includes('…')",
         "Number(document.querySelector('[data-testid=force-plot]').dataset.draws || 0) > 0",
-        "document.getElementById('trial-list').children.length > 0", VIEW_DRAWN]),
+        "document.getElementById('trial-list').children.length > 0", PLAN_DRAWN]),
     "/subject?": "document.getElementById('s-instruction').textContent !== '' && " + VIEW_DRAWN,
     "/observer": "document.getElementById('obs-trial').textContent === 'No trial is running.'",
     "/admin": "!document.getElementById('studies').textContent.includes('Loading…') && "
@@ -116,7 +118,7 @@ def test_the_console_shows_its_parts_and_the_estop_button_stops_the_arm(browser,
     page = context.new_page()
     sign_in(page, station, "ana", "/experimenter")
     page.goto(f"{station.base}/experimenter/subjects/{subject['id']}")
-    for testid in ("station-status", "next-action", "primary-action", "force-plot", "view-3d", "wrong-movement",
+    for testid in ("station-status", "next-action", "primary-action", "force-plot", "view-plan", "wrong-movement",
                    "trial-clock", "trial-list", "estop"):
         part = page.get_by_test_id(testid).first
         part.wait_for(state="visible")  # some are drawn once the page's first poll answers

@@ -7,16 +7,21 @@ from /view/, its websocket connects through the station and the scene keeps stre
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
 from app.settings import Settings
-from tests.app.conftest import free_port
+from app.sim.irb120 import forward_kinematics
+from app.sim.kinematics import ArmConfig
+from app.transforms import rot_z
+from tests.app.conftest import free_port, wait_for
 from tests.web.conftest import OffOrigin, serve, shot, sign_in
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -90,6 +95,7 @@ def test_a_signed_in_page_shows_the_view_through_the_station_and_it_updates(brow
                          json={"code": "V01", "sex": "male"}, headers=station.headers(), timeout=10).json()
     sign_in(page, station, "ana", "/experimenter")
     page.goto(f"{station.base}/experimenter/subjects/{subject['id']}")  # the console embeds the view
+    page.get_by_test_id("view-mode-3d").click()  # Chromium here draws WebGL in software: auto is the plan
     assert page.get_by_test_id("view-3d").get_attribute("src") == "/view/"
     deadline = time.monotonic() + 60
     while not any(ws.url.endswith("/view") for ws in sockets) or len(frames) < 5:
@@ -111,4 +117,62 @@ def test_a_signed_in_page_shows_the_view_through_the_station_and_it_updates(brow
     assert not view_ws.is_closed()
     assert off.outside == [], off.outside
     assert all(not u.startswith(f"http://127.0.0.1:{station.viser_port}") for u in off.seen)
+    context.close()
+
+
+def _flange_world(q: list[float]) -> np.ndarray:
+    """The flange in the world, as the simulation has it: the DH chain turned by the base yaw."""
+    return rot_z(ArmConfig().base_yaw_rad) @ forward_kinematics(np.asarray(q))[:3, 3]
+
+
+def test_without_a_gpu_the_console_draws_the_plan_view_and_the_3d_view_is_a_click_away(browser, station) -> None:
+    """Issue 22: viser's scene in software WebGL took 81 % of a core and slowed every click; here the console
+    chooses the plan view by itself (this Chromium has no GPU), draws the arm where the loop has it, and
+    switches to the 3D scene and back on a click, keeping the choice in the browser."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    requested: list[str] = []
+    page.on("request", lambda r: requested.append(r.url))
+    study = httpx.post(station.base + "/api/studies", json={"name": "plan"}, headers=station.headers(), timeout=10)
+    subject = httpx.post(f"{station.base}/api/studies/{study.json()['id']}/subjects",
+                         json={"code": "V02", "sex": "female"}, headers=station.headers(), timeout=10).json()
+    sign_in(page, station, "ana", "/experimenter")
+    page.goto(f"{station.base}/experimenter/subjects/{subject['id']}")
+    plan = page.get_by_test_id("view-plan")
+    page.wait_for_function("Number(document.querySelector('[data-testid=view-plan]').dataset.draws || 0) > 0")
+    assert plan.is_visible() and not page.get_by_test_id("view-3d").is_visible()
+    assert "software" in page.get_by_test_id("view-why").inner_text()
+    assert page.get_by_test_id("view-mode-auto").get_attribute("aria-pressed") == "true"
+    assert not any(u.startswith(station.base + "/view/") for u in requested), "the 3D scene was not loaded"
+    assert plan.get_attribute("data-board") == "peg:0"
+
+    def drawn_flange() -> np.ndarray:
+        return np.array(json.loads(plan.get_attribute("data-flange") or "[NaN, NaN, NaN]"))
+
+    def state() -> dict:
+        return httpx.get(station.base + "/api/teleop/state", headers=station.headers(), timeout=10).json()["snapshot"]
+
+    # the page's DH chain puts the flange where the simulation's does, for the loop's joints (to the
+    # 0.01 mm the page rounds to)
+    wait_for(lambda: np.allclose(drawn_flange(), _flange_world(state()["q_rad"]), atol=0.011), 20, step=0.1)
+    shot(page, "console-plan-view")
+    # it follows the arm: a push to the right moves the drawn flange right
+    x0 = drawn_flange()[0]
+    httpx.put(station.base + "/api/virtual/foot", json={"fx": 8.0}, headers=station.headers(), timeout=10)
+    try:
+        wait_for(lambda: drawn_flange()[0] > x0 + 5, 60, step=0.1)
+    finally:
+        httpx.put(station.base + "/api/virtual/foot", json={}, headers=station.headers(), timeout=10)
+
+    page.get_by_test_id("view-mode-3d").click()
+    frame = page.get_by_test_id("view-3d")
+    frame.wait_for(state="visible")
+    assert frame.get_attribute("src") == "/view/" and not plan.is_visible()
+    page.reload()
+    frame.wait_for(state="visible")  # the choice is kept in this browser
+    assert page.get_by_test_id("view-mode-3d").get_attribute("aria-pressed") == "true"
+    assert "your choice" in page.get_by_test_id("view-why").inner_text()
+    page.get_by_test_id("view-mode-auto").click()
+    plan.wait_for(state="visible")
+    assert frame.get_attribute("src") == "about:blank"  # the 3D scene is unloaded, not only hidden
     context.close()

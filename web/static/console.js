@@ -353,11 +353,16 @@
     series.t.push(t);
     snap.signal.forEach((v, i) => series.v[i].push(v));
     while (series.t.length && series.t[0] < t - WINDOW_S) { series.t.shift(); series.v.forEach(a => a.shift()); }
-    if (!dirty) { dirty = true; requestAnimationFrame(draw); }
+    if (!dirty) {  // at most PLOT_HZ redraws a second: an 8 s trace reads the same at 15 as at 30
+      dirty = true;
+      setTimeout(() => requestAnimationFrame(draw), Math.max(0, lastDraw + 1000 / PLOT_HZ - performance.now()));
+    }
   }
-  let draws = 0;
+  const PLOT_HZ = 15;
+  let draws = 0, lastDraw = 0;
   function draw() {
     dirty = false;
+    lastDraw = performance.now();
     const t0 = series.t[series.t.length - 1] || 0;
     const xs = series.t.map(t => t - t0);
     plots.forEach((p, i) => p.setData([xs, series.v[i]]));
@@ -376,6 +381,49 @@
     $("plot-zero").textContent = "· shaded: " + bands.label;
     plots.forEach(p => p.redraw());
   }
+
+  // ---------------------------------------------------------------- the view: the 3D scene or the plan
+  // viser's scene drawn in software WebGL (no GPU) takes most of a core and slows every click on the page;
+  // the plan view (planview.js) draws the same arm and board on a 2D canvas for a few per cent. Auto picks
+  // the plan when WebGL is software; a choice made here is kept in this browser.
+  const VIEW_KEY = "station.viewMode";
+  let plan = null;
+  function softwareWebGL() {
+    try {
+      const gl = document.createElement("canvas").getContext("webgl");
+      if (!gl) return true;
+      const info = gl.getExtension("WEBGL_debug_renderer_info");
+      const renderer = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+      const lose = gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();
+      return /swiftshader|llvmpipe|softpipe|software|basic render/i.test(renderer);
+    } catch (e) { return true; }
+  }
+  async function showView(choice) {
+    const frame = $("view-3d"), canvas = $("view-plan");
+    const has3d = !!frame;
+    const soft = choice === "auto" && has3d ? softwareWebGL() : false;
+    const mode = !has3d ? "plan" : choice === "auto" ? (soft ? "plan" : "3d") : choice;
+    document.querySelectorAll("[data-view-mode]").forEach(b => b.setAttribute("aria-pressed", String(b.dataset.viewMode === choice)));
+    $("view-why").textContent = !has3d ? "" : choice !== "auto" ? `(${mode === "3d" ? "3D" : "plan"}: your choice in this browser)`
+      : soft ? "(auto: this browser draws WebGL in software)" : "(auto: WebGL on the graphics card)";
+    if (has3d) {
+      frame.hidden = mode !== "3d";
+      if (mode === "3d" && frame.getAttribute("src") !== "/view/") frame.src = "/view/";
+      if (mode !== "3d" && frame.getAttribute("src")) frame.src = "about:blank";  // unloads the scene
+    }
+    canvas.hidden = mode !== "plan";
+    if (mode !== "plan") return;
+    if (plan) { plan.resize(); return; }
+    try { plan = planView.create(canvas, await api("GET", "/api/teleop/plan", undefined, { quiet: true })); }
+    catch (e) { canvas.hidden = true; $("view-why").textContent = `(the plan view could not load: ${e.message})`; return; }
+    if (snapshot.t_ns) plan.update(snapshot);
+  }
+  document.querySelectorAll("[data-view-mode]").forEach(b => b.addEventListener("click", () => {
+    const choice = b.dataset.viewMode;
+    if (choice === "auto") localStorage.removeItem(VIEW_KEY); else localStorage.setItem(VIEW_KEY, choice);
+    showView(choice);
+  }));
 
   // ---------------------------------------------------------------- people's events
   async function wrongMovement() {
@@ -429,7 +477,11 @@
   // ---------------------------------------------------------------- start
   makePlots();
   loadZeroBands();
-  station.live("/ws/state", snap => { snapshot = snap; pushSignal(snap); trialLive(snap); safety(snap); });
+  showView(["3d", "plan"].includes(localStorage.getItem(VIEW_KEY)) ? localStorage.getItem(VIEW_KEY) : "auto");
+  station.live("/ws/state", snap => {
+    snapshot = snap; pushSignal(snap); trialLive(snap); safety(snap);
+    if (plan && !$("view-plan").hidden) plan.update(snap);
+  });
   refresh(true);
   setInterval(() => refresh(false), 1000);
   status(); setInterval(status, 1000);
