@@ -353,12 +353,12 @@
     series.t.push(t);
     snap.signal.forEach((v, i) => series.v[i].push(v));
     while (series.t.length && series.t[0] < t - WINDOW_S) { series.t.shift(); series.v.forEach(a => a.shift()); }
-    if (!dirty) {  // at most PLOT_HZ redraws a second: an 8 s trace reads the same at 15 as at 30
+    if (!dirty) {  // at most PLOT_HZ redraws a second: an 8 s trace reads the same at 10 as at 30
       dirty = true;
       setTimeout(() => requestAnimationFrame(draw), Math.max(0, lastDraw + 1000 / PLOT_HZ - performance.now()));
     }
   }
-  const PLOT_HZ = 15;
+  const PLOT_HZ = 10;
   let draws = 0, lastDraw = 0;
   function draw() {
     dirty = false;

@@ -5,7 +5,7 @@
 "use strict";
 
 const planView = (() => {
-  const MAX_HZ = 15;
+  const MAX_HZ = 12;
   const TRAIL_S = 3;
 
   // standard DH: T = Rz(theta) Tz(d) Tx(a) Rx(alpha), as app/sim/irb120.py; 4x4 row-major in flat arrays
