@@ -7,7 +7,7 @@ import logging
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect
-from pydantic import Field
+from pydantic import Field, StrictBool
 
 from app.api.deps import RecordErrorRoute, StrictIn
 from app.auth.deps import Authorized
@@ -100,7 +100,7 @@ class BoardIn(StrictIn):
 
     pegs: int | None = Field(None, ge=0, le=31, description="bit i: peg i + 1's button held")
     tap: int | None = Field(None, ge=1, le=5, description="peg 1..5 pressed and released (two frames)")
-    wire: bool | None = Field(None, description="the ring touches the wire (true) or not")
+    wire: StrictBool | None = Field(None, description="the ring touches the wire (true) or not; a JSON boolean")
 
 
 @router.put("/api/virtual/board", tags=["virtual devices"], summary="Press pegs or touch the wire of the virtual board")
@@ -108,6 +108,10 @@ def virtual_board(body: BoardIn, station: StationDep) -> dict:
     cmd = body.model_dump(exclude_none=True)
     if not cmd:
         raise HTTPException(422, "give pegs, tap or wire")
+    if "board" not in station.virtual and "arm" in station.virtual:
+        raise HTTPException(409, "the task board is the virtual controller's (STATION_ARM=virtual): its "
+                            "simulation presses the buttons and touches the wire as the arm moves; for a board "
+                            "pressed from here, start the station with STATION_BOARD_PORT=virtual")
     return _command(station, "board", **cmd)
 
 

@@ -78,6 +78,11 @@ def test_bad_foot_input_gets_a_clear_4xx(client):
     assert r.status_code == 422
     r = client.post("/api/virtual/pedal/explode")
     assert r.status_code == 404 and "unplug" in r.json()["detail"]
+    # the board: a JSON boolean for the wire (not "yes"), and on the default arm it is the controller's
+    r = client.put("/api/virtual/board", json={"wire": "yes"})
+    assert r.status_code == 422 and "wire" in r.text
+    r = client.put("/api/virtual/board", json={"tap": 1})
+    assert r.status_code == 409 and "STATION_BOARD_PORT=virtual" in r.json()["detail"]
 
 
 def test_unplug_and_replug_through_the_api(client):

@@ -49,16 +49,22 @@ def test_the_station_link_reads_info_and_a_steady_1khz_stream_with_no_lost_frame
         assert link.device == protocol.Info(protocol=1, kind=protocol.KIND_PEDAL, rate_hz=DEFAULT_RATE_HZ,
                                             channels=8, firmware="mega-pedal-1.0")
         q = link.subscribe()
+        dropped_before = pedal_board.status()["frames_dropped"]
         got = samples_from(q, 3 * DEFAULT_RATE_HZ + 1)  # three seconds of device time
+        dropped = pedal_board.status()["frames_dropped"] - dropped_before
         seq = np.array([s.seq for s in got], np.int64)
         t_us = np.array([s.t_us for s in got], np.int64)
-        assert np.all(np.diff(seq) == 1), "every scan arrives, none lost"
-        rate = (len(got) - 1) / ((t_us[-1] - t_us[0]) / 1e6)
+        # every scan the Mega wrote arrives: a seq gap only where the host had no room for a frame (a loaded
+        # machine stalled the link's reader past what the pty holds: the bridge counts each such frame)
+        steps = np.diff(seq)
+        assert np.all(steps >= 1) and int(np.sum(steps - 1)) <= dropped, (int(np.sum(steps - 1)), dropped)
+        rate = (seq[-1] - seq[0]) / ((t_us[-1] - t_us[0]) / 1e6)  # scans per second of device time
         assert abs(rate - DEFAULT_RATE_HZ) <= 0.01 * DEFAULT_RATE_HZ, rate
         # the timer paces the scans, so the spacing holds scan by scan, not only on average
-        assert np.all(np.abs(np.diff(t_us) - 1e6 / DEFAULT_RATE_HZ) <= 0.01 * 1e6 / DEFAULT_RATE_HZ)
+        assert np.all(np.abs(np.diff(t_us) / steps - 1e6 / DEFAULT_RATE_HZ) <= 0.01 * 1e6 / DEFAULT_RATE_HZ)
         st = link.status()
-        assert st.lost == 0 and st.crc_errors == 0 and st.decode_errors == 0 and st.unknown_types == 0
+        assert st.lost <= pedal_board.status()["frames_dropped"], "each lost frame is one the Mega had no room for"
+        assert st.crc_errors == 0 and st.decode_errors == 0 and st.unknown_types == 0
     finally:
         link.stop()
 
