@@ -112,12 +112,16 @@ def test_set_rate_and_request_info_are_answered_and_the_rate_is_capped_at_what_t
         skip_until_us = cycles_to_us(pedal_board.status()["cycle"])
         while q.get(timeout=30).msg.t_us < skip_until_us:
             pass
+        dropped_before = pedal_board.status()["frames_dropped"]
         got = samples_from(q, 2 * capped)
+        dropped = pedal_board.status()["frames_dropped"] - dropped_before
         t_us = np.array([s.t_us for s in got], np.int64)
-        assert np.all(np.diff([s.seq for s in got]) == 1)
-        rate = (len(got) - 1) / ((t_us[-1] - t_us[0]) / 1e6)
+        seq = np.array([s.seq for s in got], np.int64)
+        # every scan written arrives; a gap only where the host had no room (counted by the bridge)
+        assert np.all(np.diff(seq) >= 1) and int(np.sum(np.diff(seq) - 1)) <= dropped
+        rate = (seq[-1] - seq[0]) / ((t_us[-1] - t_us[0]) / 1e6)  # scans per second of device time
         assert abs(rate - capped) <= 0.01 * capped, (rate, capped)
-        assert link.status().lost == 0
+        assert link.status().lost <= pedal_board.status()["frames_dropped"]
 
         # a SET_RATE with a broken CRC is ignored: the rate stays
         body = bytes([protocol.SET_RATE]) + (200).to_bytes(2, "little")

@@ -323,7 +323,9 @@ def test_a_task_board_is_a_link_too_its_frames_and_set_leds(link_cls):
         checked.set()
     srv.close()
     assert st.device["firmware"] == "tcp-board" and st.lost == 0 and st.crc_errors == 0
-    frames = [q.get_nowait().msg for _ in range(q.qsize())]
+    # the link counts a frame before it hands it to the subscribers: take the 40 from the queue itself
+    frames = [q.get(timeout=5).msg for _ in range(40)]
+    assert q.empty()
     assert [f.seq for f in frames] == list(range(40))
     assert sum(1 for f in frames if f.pressed) == 4 and frames[-1].leds == 1
     assert [f.wire for f in frames[19:31]] == [0] + [3] * 10 + [0]
