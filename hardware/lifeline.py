@@ -27,12 +27,23 @@ log = logging.getLogger(__name__)
 GRACE_S = 1.0  # a SIGTERM or the station's death ends a child within this long
 
 
+_WATCHED = False  # this process is the station's child: the station, not a terminal's Ctrl-C, ends it
+
+
 def watch_parent(*, fd: int | None = None, grace_s: float = GRACE_S) -> threading.Thread:
     """Start a daemon thread that ends this process when its parent's end of a pipe closes.
 
     `fd`: the read end of a pipe the parent holds open (a `Popen` child's stdin); None for a
     `multiprocessing` child, which watches the sentinel multiprocessing gives it. When the pipe closes
-    the process gets SIGTERM (its handler, if any, cleans up) and, `grace_s` later, `os._exit`."""
+    the process gets SIGTERM (its handler, if any, cleans up) and, `grace_s` later, `os._exit`.
+
+    The child also ignores SIGINT from then on: a Ctrl-C at the terminal goes to the whole foreground
+    process group, and a child that took it would die under the station's feet (the control process
+    with its last samples, a device with its pty) while the station is still stopping them in order."""
+    global _WATCHED
+    _WATCHED = True
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     if fd is None:
         parent = multiprocessing.parent_process()
         if parent is None:
@@ -65,7 +76,8 @@ def watch_parent(*, fd: int | None = None, grace_s: float = GRACE_S) -> threadin
 
 
 def on_sigterm(stop: Callable[[], None], *, grace_s: float = GRACE_S) -> None:
-    """Install SIGTERM and SIGINT handlers that call `stop()` and end the process `grace_s` later at most.
+    """Install SIGTERM and SIGINT handlers that call `stop()` and end the process `grace_s` later at most
+    (SIGINT only in a process not watching the station: `watch_parent`).
 
     `stop` should only ask (set a flag the main loop checks): it runs in the signal handler. The alarm's
     default action ends the process even if the main loop never gets back to the flag."""
@@ -76,4 +88,5 @@ def on_sigterm(stop: Callable[[], None], *, grace_s: float = GRACE_S) -> None:
 
     signal.signal(signal.SIGALRM, signal.SIG_DFL)
     signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
+    if not _WATCHED:  # run by hand, Ctrl-C ends it; the station's child is ended by the station (above)
+        signal.signal(signal.SIGINT, handler)

@@ -56,9 +56,11 @@ def connected(base: str) -> bool:
 
 @contextlib.contextmanager
 def station_process(data_dir: Path, *, extra_env: dict[str, str] | None = None,
-                    start_timeout_s: float = 90.0, account: str = "script") -> Iterator[tuple[subprocess.Popen, str]]:
+                    start_timeout_s: float = 90.0, account: str = "script",
+                    own_group: bool = False) -> Iterator[tuple[subprocess.Popen, str]]:
     """Start `python -m app` on a free port with its data in `data_dir`; yield (process, base URL) once
-    the pedal is connected; SIGKILL it (by pid) on the way out if it is still running."""
+    the pedal is connected; SIGKILL it (by pid) on the way out if it is still running. `own_group`: in a
+    session and process group of its own, as a terminal runs it (a signal to the group spares the tests)."""
     data_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
     env = {**os.environ, "STATION_DATA_DIR": str(data_dir / "data"), "STATION_PORT": str(port),
@@ -69,7 +71,7 @@ def station_process(data_dir: Path, *, extra_env: dict[str, str] | None = None,
     TOKENS[base] = script_token(env, data_dir, account=account)
     with (data_dir / "station.log").open("w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=data_dir, env=env, stdout=log,
-                                stderr=subprocess.STDOUT)
+                                stderr=subprocess.STDOUT, start_new_session=own_group)
         try:
             deadline = time.monotonic() + start_timeout_s
             while not connected(base):

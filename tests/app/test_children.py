@@ -108,6 +108,47 @@ def test_sigterm_ends_every_child_within_the_grace_time(station) -> None:
     assert not {p: cmdline(p) for p in ours if alive(p)}
 
 
+def test_ctrl_c_at_the_terminal_stops_the_station_in_order_and_keeps_the_running_trial(tmp_path) -> None:
+    """A Ctrl-C reaches the whole foreground process group: the station and every child at once. The
+    children leave it to the station (they ignore SIGINT), which stops them in order: the running trial is
+    ended as interrupted with its samples kept, the station exits 0, no child is left and nothing failed."""
+    import httpx
+    from sqlalchemy import select
+
+    from app.db.blocks import count_samples
+    from app.db.models import Trial
+    from app.db.session import make_engine, make_sessionmaker
+    from tests.app.station_process import auth
+
+    with station_process(tmp_path, extra_env={"STATION_CONTROL_PROCESS": "true"}, own_group=True) as (proc, base):
+        wait_for(lambda: len([p for p in descendants(proc.pid) if "multiprocessing.spawn" in cmdline(p)]) >= 1, 30)
+        ours = {p for p in descendants(proc.pid)
+                if "hardware.virtual" in cmdline(p) or "multiprocessing.spawn" in cmdline(p)
+                or "app.sim.controller" in cmdline(p)}
+        with httpx.Client(base_url=base, headers=auth(base), timeout=30) as api:
+            study = api.post("/api/studies", json={"name": "ctrl-c"}).json()
+            sid = api.post(f"/api/studies/{study['id']}/subjects", json={"code": "C01", "sex": "male"}).json()["id"]
+            tid = api.post(f"/api/subjects/{sid}/trials", json={"task": "peg", "interface": "buttons",
+                                                                "phase": "practice"}).json()["id"]
+            assert api.post(f"/api/trials/{tid}/run", json={}).status_code == 200
+            ticks = api.get("/api/teleop/state").json()["snapshot"]["ticks"]
+            wait_for(lambda: api.get("/api/teleop/state").json()["snapshot"]["ticks"] > ticks + 100, 30)
+        os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+        assert proc.wait(30) == 0
+    log = (tmp_path / "station.log").read_text()
+    for bad in ("died", "shutdown failed", "Traceback", "KeyboardInterrupt"):
+        assert bad not in log, f"{bad!r} in the station's log:\n{log[-3000:]}"
+    assert not {p: cmdline(p) for p in ours if alive(p)}, "a child outlived the station"
+    engine = make_engine(f"sqlite:///{tmp_path / 'data' / 'station.db'}")
+    try:
+        with make_sessionmaker(engine)() as db:
+            trial = db.scalars(select(Trial).where(Trial.id == tid)).one()
+            assert trial.status == "interrupted" and trial.interrupted_reason, trial.status
+            assert count_samples(db, trial_id=tid) > 0, "the trial's ticks were kept"
+    finally:
+        engine.dispose()
+
+
 def test_sigterm_ends_a_device_whose_pty_nobody_reads(tmp_path) -> None:
     """The device's pty buffer is full and nobody reads: SIGTERM still ends it within the grace time."""
     vp = VirtualProcess("pedal", rate_hz=2000, run_dir=tmp_path / "run").start()
