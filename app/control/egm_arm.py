@@ -168,6 +168,8 @@ class EgmArm:
         self._held = False
         self._w_held: float | None = None  # the held arm's manipulability, computed once per hold
         self._prev_tcp: np.ndarray | None = None
+        self._fk_key: bytes | None = None  # the measured joints whose world TCP pose is `_fk_T`
+        self._fk_T = np.eye(4)
         self._prev_t_ns = 0
         self.foreign = 0  # messages from another address than the configured controller's
         self.lost = 0  # times the controller fell silent for lost_after_s
@@ -373,6 +375,7 @@ class EgmArm:
         self._ctl = DLSController(self.config, self.tools.T_flange_tcp(tool))
         self._ctl.set_q(q)
         self._w_held = None
+        self._fk_key = None  # another tool: another TCP at the same joints
 
     def load_board(self, board: PegBoard | WireBoard, *, use_board_workspace: bool = True) -> None:
         """A real board is on the table already: its workspace box applies, and on the wire board the
@@ -408,16 +411,24 @@ class EgmArm:
                         outside_workspace=False, blocked=False, manipulability=self._ctl.manipulability(), events=())
 
     # --- state --------------------------------------------------------------------------------------
+    def _measured_fk(self, q: np.ndarray) -> np.ndarray:
+        """The world TCP pose at the measured joints (read only): solved once per joint reading, so once a
+        message while the arm moves (the lead bound and the state both ask) and not at all while it stands."""
+        key = q.tobytes()
+        if key != self._fk_key:
+            self._fk_T, _ = self._ctl.world_fk(q)
+            self._fk_key = key
+        return self._fk_T
+
     def _measured_tcp(self, msg: RobotState | None) -> np.ndarray:
         if msg is None:
             return self._ctl.T_world_tcp[:3, 3].copy()
-        T, _ = self._ctl.world_fk(np.asarray(msg.joints_rad, dtype=float))
-        return T[:3, 3]
+        return self._measured_fk(np.asarray(msg.joints_rad, dtype=float))[:3, 3].copy()
 
     def _state(self, msg: RobotState, limited: bool, singular: bool, outside: bool, w: float, *,
                blocked: bool = False) -> ArmState:
         q = np.asarray(msg.joints_rad, dtype=float)
-        T, _ = self._ctl.world_fk(q)
+        T = self._measured_fk(q)
         tcp = T[:3, 3]
         vel = np.zeros(3)
         if self._prev_tcp is not None and msg.t_ns > self._prev_t_ns:
