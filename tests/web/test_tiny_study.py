@@ -48,7 +48,7 @@ from app.settings import Settings
 from app.study.engine import ActionKind
 from hardware.virtual.script import DIRECTION_WRENCH
 from tests.app.conftest import wait_for
-from tests.web.conftest import serve, shot, sign_in
+from tests.web.conftest import HANG_GUARD_MS, serve, shot, sign_in
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -344,7 +344,8 @@ class Walk:
         the console, with a reason."""
         station, teleop = self.station, self.station.app.state.station.teleop
         self.page.get_by_test_id("primary-action").click()
-        deadline = time.monotonic() + 30
+        # a hang guard: the run begins after the arm's move to its start, which a starved host makes slow
+        deadline = time.monotonic() + HANG_GUARD_MS / 1000
         while teleop.snapshot().get("run") is None:
             assert time.monotonic() < deadline, f"the trial did not start on the loop: {self.page_errors}"
             time.sleep(0.05)  # polling interval of the condition above
