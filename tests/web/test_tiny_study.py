@@ -185,7 +185,7 @@ def _key(a: dict) -> tuple:
                                      "interface", "phase", "started_at", "part"))
 
 
-def _wait_change(station, sid: int, before: dict, timeout: float = 60.0) -> dict:
+def _wait_change(station, sid: int, before: dict, timeout: float = HANG_GUARD_MS / 1000) -> dict:
     deadline = time.monotonic() + timeout
     while True:
         a = _next(station, sid)
