@@ -75,9 +75,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker("integration")
         if any(item.get_closest_marker(m) for m in SYSTEM_MARKERS) and not item.get_closest_marker("integration"):
             item.add_marker("integration")
-        # `make test` runs two pytest-xdist workers with --dist loadgroup (in the order below): a module's tests stay on one
-        # worker (its module-scoped station is started once), the browser tests share one Chromium on one
-        # worker, and the PostgreSQL cases one server
+        # `make test` runs two pytest-xdist workers with --dist loadgroup (in the order below): a module's
+        # tests stay on one worker (its module-scoped station is started once), the browser tests share one
+        # Chromium on one worker, and the PostgreSQL cases one server
         if not item.get_closest_marker("xdist_group"):
             group = ("browser" if item.get_closest_marker("browser")
                      else "postgres" if item.get_closest_marker("postgres") else item.nodeid.split("::")[0])
@@ -97,8 +97,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 def _group(item: pytest.Item) -> str:
+    """The item's xdist group (every item has one by now: its own mark or the one given above)."""
     mark = item.get_closest_marker("xdist_group")
-    return str(mark.args[0] if mark and mark.args else mark.kwargs.get("name", "") if mark else item.nodeid)
+    assert mark is not None
+    return str(mark.args[0] if mark.args else mark.kwargs["name"])
 
 
 def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
