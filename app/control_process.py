@@ -50,6 +50,7 @@ from hardware.polled import LinkMirror, LinkPoller, PolledLink
 log = logging.getLogger(__name__)
 
 SAMPLE_BATCH = 20  # samples per message back to the parent: 50 messages/s at 1 kHz
+FRAMES_EVERY_S = 0.02  # frames to the web process in batches this often (its mirrors are 20 ms behind at most)
 STATUS_EVERY_S = 0.1  # link counters to the web process this often (and at once on connect/disconnect)
 PIPE_BYTES = 1 << 20  # the hand-over pipe's kernel buffer: about 1 s of everything at 1 kHz
 _LEN = struct.Struct("<I")
@@ -379,7 +380,7 @@ class _Handover:
         self.frames: dict[str, list[tuple]] = {link.name: [] for link in self.links}
         self.samples: list[dict] = []
         self._status_at = 0.0
-        self._flushed_at = time.monotonic()
+        self._flushed_at = self._frames_at = time.monotonic()
         self._status_now = False
         for link in self.links:
             frames = self.frames[link.name]
@@ -400,19 +401,33 @@ class _Handover:
             self.samples = []
 
     def tick(self) -> None:
-        """Hand over what the last wait read, and the links' counters when due; never blocks."""
+        """Hand over the frames read (every 20 ms) and the links' counters when due; never blocks.
+
+        A link that connected or went is told at once, after the frames read before it."""
         t = time.monotonic()
-        if self._status_now or t - self._status_at >= STATUS_EVERY_S:
+        changed = self._status_now
+        if changed or t - self._frames_at >= FRAMES_EVERY_S:
+            self.flush_frames()
+            self._frames_at = t
+        if changed or t - self._status_at >= STATUS_EVERY_S:
             self.status()
             self._status_at, self._status_now = t, False
-        for name, frames in self.frames.items():
-            if frames:
-                self.out.put(("frames", name, frames.copy()))
-                frames.clear()
         if t - self._flushed_at > 0.05:  # samples at most 50 ms late at any rate
             self.flush_samples()
             self._flushed_at = t
         self.out.flush()
+
+    def event(self, kind: str, event: dict) -> None:
+        """An event goes out in order with the frames read before it (a run's start and end say which
+        frames the station keeps with its trial)."""
+        self.flush_frames()
+        self.out.put(("event", kind, event))
+
+    def flush_frames(self) -> None:
+        for name, frames in self.frames.items():
+            if frames:
+                self.out.put(("frames", name, frames.copy()))
+                frames.clear()
 
     def status(self) -> None:
         for link in self.links:
@@ -440,7 +455,8 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
     done = threading.Event()
 
     def on_finish(result: RunResult) -> None:
-        handover.flush_samples()  # the result follows its samples
+        handover.flush_samples()  # the result follows its samples and frames
+        handover.flush_frames()
         out.put(("finish", result))
 
     # STATION_CONTROL_PROFILE=<file>: cProfile of the control thread, written there when the loop stops
@@ -466,7 +482,7 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
 
     teleop = Teleop(pedal=links["pedal"], buttons=links["buttons"], board=links["board"], tared=tares.tared,
                     config=config,
-                    on_sample=handover.sample, on_event=lambda k, ev: out.put(("event", k, ev)),
+                    on_sample=handover.sample, on_event=handover.event,
                     on_finish=on_finish, on_snapshot=lambda snap: out.put_snapshot(("snap", snap)),
                     pre_tick=pre_tick, on_figures=lambda bucket: out.put(("fig", bucket)),
                     wait_until=poller.wait_until, wait_readable=lambda fd, deadline: poller.wait_until(deadline, fd))
@@ -478,7 +494,7 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
     for link in links.values():
         if link is not None:
             link.stop()
-    handover.tick()
+    handover.flush_frames()
     handover.flush_samples()
     handover.status()
     poller.close()
@@ -486,6 +502,8 @@ def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalG
 
 
 def _drain_control(ctl: Any, tares: TareCollector, teleop: Any) -> None:
+    if ctl.empty():  # one poll of the queue's pipe; `get_nowait` would take its lock every tick first
+        return
     while True:
         try:
             msg = ctl.get_nowait()

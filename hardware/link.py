@@ -317,15 +317,31 @@ class SerialLink:
     def _accept(
         self, dec: protocol.FrameDecoder, chunk: bytes, now: int,
         data_type: type[protocol.Sample] | type[protocol.Buttons] | type[protocol.Board],
+        *, backdate: bool = False,
     ) -> None:
-        """Decode a chunk that arrived at `now` and publish its data frames."""
+        """Decode a chunk that arrived at `now` and publish its data frames.
+
+        `backdate`: the chunk was read at `now` but its frames arrived over the time since the last read
+        (a reader that drains the port once per control tick): the newest frame is stamped `now` and
+        each one before it earlier by the device time between them, never before the frame published
+        before it."""
+        frames: list[protocol.Sample | protocol.Buttons | protocol.Board] = []
         for msg in dec.feed(chunk):
             if isinstance(msg, protocol.Info):
                 self._on_info(msg)
                 continue
             if self.device is None or not isinstance(msg, data_type):
                 continue  # samples before INFO are not trusted (the Mega may still be booting)
-            self._publish(TimedMessage(msg, now))
+            if backdate:
+                frames.append(msg)
+            else:
+                self._publish(TimedMessage(msg, now))
+        if frames:
+            newest = frames[-1].t_us
+            floor = self.latest.t_ns if self.latest is not None else 0
+            for msg in frames:
+                floor = max(now - ((newest - msg.t_us) & 0xFFFFFFFF) * 1000, floor)  # t_us wraps at 2^32
+                self._publish(TimedMessage(msg, floor))
 
     def _publish(self, tm: TimedMessage) -> None:
         """The frame is the newest; listeners and subscribers get it (a full subscriber drops it)."""

@@ -4,9 +4,11 @@
 tick for the GIL, and forwarding its frames through the web process cost the loop a hop (frame → arm p99
 22.7 ms under load). So the control process opens its ports as `PolledLink`s and waits on their file
 descriptors until the next deadline (`LinkPoller.wait_until`): a frame is read and stamped the moment
-it arrives, the tick runs on time, and nothing else in the process is busy. The framing, counters,
-INFO handshake, stale rule and reconnects are `SerialLink`'s own (the same methods), only driven by
-readiness instead of a blocking read.
+it arrives, the tick runs on time, and nothing else in the process is busy. A loop clocked by the arm
+waits on the arm's socket instead and reads what the ports hold at each controller message (`drain`),
+stamping each frame back from that moment by its device time. The framing, counters, INFO handshake,
+stale rule and reconnects are `SerialLink`'s own (the same methods), only driven by readiness or by the
+tick instead of a blocking read.
 
 `LinkMirror` is the other end: what the web process holds in place of a link it no longer opens. It is
 fed the child's frames and counters and answers `latest`, `status()`, `subscribe()` and listeners as
@@ -17,6 +19,8 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import select
 import selectors
 import threading
 import time
@@ -100,6 +104,27 @@ class PolledLink(SerialLink):
             log.exception("%s link reader failed", self.name)
             self._fail(exc, prefix="reader error: ")
 
+    def drain(self) -> None:
+        """Read everything the port holds now, without waiting: a loop clocked by the arm reads its ports
+        once per controller message instead of waking for each frame. The frames are back-dated from
+        the moment of the read by their device times (`SerialLink._accept`)."""
+        ser, dec = self._ser, self._decoder
+        if ser is None or dec is None:
+            return
+        fd = self.fileno()
+        try:
+            if fd is None:  # a pyserial URL without a descriptor
+                chunk = ser.read(ser.in_waiting) if ser.in_waiting else b""
+            else:
+                chunk = _read_available(fd)
+            if chunk:
+                self._accept(dec, chunk, time.monotonic_ns(), self._data_type, backdate=True)
+        except (serial.SerialException, OSError) as exc:
+            self._fail(exc)
+        except Exception as exc:  # a bug must not end the control process's reading silently
+            log.exception("%s link reader failed", self.name)
+            self._fail(exc, prefix="reader error: ")
+
     def _fail(self, exc: BaseException, *, prefix: str = "") -> None:
         self._last_error = f"{prefix}{exc}"
         self._close(str(exc))
@@ -137,7 +162,8 @@ class LinkPoller:
         self._sel = selectors.DefaultSelector()
         self._fds: dict[int, tuple[Any, int]] = {}  # id(link) -> (its port object, descriptor) registered
         self._next_service = 0.0
-        self._wake: set[int] = set()  # descriptors that end a wait (registered with no link)
+        self._clock_sel = selectors.DefaultSelector()  # the descriptors whose readiness ends a clocked wait
+        self._wake: set[int] = set()
 
     def _sync(self, now_s: float) -> None:
         nxt = now_s + 1.0
@@ -166,11 +192,13 @@ class LinkPoller:
     def wait_until(self, deadline_ns: int, wake_fd: int | None = None) -> bool:
         """Read every frame that arrives before `deadline_ns` (monotonic), then return False.
 
-        With `wake_fd` (the arm's EGM socket, whose messages clock the loop): return True as soon as it
-        is readable, having read the frames that came with it."""
-        if wake_fd is not None and wake_fd not in self._wake:
-            self._sel.register(wake_fd, selectors.EVENT_READ, None)
-            self._wake.add(wake_fd)
+        With `wake_fd` (the arm's EGM socket, whose messages clock the loop) the ports do not wake this
+        process: it waits on `wake_fd` alone and returns True as soon as that is readable (False at the
+        deadline), having read everything the ports hold by then (`PolledLink.drain`). At 250 messages
+        a second that is a quarter of the wake-ups a 1 kHz pedal would cost, and the tick still maps the
+        freshest frame: the newest one read is at most one pedal period old."""
+        if wake_fd is not None:
+            return self._wait_clocked(deadline_ns, wake_fd)
         while True:
             now_s = time.monotonic()
             if now_s >= self._next_service or self._changed():
@@ -179,20 +207,58 @@ class LinkPoller:
             if timeout_ns <= 0:
                 return False
             timeout = min(timeout_ns / 1e9, max(self._next_service - now_s, 0.0))
-            if not self._fds and not self._wake:
+            if not self._fds:
                 time.sleep(timeout)
                 continue
-            woken = False
             for key, _ in self._sel.select(timeout):
-                if key.data is None:
-                    woken = woken or key.fd == wake_fd
-                else:
-                    key.data.on_readable(time.monotonic_ns())
-            if woken:
-                return True
+                key.data.on_readable(time.monotonic_ns())
+
+    def _wait_clocked(self, deadline_ns: int, wake_fd: int) -> bool:
+        if wake_fd not in self._wake:
+            self._clock_sel.register(wake_fd, selectors.EVENT_READ)
+            self._wake.add(wake_fd)
+        woken = False
+        while True:
+            now_s = time.monotonic()
+            if now_s >= self._next_service or self._changed():
+                self._sync(now_s)
+            timeout_ns = deadline_ns - time.monotonic_ns()
+            if timeout_ns <= 0:
+                break
+            if self._clock_sel.select(min(timeout_ns / 1e9, max(self._next_service - now_s, 0.0))):
+                woken = True
+                break
+        for link in self.links:
+            link.drain()
+        return woken
 
     def close(self) -> None:
         self._sel.close()
+        self._clock_sel.close()
+
+
+def _read_available(fd: int) -> bytes:
+    """Whatever a serial descriptor holds now (b"" when nothing); a port that has gone raises.
+
+    A port with VMIN 0 reads b"" both when it is empty and when it has gone, so readiness decides (as
+    in pyserial: readable and empty is a device that has gone)."""
+    if not select.select([fd], [], [], 0)[0]:
+        return b""
+    chunks: list[bytes] = []
+    while True:
+        try:
+            chunk = os.read(fd, 1 << 16)
+        except BlockingIOError:
+            break
+        if not chunk:
+            if chunks:
+                break
+            raise serial.SerialException("device reports readiness to read but returned no data "
+                                         "(device disconnected or multiple access on port?)")
+        chunks.append(chunk)
+        if len(chunk) < 1 << 16:
+            break
+    return b"".join(chunks)
 
 
 class LinkMirror(SerialLink):

@@ -35,7 +35,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -158,6 +158,8 @@ class VirtualController:
         self._running = True
         self._pending: SensorTarget | None = None
         self._sent = self._answers = self._superseded = self._corrupt = self._foreign = 0
+        self._flange_q = b""
+        self._flange_pose = flange_pose(np.zeros(6))
         self._socket_errors = self._contact_events = self._blocked = 0
         self._last_tm_ms = 0
         self._clock: FrameClock | None = None
@@ -212,19 +214,19 @@ class VirtualController:
 
     # --- the cycle's parts -----------------------------------------------------------------------
     def _wait_until(self, due_ns: int) -> None:
-        """Read answers as they come until ``due_ns`` (or until `stop`)."""
+        """Sleep until ``due_ns`` (or until `stop`), serving scene commands as they come.
+
+        Answers wait in the socket for the frame (`run` reads them all first): an IRC5 applies the
+        newest correction once per cycle, so waking for each one would only cost a wake-up."""
         while self._running:
             remaining_s = (due_ns - self._clock_ns()) / 1e9
             if remaining_s <= 0.0:
                 return
-            fds: list[Any] = [self._sock] if self._ctl is None else [self._sock, self._ctl]
             try:
-                ready, _, _ = select.select(fds, [], [], remaining_s)
+                ready, _, _ = select.select([] if self._ctl is None else [self._ctl], [], [], remaining_s)
             except InterruptedError:  # a signal: check the flag, wait on
                 continue
-            if self._sock in ready:
-                self._read_answers()
-            if self._ctl is not None and self._ctl in ready:
+            if ready:
                 self._commands()
 
     # --- the scene: boards, tool, contacts (the virtual bench's; a real IRC5 has none of this) -----
@@ -318,7 +320,7 @@ class VirtualController:
     def _send(self, tm_ms: int, q: NDArray[np.float64]) -> None:
         f = self.follower
         data = encode_robot(
-            seqno=self._sent + 1, tm_ms=tm_ms, joints_rad=q, planned_rad=f.target, pose=flange_pose(q),
+            seqno=self._sent + 1, tm_ms=tm_ms, joints_rad=q, planned_rad=f.target, pose=self._flange(q),
             time_us=tm_ms * 1000, motor_state=MOTORS_ON, rapid_state=RAPID_RUNNING, egm_state=f.egm_state,
             convergence_met=bool(np.array_equal(q, f.target)),
         )
@@ -329,6 +331,13 @@ class VirtualController:
         except OSError as exc:  # ECONNREFUSED from an earlier ICMP, a full buffer: the clock goes on
             self._socket_errors += 1
             log.debug("virtual controller send: %s", exc)
+
+    def _flange(self, q: NDArray[np.float64]) -> Pose:
+        """`flange_pose`, solved again only when the joints moved (a standing arm sends the same pose)."""
+        key = q.tobytes()
+        if key != self._flange_q:
+            self._flange_q, self._flange_pose = key, flange_pose(q)
+        return self._flange_pose
 
     def status(self) -> ControllerStatus:
         f = self.follower.status()

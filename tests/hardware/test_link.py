@@ -1,7 +1,8 @@
 """The serial link against real device processes behind real ptys (and a TCP URL).
 
 Each test runs for both links: `SerialLink` (a reader thread, the thread loop's) and `PolledLink` (read
-on readiness by a poller, the control process's), which must behave alike."""
+on readiness by a poller, the control process's), which must behave alike; the ones a loop clocked by the
+arm depends on run a third time on `ClockedLink` (drained once per 4 ms controller message)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from hardware import protocol
 from hardware.link import SerialLink
 from hardware.polled import PolledLink
 from tests.hardware import spec_reference as spec
+from tests.hardware.clocked import ClockedLink
 from tests.hardware.conftest import wait_for
 
 pytestmark = pytest.mark.integration  # devices behind real ptys at 1 kHz
@@ -37,7 +39,7 @@ def test_buttons_device_connects_and_reports_its_info(buttons_device, link_cls):
         wait_for(lambda: link.latest is not None and link.latest.msg.mask == 0b010100, 2)
 
 
-@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink, ClockedLink], ids=["thread", "polled", "clocked"])
 def test_pedal_at_1khz_for_5s_loses_no_frame(pedal_device, link_cls):
     """5 s of the device's own clock (its frames' t_us), however long a loaded host takes to give them:
     a stall of the device or the reader delays frames (the device catches up in a burst) but the link
@@ -71,7 +73,7 @@ def test_pedal_at_1khz_for_5s_loses_no_frame(pedal_device, link_cls):
     assert stamps == sorted(stamps), "arrival stamps are monotonic"
 
 
-@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink, ClockedLink], ids=["thread", "polled", "clocked"])
 def test_unplug_is_reported_within_200ms_and_samples_flow_after_replug(pedal_device, link_cls):
     with link_cls(pedal_device.url, kind=protocol.KIND_PEDAL, retry_s=0.5) as link:
         wait_for(lambda: link.connected, 10)
@@ -101,7 +103,7 @@ def test_unplug_by_signal_on_the_stable_link_path(buttons_device, link_cls):
         wait_for(lambda: link.connected, 3.0)
 
 
-@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink, ClockedLink], ids=["thread", "polled", "clocked"])
 def test_stale_input_when_the_device_stops_sending(pedal_device, link_cls):
     with link_cls(pedal_device.url, kind=protocol.KIND_PEDAL, stale_after_s=0.1) as link:
         wait_for(lambda: link.connected and link.is_fresh(), 10)
@@ -121,7 +123,7 @@ def test_stale_input_when_the_device_stops_sending(pedal_device, link_cls):
         wait_for(lambda: link.is_fresh(), 2.0)
 
 
-@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink, ClockedLink], ids=["thread", "polled", "clocked"])
 def test_injected_corruption_gives_exact_counters(buttons_device, link_cls):
     with link_cls(buttons_device.url, kind=protocol.KIND_BUTTONS) as link:
         wait_for(lambda: link.connected, 5)
@@ -231,6 +233,31 @@ def test_a_spec_only_decoder_reads_the_virtual_pedal_at_1khz(pedal_device):
     assert all(len(f["adc"]) == 8 and all(0 <= a <= 1023 for a in f["adc"]) for f in samples)
 
 
+def test_a_clocked_link_reads_at_each_message_and_dates_frames_by_the_device_clock(pedal_device):
+    """A loop clocked by the arm reads the pedal when a controller message comes, not when a frame does:
+    the frames of one read are stamped back from it by their device times (1 ms apart at 1 kHz, exactly),
+    never later than the read, and the link woke about once per 4 ms message for four frames."""
+    got: list = []
+    with ClockedLink(pedal_device.url, kind=protocol.KIND_PEDAL) as link:
+        wait_for(lambda: link.connected, 10)
+        q = link.subscribe()
+        drains_before = link.drains
+
+        def one_device_second() -> bool:
+            while not q.empty():
+                got.append(q.get_nowait())
+            return len(got) > 1 and ((got[-1].msg.t_us - got[0].msg.t_us) & 0xFFFFFFFF) >= 1_000_000
+
+        wait_for(one_device_second, 60)
+        drains = link.drains - drains_before
+        read_by = time.monotonic_ns()
+    pairs = list(zip(got, got[1:], strict=False))
+    same_read = [b.t_ns - a.t_ns == ((b.msg.t_us - a.msg.t_us) & 0xFFFFFFFF) * 1000 for a, b in pairs]
+    assert sum(same_read) >= len(pairs) / 2, "most frames share a read with the one before (4 per message)"
+    assert drains < len(got) / 2, f"{drains} reads for {len(got)} frames: woken per frame, not per message"
+    assert all(b.t_ns >= a.t_ns for a, b in pairs) and got[-1].t_ns <= read_by
+
+
 def _listening_socket() -> tuple[socket.socket, int]:
     """A loopback TCP server socket (a ser2net-style bridge's) and its port."""
     srv = socket.socket()
@@ -289,7 +316,7 @@ def test_a_missing_port_retries_without_hanging(tmp_path, link_cls):
         assert time.monotonic() - t0 < 1.0
 
 
-@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink], ids=["thread", "polled"])
+@pytest.mark.parametrize("link_cls", [SerialLink, PolledLink, ClockedLink], ids=["thread", "polled", "clocked"])
 def test_a_task_board_is_a_link_too_its_frames_and_set_leds(link_cls):
     """SPEC §5: a board (INFO kind 3) sends BOARD frames; the host's SET_LEDS reaches it as sent."""
     srv, port = _listening_socket()
