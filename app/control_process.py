@@ -40,7 +40,7 @@ from typing import Any, cast
 
 from app.control.watchdog import FigureWindow
 from app.teleop import MappingChoice, RunResult, RunSpec, TeleopConfig, TeleopError, move_timeout
-from hardware import lifeline, protocol
+from hardware import lifeline, priority, protocol
 from hardware.link import TimedMessage
 from hardware.pedal.calibration import Calibration, Tare
 from hardware.pedal.geometry import DEFAULT_GEOMETRY, PedalGeometry
@@ -176,7 +176,9 @@ class TeleopProcess:
         on_sample: Callable[[dict], None] | None = None,
         on_event: Callable[[str, dict], None] | None = None,
         on_finish: Callable[[RunResult], None] | None = None,
+        nice: int | None = None,
     ) -> None:
+        """`nice`: the child's nice value (`hardware.priority`; None keeps this process's)."""
         from app.sim.boards import load_peg_board, load_wire_boards
 
         self.config = config
@@ -195,7 +197,7 @@ class TeleopProcess:
         specs = {role: LinkSpec.of(link) if link is not None else None for role, link in self._kinds.items()}
         self._proc = ctx.Process(target=_child_main, name="control",
                                  args=(config, calibration or Calibration.default(), geometry, specs,
-                                       self._ctl, child_req, out_w), daemon=True)
+                                       self._ctl, child_req, out_w, nice), daemon=True)
         self._req_lock = threading.Lock()
         self._snapshot: dict[str, Any] = {}
         self._events: deque[dict] = deque(maxlen=200)
@@ -213,6 +215,11 @@ class TeleopProcess:
         self._pump.start()
         self._call("ping", timeout=timeout)  # the child has built its arm and answers
         return self
+
+    @property
+    def pid(self) -> int | None:
+        """The control process's pid (None before `start`)."""
+        return self._proc.pid
 
     def stop(self) -> None:
         if self._proc.is_alive():
@@ -440,9 +447,11 @@ class _Handover:
 
 
 def _child_main(config: TeleopConfig, calibration: Calibration, geometry: PedalGeometry,
-                specs: dict[str, LinkSpec | None], ctl: Any, req: Any, out_conn: Any) -> None:
+                specs: dict[str, LinkSpec | None], ctl: Any, req: Any, out_conn: Any, nice: int | None) -> None:
     """The control process: its ports, a Teleop reading them between ticks, answering requests."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if nice is not None:  # before any thread starts: the control thread inherits it
+        priority.set_nice(nice, what="the control process")
     lifeline.watch_parent()  # the station's death ends the loop, however the station dies
     from app.teleop import Teleop
 

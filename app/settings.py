@@ -108,6 +108,11 @@ class Settings(BaseSettings):
     control_late_run: int = Field(
         50, ge=1, le=100_000, description="This many control ticks in a row, each more than one period late, "
         "stop the arm too (watchdog).")
+    control_nice: int = Field(
+        -10, ge=-20, le=19, description="Nice value of the control process and of the virtual devices and "
+        "controller the station starts, so that on a shared machine the loop and what it reads go before the "
+        "web server and a browser (negative needs root or CAP_SYS_NICE; without, they run at the default "
+        "and the station says so once).")
     study_file: Path | None = Field(None, description="Study definition JSON; default experiments/a3.json.")
     max_body_bytes: int = Field(
         1 << 20, ge=1024, description="Largest request body accepted (bytes); a larger one is answered 413 "

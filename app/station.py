@@ -109,7 +109,7 @@ class Station:
                                         config=config,
                                         calibration=self.calibration, geometry=self.geometry,
                                         on_sample=self._on_sample, on_event=self._on_event,
-                                        on_finish=self._on_finish)
+                                        on_finish=self._on_finish, nice=s.control_nice)
             self.teleop.start()
             self._send_tare()
         else:
@@ -145,7 +145,7 @@ class Station:
         if s.arm == "egm":
             return EgmArmConfig(port=s.arm_port, controller=s.arm_controller, start_speed_mm_s=s.arm_start_speed_mm_s)
         port = free_udp_port()
-        vc = VirtualControllerProcess(station_port=port, run_dir=self.run_dir)
+        vc = VirtualControllerProcess(station_port=port, run_dir=self.run_dir, nice=s.control_nice)
         vc.start()
         self.virtual["arm"] = vc
         return EgmArmConfig(port=port, host="127.0.0.1", controller="127.0.0.1", scene=vc.control_path,
@@ -157,7 +157,8 @@ class Station:
         if port not in ("virtual", "sim"):
             return port
         vp = VirtualProcess(kind, rate_hz=rate, run_dir=self.run_dir,
-                            calibration_file=self.settings.calibration_file, firmware=port == "sim")
+                            calibration_file=self.settings.calibration_file, firmware=port == "sim",
+                            nice=self.settings.control_nice)
         vp.start()
         self.virtual[kind] = vp
         return vp.url

@@ -26,8 +26,9 @@ def free_udp_port() -> int:
 class VirtualControllerProcess(VirtualProcess):
     ready_prefix = "EGM "
 
-    def __init__(self, *, station_port: int, run_dir: Path | None = None, start_timeout_s: float = 60.0) -> None:
-        super().__init__("arm", rate_hz=250, run_dir=run_dir, start_timeout_s=start_timeout_s)
+    def __init__(self, *, station_port: int, run_dir: Path | None = None, start_timeout_s: float = 60.0,
+                 nice: int | None = None) -> None:
+        super().__init__("arm", rate_hz=250, run_dir=run_dir, start_timeout_s=start_timeout_s, nice=nice)
         self.station_port = station_port
         self.link = self.run_dir / "board.tty"  # the controller's board: a pty behind this stable link
 

@@ -20,6 +20,8 @@ import time
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
+from hardware import priority
+
 log = logging.getLogger(__name__)
 
 
@@ -46,8 +48,10 @@ class VirtualProcess:
         calibration_file: Path | None = None,
         start_timeout_s: float = 15.0,
         firmware: bool = False,
+        nice: int | None = None,
     ) -> None:
         self.kind = kind
+        self.nice = nice  # the device's nice value once started (`hardware.priority`; None: this process's)
         # firmware=True runs the real Mega firmware on simavr (hardware.firmware sim) instead of the
         # Python imitation; the control socket and the PORT line are the same.
         self.firmware = firmware
@@ -104,6 +108,8 @@ class VirtualProcess:
         # exits when we die, however we die (SIGKILL included)
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log_file,
                                      text=True, env=env)
+        if self.nice is not None:  # its main thread runs the device's loop
+            priority.set_nice(self.nice, self.proc.pid, what=f"the virtual {self.kind}")
         deadline = time.monotonic() + self.start_timeout_s
         line = ""
         assert self.proc.stdout is not None

@@ -9,6 +9,8 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -91,15 +93,40 @@ def test_sigkilled_station_leaves_no_child(station) -> None:
     assert not left, f"children outlived the station: {left}"
 
 
+def _nice(pid: int) -> set[int]:
+    """The nice values of a process's threads (a nice value is a thread's on Linux)."""
+    values = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(FileNotFoundError):
+            text = (task / "stat").read_text()
+            values.add(int(text[text.rindex(")") + 2:].split()[16]))  # field 19 of stat
+    return values
+
+
+def _may_raise_priority() -> bool:
+    probe = "import os; os.setpriority(os.PRIO_PROCESS, 0, -10)"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
 def test_sigterm_ends_every_child_within_the_grace_time(station) -> None:
     """Devices, view and control process each end on SIGTERM (multiprocessing's resource tracker ignores
-    SIGTERM by design and ends when its pipe closes, which the SIGKILL test covers)."""
+    SIGTERM by design and ends when its pipe closes, which the SIGKILL test covers).
+
+    First, their priorities: the control process (every thread) and the virtual devices run at
+    STATION_CONTROL_NICE (-10) where the system allows it, the station and its view at the default."""
     proc, _base, children = station
     wait_for(lambda: len([p for p in descendants(proc.pid) if "multiprocessing.spawn" in cmdline(p)]) >= 2, 30)
     ours = {p for p in descendants(proc.pid)
             if "hardware.virtual" in cmdline(p) or "multiprocessing.spawn" in cmdline(p)}
     children |= ours
     assert len(ours) == 4, {p: cmdline(p) for p in ours}
+    raised = -10 if _may_raise_priority() else 0
+    spawned = [_nice(p) for p in ours if "multiprocessing.spawn" in cmdline(p)]
+    assert sorted(spawned, key=min) == [{raised}, {0}] if raised else spawned == [{0}, {0}], \
+        f"the control process raised in every thread, the view not: {spawned}"
+    devices = [p for p in descendants(proc.pid) if "hardware.virtual" in cmdline(p) or "app.sim.controller" in cmdline(p)]
+    assert len(devices) == 3 and all(_nice(p) == {raised} for p in devices), "pedal, box and the virtual IRC5"
+    assert _nice(proc.pid) == {0}, "the web process keeps the default priority"
     for pid in ours:
         os.kill(pid, signal.SIGTERM)
     deadline = time.monotonic() + lifeline.GRACE_S + 1.0  # one second, and one of slack for a busy host
