@@ -10,13 +10,13 @@ from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import select
 
-from app.api.deps import SessionDep, WhoDep
+from app.api.deps import RecordErrorRoute, SessionDep, WhoDep
 from app.auth import accounts
 from app.auth.deps import ActorDep, Authorized
 from app.db.models import Account, audit
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="/api", tags=["accounts"], dependencies=[Authorized])
+router = APIRouter(prefix="/api", tags=["accounts"], route_class=RecordErrorRoute, dependencies=[Authorized])
 
 
 class MeOut(BaseModel):

@@ -16,13 +16,13 @@ from fastapi.responses import FileResponse
 from sqlalchemy import func, select
 
 from app.analysis.jobs import ReportJobs, ReportStatus
-from app.api.deps import EngineDep, SessionDep, WhoDep
+from app.api.deps import EngineDep, RecordErrorRoute, SessionDep, WhoDep
 from app.auth.deps import Authorized
 from app.db.models import Study
 
 log = logging.getLogger(__name__)
 
-router = APIRouter(prefix="/api/analysis", tags=["analysis"], dependencies=[Authorized])
+router = APIRouter(prefix="/api/analysis", tags=["analysis"], route_class=RecordErrorRoute, dependencies=[Authorized])
 _jobs_lock = threading.Lock()
 
 

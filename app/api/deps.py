@@ -24,8 +24,9 @@ from sqlalchemy import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.api.intake import OFFLOAD_BYTES, OffloadingRoute, is_json, validation_error
-from app.auth.deps import actor_name
+from app.api.intake import OFFLOAD_BYTES, OffloadingRoute, is_json, too_deep, validation_error
+from app.auth.deps import actor_name, authorize
+from app.auth.rights import BODY_ACTIONS
 from app.capture import CaptureRecorder
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
@@ -178,7 +179,19 @@ class RecordErrorRoute(OffloadingRoute):
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handler = super().get_route_handler()
 
+        reads_body = self.body_field is not None or any((m, self.path) in BODY_ACTIONS for m in self.methods or ())
+
         async def route_handler(request: Request) -> Response:
+            # who asks comes first: an anonymous request is a 401 whatever its body (the router's own
+            # dependency asks again and gets the same answer, cached)
+            await authorize(request)
+            if not reads_body:  # the route reads no body (the e-stop): whatever was sent is not looked at
+                check_request_values(request.path_params, request.query_params.multi_items())
+                return await handler(request)
+            if request.method in ("POST", "PUT", "PATCH") and is_json(request.headers.get("content-type")):
+                body = await request.body()
+                if len(body) < OFFLOAD_BYTES and (refusal := too_deep(body)) is not None:
+                    return refusal  # (a larger body is measured in the parsing thread)
             await check_request(request)
             return await handler(request)
 

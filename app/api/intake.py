@@ -8,6 +8,8 @@ echoed back whole in the 422. Here:
   without one is counted as it arrives and refused the moment it passes the limit);
 - `OffloadingRoute` (the route class of every router) parses, and for a single body model validates,
   bodies of more than `OFFLOAD_BYTES` in a worker thread; the route then gets the finished value;
+- `json_depth` measures a body's nesting before anything parses it recursively: a body nested deeper
+  than `MAX_JSON_DEPTH` is a 422 (`too_deep`), never a RecursionError (a 500) in a parser;
 - `validation_error` answers 422 with the location, message and a short excerpt of each bad value,
   never the value itself;
 - `AccessLog` logs every request at DEBUG (the station log at INFO says what happened, not who asked).
@@ -27,6 +29,7 @@ from typing import Any
 
 import anyio
 import msgspec
+import numpy as np
 from fastapi import Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
@@ -42,11 +45,37 @@ access_log = logging.getLogger("app.access")
 
 REFUSAL_LOG_S = 10.0  # at most one log line per this many seconds about refused bodies
 EXCERPT_CHARS = 60  # enough to recognise the value, never enough to echo a flood back
+MAX_JSON_DEPTH = 64  # no body of the API nests deeper than 4; json.loads fails past about 1 000
+
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')  # a JSON string, escapes included (linear)
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
 
 
 _REPR = reprlib.Repr()
 _REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 2, 8, 8, 4
 _REPR.maxstring = _REPR.maxother = EXCERPT_CHARS
+
+
+def json_depth(body: bytes) -> int:
+    """How deep a JSON text nests its arrays and objects, without parsing it (no recursion, C speed).
+
+    Strings are cut out first (a bracket inside one is text), then the brackets left are counted with
+    a running sum. Malformed text gets a number too; the parser then says what is wrong with it."""
+    brackets = _JSON_STRING.sub(b"", body).translate(None, _NOT_BRACKETS)
+    if not brackets:
+        return 0
+    codes = np.frombuffer(brackets, np.uint8)
+    return int(np.cumsum(np.where((codes == 0x5B) | (codes == 0x7B), 1, -1)).max())
+
+
+def too_deep(body: bytes) -> JSONResponse | None:
+    """The 422 of a body nested past `MAX_JSON_DEPTH`, None for any other."""
+    depth = json_depth(body)
+    if depth <= MAX_JSON_DEPTH:
+        return None
+    return JSONResponse({"detail": [{"type": "too_deep", "loc": ["body"],
+                                     "msg": f"JSON nested {depth} levels deep; at most {MAX_JSON_DEPTH} are read"}]},
+                        status_code=422)
 
 
 def excerpt(value: Any, *, limit: int = EXCERPT_CHARS) -> str:
@@ -227,6 +256,9 @@ def _offloading(route: OffloadingRoute, handler: Handler, threshold: int) -> Any
     must_be_object = single and isinstance(body_type, type) and issubclass(body_type, BaseModel)
 
     def parse(body: bytes) -> tuple[Any, list[dict[str, Any]] | None]:
+        if json_depth(body) > MAX_JSON_DEPTH:
+            return None, [{"type": "too_deep", "loc": ("body",),
+                           "msg": f"JSON nested deeper than {MAX_JSON_DEPTH} levels"}]
         if must_be_object:
             try:
                 value = msgspec.json.decode(body, type=dict)

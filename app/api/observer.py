@@ -9,12 +9,12 @@ from fastapi import APIRouter, Request
 from pydantic import BaseModel
 from sqlalchemy import select
 
-from app.api.deps import SessionDep
+from app.api.deps import RecordErrorRoute, SessionDep
 from app.auth.deps import Authorized
 from app.db import records
 from app.db.models import Event, Subject
 
-router = APIRouter(prefix="/api/observer", tags=["observer"], dependencies=[Authorized])
+router = APIRouter(prefix="/api/observer", tags=["observer"], route_class=RecordErrorRoute, dependencies=[Authorized])
 
 
 class ObserverTrialOut(BaseModel):

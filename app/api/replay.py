@@ -13,14 +13,14 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel, Field
 
-from app.api.deps import StrictIn
+from app.api.deps import RecordErrorRoute, StrictIn
 from app.auth.deps import Authorized
 from app.db import records
 from app.db.records import ConflictError
 from app.replay import MAX_SPEED, MIN_SPEED, ReplayPlayer
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="/api/replay", tags=["replay"], dependencies=[Authorized])
+router = APIRouter(prefix="/api/replay", tags=["replay"], route_class=RecordErrorRoute, dependencies=[Authorized])
 
 
 def get_player(request: Request) -> ReplayPlayer:

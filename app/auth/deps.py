@@ -26,6 +26,7 @@ from app.settings import OFFLOAD_BYTES
 log = logging.getLogger(__name__)
 
 _ACTOR_KEY = "station.actor"
+_AUTHORIZED_KEY = "station.authorized"
 _UNSET = object()
 
 
@@ -63,7 +64,19 @@ def identify(conn: HTTPConnection) -> Actor | None:
 
 
 async def authorize(conn: HTTPConnection) -> Actor | None:
-    """Refuse the request unless the signed-in role may do the action of the route it matched."""
+    """Refuse the request unless the signed-in role may do the action of the route it matched.
+
+    Asked twice for one request (the route class first, before the body is read; then the router's
+    dependency), it answers once."""
+    done = conn.scope.get(_AUTHORIZED_KEY, _UNSET)
+    if done is not _UNSET:
+        return done
+    actor = await _authorize(conn)
+    conn.scope[_AUTHORIZED_KEY] = actor
+    return actor
+
+
+async def _authorize(conn: HTTPConnection) -> Actor | None:
     route = conn.scope.get("route")
     path = getattr(route, "path", conn.url.path)
     method = "WS" if conn.scope["type"] == "websocket" else conn.scope["method"]
@@ -98,8 +111,8 @@ async def _body_action(conn: HTTPConnection, action: Action, field: str, actions
     try:
         data = (json.loads(body or b"{}") if len(body) <= OFFLOAD_BYTES
                 else await anyio.to_thread.run_sync(json.loads, body))
-    except ValueError:
-        return action  # not JSON: the route's own validation answers 422
+    except (ValueError, RecursionError):  # not JSON, or nested too deep: the route answers 422
+        return action
     value = data.get(field) if isinstance(data, dict) else None
     return actions.get(value, action) if isinstance(value, str) else action
 

@@ -139,8 +139,9 @@ def test_the_422_answer_itself_survives_a_nan_in_a_typed_field(client, running) 
     ("post", "/api/studies", {"name": "big", "seed": 9223372036854775808}),
     ("post", "/api/studies", {"name": "big", "seed": 2147483648}),
 ])
-def test_integers_beyond_the_columns_are_a_422(client, subject, method, path, body) -> None:
-    r = client.request(method, path, json=body)
+def test_integers_beyond_the_columns_are_a_422(client, admin_client, subject, method, path, body) -> None:
+    who = admin_client if path.startswith("/api/audit") else client  # the rights come first (403)
+    r = who.request(method, path, json=body)
     assert r.status_code == 422, (r.status_code, r.text)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import re
 import threading
 
 import msgspec
@@ -16,6 +17,7 @@ from pydantic import BaseModel
 
 from app.api import intake
 from tests.app.conftest import wait_for
+from tests.signin import as_role
 
 MIB = 1 << 20
 
@@ -90,7 +92,80 @@ def test_estop_still_works_after_refusals(client: TestClient) -> None:
     wait_for(lambda: not latched(), 30)
 
 
+def _deep(levels: int) -> bytes:
+    """The issue's body: `[[[…]]]`, `levels` deep."""
+    return b"[" * levels + b"]" * levels
+
+
+def _body_routes(app: FastAPI) -> list[tuple[str, str]]:
+    """(method, path) of every route whose OpenAPI entry has a request body, path parameters filled with 1."""
+    return [(method.upper(), re.sub(r"\{[^}]+\}", "1", path))
+            for path, item in app.openapi()["paths"].items()
+            for method, op in item.items() if "requestBody" in op]
+
+
+def test_a_deeply_nested_body_is_a_422_on_every_route_that_reads_one(client: TestClient) -> None:
+    """1 000 levels raised RecursionError (a 500) below 64 KiB in json.loads and above it in msgspec; now
+    the nesting is measured before anything parses it, on every route, at either size."""
+    routes = _body_routes(client.app)
+    assert len(routes) >= 30 and ("POST", "/api/studies") in routes and ("POST", "/api/events") in routes
+    small, large = _deep(1000), _deep(40_000)
+    assert len(small) < intake.OFFLOAD_BYTES < len(large) < MIB
+    admin = as_role(client, "admin")  # the rights come before the body: an admin's routes are tried by one
+    answers = {}
+    for method, path in routes:
+        for body in (small, large):
+            for who in (client, admin):
+                r = who.request(method, path, content=body, headers={"content-type": "application/json"})
+                if r.status_code != 403:
+                    break
+            answers[(method, path, len(body))] = (r.status_code, r.text[:200])
+    wrong = {k: v for k, v in answers.items() if v[0] != 422 or "too_deep" not in v[1]}
+    assert not wrong, wrong
+    ok = client.post("/api/events", content=b'{"type": "note", "data": {"a": ' + b"[" * 60 + b"1" + b"]" * 60 + b"}}",
+                     headers={"content-type": "application/json"})
+    assert ok.status_code != 422 or "too_deep" not in ok.text, "60 levels are read"
+
+
+def test_an_estop_with_a_body_it_cannot_read_is_still_an_estop(client: TestClient) -> None:
+    """The e-stop reads no body: whatever came with it (1 000 levels deep, not JSON at all) stops the arm."""
+    latched = lambda: client.get("/api/teleop/state").json()["snapshot"]["safety"]["estop"]  # noqa: E731
+    for body in (_deep(1000), _deep(40_000), b"\xff{not json"):
+        r = client.post("/api/teleop/estop", content=body, headers={"content-type": "application/json"})
+        assert r.status_code == 200, r.text
+        wait_for(latched, 30)
+        assert client.post("/api/teleop/estop/reset").status_code == 200  # as found, for the next
+        wait_for(lambda: not latched(), 30)
+
+
+def test_an_anonymous_malformed_body_is_a_401_before_a_422(client: TestClient) -> None:
+    """Who asks is checked before the body is read: without a sign-in, a bad body tells nothing about it."""
+    anonymous = TestClient(client.app, base_url=str(client.base_url))
+    for body in (_deep(1000), b"{not json", b'{"name": 1}'):
+        r = anonymous.post("/api/studies", content=body, headers={"content-type": "application/json"})
+        assert r.status_code == 401, (body[:20], r.status_code, r.text[:200])
+
+
 # --- the middleware itself ------------------------------------------------------------------------
+@pytest.mark.parametrize(("body", "depth"), [
+    (b"", 0), (b"1", 0), (b'"[[["', 0), (b"[]", 1), (b'{"a": [1, {"b": "]]]"}]}', 3),
+    (rb'["\"[[", [[]]]', 3),  # an escaped quote does not end the string
+    (b"[" * 1000 + b"]" * 1000, 1000), (b"{" * 70, 70),  # unclosed: still counted
+])
+def test_json_depth_counts_the_brackets_outside_strings(body: bytes, depth: int) -> None:
+    assert intake.json_depth(body) == depth
+    if depth <= 64 and body.count(b"[") == body.count(b"]") and body:
+        assert _nesting(json.loads(body)) == depth  # what a parser finds
+
+
+def _nesting(value) -> int:
+    if isinstance(value, dict):
+        return 1 + max((_nesting(v) for v in value.values()), default=0)
+    if isinstance(value, list):
+        return 1 + max((_nesting(v) for v in value), default=0)
+    return 0
+
+
 def test_body_limit_refuses_before_reading() -> None:
     """A declared length over the limit is answered without one receive() call."""
     reads: list[str] = []
