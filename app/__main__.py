@@ -12,18 +12,16 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from pydantic import ValidationError
-
-from app.settings import Settings
+from app.settings import BadSetting, Settings, settings_from_env
 
 logger = logging.getLogger(__name__)
 
 
 def _settings() -> Settings | None:
     try:
-        return Settings()
-    except ValidationError as exc:
-        print(f"error: bad STATION_* setting:\n{exc}", file=sys.stderr)
+        return settings_from_env()
+    except BadSetting as exc:
+        print(f"error: bad STATION_* setting: {exc}", file=sys.stderr)
         return None
 
 

@@ -6,11 +6,13 @@ message instead of surfacing mid-session.
 
 from __future__ import annotations
 
+import os
+import re
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict, SettingsError
 
 OFFLOAD_BYTES = 64 * 1024
 """Not a knob: a JSON body larger than this is parsed in a worker thread (app.api.intake, and the body
@@ -134,6 +136,25 @@ class Settings(BaseSettings):
         "development", description="'production' refuses virtual and emulated devices and a simulated arm."
     )
 
+    @field_validator("database_url")
+    @classmethod
+    def _a_database_the_station_speaks(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        scheme = v.split("://", 1)[0].lower() if "://" in v else ""
+        if scheme.split("+", 1)[0] not in ("sqlite", "postgresql"):
+            raise ValueError(f"{v!r} is not a database the station speaks: use sqlite:///<path> or "
+                             "postgresql+psycopg://user@host:port/db")
+        return v
+
+    @field_validator("study_file")
+    @classmethod
+    def _a_study_file_that_is_there(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_file():
+            raise ValueError(f"{str(v)!r} is not a file: the path of a study definition JSON "
+                             "(experiments/a3.json is the default, docs/STUDY.md)")
+        return v
+
     @field_validator("pedal_port", "buttons_port", "board_port")
     @classmethod
     def _port_not_blank(cls, v: str) -> str:
@@ -189,3 +210,25 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'station.db').resolve()}"
+
+
+class BadSetting(ValueError):
+    """A STATION_* setting the station cannot use; its message names it and says what it takes."""
+
+
+def settings_from_env() -> Settings:
+    """The settings of the environment (and .env); a bad one is a `BadSetting`, never a traceback."""
+    try:
+        return Settings()
+    except ValidationError as exc:
+        raise BadSetting(f"\n{exc}") from None
+    except SettingsError as exc:  # a list or a mapping that is not JSON: before any validator runs
+        found = re.search(r'field "(\w+)"', str(exc))
+        if found is None:
+            raise BadSetting(str(exc)) from None
+        name = found.group(1)
+        env = f"STATION_{name.upper()}"
+        field = Settings.model_fields.get(name)
+        what = field.description if field is not None and field.description else ""
+        raise BadSetting(f"{env}={os.environ.get(env, '')!r} is not valid JSON; it takes a JSON value. {what}"
+                         .strip()) from None

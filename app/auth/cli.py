@@ -11,7 +11,6 @@ import argparse
 import getpass
 import sys
 
-from pydantic import ValidationError
 from sqlalchemy import select
 
 from app.auth import accounts
@@ -19,7 +18,7 @@ from app.auth.rights import ROLES
 from app.db.migrate import upgrade_to_head
 from app.db.models import Account, audit
 from app.db.session import make_engine, make_sessionmaker
-from app.settings import Settings
+from app.settings import BadSetting, settings_from_env
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,9 +49,9 @@ def _read_password() -> str:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        settings = Settings()
-    except ValidationError as exc:
-        print(f"error: bad STATION_* setting:\n{exc}", file=sys.stderr)
+        settings = settings_from_env()
+    except BadSetting as exc:
+        print(f"error: bad STATION_* setting: {exc}", file=sys.stderr)
         return 2
     upgrade_to_head(settings.db_url)
     engine = make_engine(settings.db_url)
