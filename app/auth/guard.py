@@ -58,9 +58,13 @@ class Guard:
     def __init__(self, app: ASGIApp, *, hosts: frozenset[str], secret: str) -> None:
         self.app = app
         self.hosts = hosts
-        self.csrf = CSRFMiddleware(
+        # two of starlette-csrf's middleware, one setting its cookie `Secure`: a request that came over
+        # https (itself, or behind a proxy's X-Forwarded-Proto that uvicorn trusts) gets that one, as the
+        # session cookie does; the same secret signs both, so a token of either is good for the other
+        self.csrf, self.csrf_https = (CSRFMiddleware(
             app, secret, sensitive_cookies={SESSION_COOKIE}, cookie_name=CSRF_COOKIE, header_name=CSRF_HEADER,
-            cookie_samesite="strict", exempt_urls=[re.compile(r"^/login$"), re.compile(r"^/auth/first$")])
+            cookie_samesite="strict", cookie_secure=secure,
+            exempt_urls=[re.compile(r"^/login$"), re.compile(r"^/auth/first$")]) for secure in (False, True))
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket"):
@@ -93,7 +97,7 @@ class Guard:
                 await JSONResponse({"detail": exc.detail}, status_code=exc.status_code,
                                    headers=exc.headers)(scope, receive, send)
                 return
-        await self.csrf(scope, receive, send)
+        await (self.csrf_https if scope.get("scheme") == "https" else self.csrf)(scope, receive, send)
 
     @staticmethod
     async def _refuse(scope: Scope, receive: Receive, send: Send, code: int, message: str) -> None:

@@ -49,6 +49,20 @@ def test_each_role_lands_on_its_page_with_an_httponly_strict_session_cookie(stat
         assert client.get("/api/me").json() == {"name": name, "role": role, "via": "session"}
 
 
+def test_over_https_both_cookies_are_secure_and_over_http_neither(station) -> None:
+    """The CSRF cookie was never `Secure`, even behind https, while the session cookie was (item 9)."""
+    _account(station, "sec", "experimenter")
+    for scheme, secure in (("https", True), ("http", False)):
+        client = TestClient(station.app, base_url=f"{scheme}://127.0.0.1")
+        page = client.get("/login")
+        csrf = next(c for c in page.headers.get_list("set-cookie") if c.startswith("station_csrf="))
+        signed = client.post("/login", data={"username": "sec", "password": PASSWORD}, follow_redirects=False)
+        session = next(c for c in signed.headers.get_list("set-cookie") if c.startswith("station_session="))
+        assert ("; secure" in csrf.lower()) is secure and ("; secure" in session.lower()) is secure, (csrf, session)
+        token = client.cookies.get("station_csrf")
+        assert client.post("/api/teleop/estop/reset", headers={"x-csrftoken": token}).status_code != 403
+
+
 @pytest.mark.parametrize(("next_page", "role", "lands"), [
     ("/experimenter/subjects/1", "experimenter", "/experimenter/subjects/1"),  # a page with an id in its path
     ("/replay/7?at=2", "experimenter", "/replay/7?at=2"),
