@@ -11,6 +11,7 @@ import argparse
 import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from app.settings import BadSetting, Settings, settings_from_env
 
@@ -63,6 +64,43 @@ def audit_verify(database_url: str | None) -> int:
         engine.dispose()
     print(report.describe())
     return 0 if report.ok else 1
+
+
+def db_snapshot(out: Path, database_url: str | None) -> int:
+    """Copy the station's SQLite database to `out` with SQLite's backup API: a consistent copy, taken
+    while the station records (a page at a time, so its writers wait for no more than a step), that an
+    analyst can open in any tool without locking the station's own file."""
+    import sqlite3
+
+    from sqlalchemy.engine import make_url
+
+    url = database_url
+    if url is None:
+        settings = _settings()
+        if settings is None:
+            return 2
+        url = settings.db_url
+    parsed = make_url(url)
+    if parsed.get_backend_name() != "sqlite" or not parsed.database or parsed.database == ":memory:":
+        print(f"error: {parsed.render_as_string(hide_password=True)} is not a SQLite file: on PostgreSQL read a "
+              "replica, pg_dump, or the export (docs/RECORDS.md)", file=sys.stderr)
+        return 2
+    source = Path(parsed.database)
+    if not source.is_file():
+        print(f"error: no database at {source}", file=sys.stderr)
+        return 2
+    if out.exists():
+        print(f"error: {out} exists; the snapshot never overwrites a file", file=sys.stderr)
+        return 2
+    src = sqlite3.connect(f"file:{source}?mode=ro", uri=True, timeout=30)
+    dst = sqlite3.connect(out)
+    try:
+        src.backup(dst, pages=256)
+    finally:
+        dst.close()
+        src.close()
+    print(f"{out}: a copy of {source} ({out.stat().st_size} bytes)")
+    return 0
 
 
 def arm_program(action: str, *, url: str | None, user: str | None, password: str | None) -> int:
@@ -118,9 +156,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     verify = audit_commands.add_parser("verify", help="check the audit log's hash chain")
     verify.add_argument("--database-url", default=None,
                         help="database to check (default: STATION_DATABASE_URL / the station's settings)")
+    db = commands.add_parser("db", help="the station's database")
+    db_commands = db.add_subparsers(dest="db_command", required=True)
+    snapshot = db_commands.add_parser("snapshot", help="a consistent copy of the SQLite database to read "
+                                      "while the station runs (SQLite's backup API)")
+    snapshot.add_argument("out", type=Path, help="the copy's path (must not exist)")
+    snapshot.add_argument("--database-url", default=None,
+                          help="database to copy (default: STATION_DATABASE_URL / the station's settings)")
     ns = parser.parse_args(args)
     if ns.command == "serve":
         return serve()
+    if ns.command == "db":
+        return db_snapshot(ns.out, ns.database_url)
     if ns.command == "arm":
         return arm_program(ns.action, url=ns.url, user=ns.user, password=ns.password)
     return audit_verify(ns.database_url)

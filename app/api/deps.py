@@ -21,7 +21,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, model_validator
 from sqlalchemy import Engine
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from app.api.intake import OFFLOAD_BYTES, OffloadingRoute, is_json, too_deep, validation_error
@@ -148,12 +148,32 @@ def _questionnaire_problems(request: Request, exc: Exception) -> Response:
     return JSONResponse({"detail": str(exc), "problems": problems}, status_code=422)
 
 
+BUSY_RETRY_S = 5  # Retry-After of a 503 for a database another program holds locked
+
+
+def _database_unavailable(request: Request, exc: Exception) -> Response:
+    """The database could not take the request: locked by another program (503, try again), its disk
+    full (507), or not reachable (503). Nothing of the request was written: its transaction rolled back."""
+    text = str(getattr(exc, "orig", exc)).lower()
+    if "locked" in text or "busy" in text or "lock timeout" in text or "could not obtain lock" in text:
+        return JSONResponse({"detail": "the database is busy: another program holds a lock on it (a SQLite "
+                             "browser with a change open?); nothing was written, try again. Read it while the "
+                             "station runs with `python -m app db snapshot OUT` (docs/RECORDS.md)"},
+                            status_code=503, headers={"Retry-After": str(BUSY_RETRY_S)})
+    if "full" in text or "no space" in text:
+        return JSONResponse({"detail": "the disk of the database is full: nothing was written"}, status_code=507)
+    logger.warning("database unavailable for %s %s: %s", request.method, request.url.path, text[:300])
+    return JSONResponse({"detail": f"the database cannot be written or read now ({text[:160]}); nothing was "
+                         "written"}, status_code=503, headers={"Retry-After": str(BUSY_RETRY_S)})
+
+
 ERROR_ANSWERS: tuple[tuple[type[Exception], Callable[[Request, Exception], Response]], ...] = (
     (BadInputError, _answer(422, lambda exc: f"{exc.where}: {exc.message}")),
     (NotFoundError, _answer(404, lambda exc: exc.message)),
     (ConflictError, _answer(409, lambda exc: exc.message)),
     (InvalidError, _answer(422, lambda exc: exc.message)),
     (IntegrityError, _integrity_conflict),
+    (OperationalError, _database_unavailable),
     (QuestionnaireError, _questionnaire_problems),
     (TeleopError, _answer(409, str)),  # the loop refused (a run while another runs, an e-stop held)
 )

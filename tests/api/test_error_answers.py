@@ -61,3 +61,80 @@ def test_questionnaire_problems_come_back_item_by_item() -> None:
     assert r.json()["detail"] == "invalid questionnaire answers: q1: out of range; q4: missing"
     assert r.json()["problems"] == [{"item": "q1", "message": "out of range"},
                                     {"item": "q4", "message": "missing"}]
+
+
+def test_a_database_another_program_holds_locked_is_a_503_to_retry_and_nothing_is_lost(db_url, definition) -> None:
+    """An analyst's SQLite browser holding `BEGIN EXCLUSIVE` on station.db: writes answered a bare 500
+    after the busy timeout (10.3 s). Now 503 with Retry-After and a message, reads still answer (WAL), and
+    the same write succeeds once the lock is gone. (The busy timeout is 0.3 s here, 10 s in the station.)"""
+    import sqlite3
+
+    from sqlalchemy.engine import make_url
+
+    from app.db.migrate import upgrade_to_head
+    from app.db.session import SQLiteOptions, make_engine, make_sessionmaker
+    from tests.api.conftest import build_app
+    from tests.signin import sign_in
+
+    if make_url(db_url).get_backend_name() != "sqlite":
+        raise AssertionError("this test is SQLite's: another program's exclusive lock on the file")
+    upgrade_to_head(db_url)
+    engine = make_engine(db_url, sqlite=SQLiteOptions(busy_timeout_ms=300))
+    try:
+        with TestClient(build_app(make_sessionmaker(engine), definition)) as client:
+            sign_in(client, "experimenter")
+            analyst = sqlite3.connect(make_url(db_url).database, isolation_level=None)
+            analyst.execute("BEGIN EXCLUSIVE")
+            try:
+                refused = client.post("/api/studies", json={"name": "while locked"})
+                assert refused.status_code == 503, refused.text
+                assert refused.headers["retry-after"] == "5" and "busy" in refused.json()["detail"]
+                assert client.get("/api/studies").status_code == 200, "reading goes on meanwhile (WAL)"
+            finally:
+                analyst.execute("ROLLBACK")
+                analyst.close()
+            assert client.post("/api/studies", json={"name": "while locked"}).status_code == 201
+            assert [s["name"] for s in client.get("/api/studies").json()] == ["while locked"]
+    finally:
+        engine.dispose()
+
+
+def test_a_snapshot_of_the_database_is_taken_while_another_program_holds_it_locked(db_url, definition, capsys,
+                                                                                   tmp_path) -> None:
+    """docs/RECORDS.md's safe way to read the database while the station runs: `python -m app db snapshot
+    OUT` copies it with SQLite's backup API, even while a writer holds it (WAL lets a reader on), and the
+    copy has what was committed."""
+    import sqlite3
+
+    from sqlalchemy.engine import make_url
+
+    from app.__main__ import main
+    from app.db.migrate import upgrade_to_head
+    from app.db.records import create_study
+    from app.db.session import make_engine, make_sessionmaker
+
+    upgrade_to_head(db_url)
+    engine = make_engine(db_url)
+    try:
+        with make_sessionmaker(engine)() as db:
+            create_study(db, name="kept", definition=definition, seed=1, who="test")
+            db.commit()
+        writer = sqlite3.connect(make_url(db_url).database, isolation_level=None)
+        writer.execute("BEGIN EXCLUSIVE")
+        writer.execute("UPDATE studies SET name = 'not committed'")
+        try:
+            out = tmp_path / "copy.db"
+            assert main(["db", "snapshot", str(out), "--database-url", db_url]) == 0, capsys.readouterr().err
+            assert main(["db", "snapshot", str(out), "--database-url", db_url]) == 2, "never overwrites"
+        finally:
+            writer.execute("ROLLBACK")
+            writer.close()
+    finally:
+        engine.dispose()
+    copy = sqlite3.connect(out)
+    assert copy.execute("SELECT name FROM studies").fetchall() == [("kept",)]
+    copy.close()
+    engine.dispose()  # every connection closed: the WAL is folded in, and a snapshot of a resting file works too
+    again = tmp_path / "again.db"
+    assert main(["db", "snapshot", str(again), "--database-url", db_url]) == 0, capsys.readouterr().err
+    assert sqlite3.connect(again).execute("SELECT count(*) FROM studies").fetchone() == (1,)
