@@ -19,6 +19,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.deps import SessionDep
@@ -27,7 +28,7 @@ from app.auth.accounts import SESSION_COOKIE, Actor
 from app.auth.deps import ActorDep, Authorized
 from app.auth.rights import LANDING, Role, may, page_action
 from app.db import records
-from app.db.models import Study, Subject, Trial, audit, utcnow
+from app.db.models import Account, Study, Subject, Trial, audit, utcnow
 from app.mapping.report import FIGURE_NAMES, REPORT_NUMBERS
 
 log = logging.getLogger(__name__)
@@ -56,9 +57,12 @@ def _page(request: Request, name: str, actor: Actor | None, status_code: int = 2
     return templates.TemplateResponse(request, name, {"actor": actor, **context}, status_code=status_code)
 
 
-def _signed_in(response: Response, request: Request, account_id: int) -> Response:
+def _signed_in(response: Response, request: Request, db: Session, account: Account) -> Response:
+    """A new page sign-in of ``account`` (a record that sign-out ends), and its cookie."""
     sessions: accounts.Sessions = request.app.state.sessions
-    response.set_cookie(SESSION_COOKIE, sessions.dumps(account_id), max_age=int(sessions.max_age_s),
+    key = accounts.open_session(db, account, hours=sessions.max_age_s / 3600)
+    db.commit()
+    response.set_cookie(SESSION_COOKIE, sessions.dumps(key), max_age=int(sessions.max_age_s),
                         httponly=True, samesite="strict", secure=request.url.scheme == "https", path="/")
     return response
 
@@ -82,11 +86,17 @@ def login(request: Request, db: SessionDep, username: Annotated[str, Form(max_le
     db.commit()
     actor = Actor(account.id, account.name, cast(Role, account.role), "session")  # role: CHECKed in the table
     log.info("%s (%s) signed in", account.name, account.role)
-    return _signed_in(RedirectResponse(_safe_next(next, actor), status_code=303), request, account.id)
+    return _signed_in(RedirectResponse(_safe_next(next, actor), status_code=303), request, db, account)
 
 
 @router.post("/logout")
-def logout() -> Response:
+def logout(request: Request, db: SessionDep) -> Response:
+    """Ends this sign-in here, on the station (a copy of the cookie signs no one in afterwards)."""
+    sessions: accounts.Sessions = request.app.state.sessions
+    key = sessions.loads(request.cookies.get(SESSION_COOKIE, ""))
+    if key is not None:
+        accounts.end_session(db, key, why="signed out")
+        db.commit()
     response = RedirectResponse("/login", status_code=303)
     response.delete_cookie(SESSION_COOKIE, path="/")
     return response
@@ -119,7 +129,7 @@ def first_admin(request: Request, db: SessionDep, token: Annotated[str, Form(max
           new_value=f"{account.name} (admin), from the first start's sign-in link")
     db.commit()
     log.info("first admin %s created from the one-time link", account.name)
-    return _signed_in(RedirectResponse("/admin", status_code=303), request, account.id)
+    return _signed_in(RedirectResponse("/admin", status_code=303), request, db, account)
 
 
 @router.get("/")

@@ -79,7 +79,7 @@ def patch_account(name: str, body: AccountPatch, db: SessionDep, who: WhoDep) ->
     try:
         row = accounts.find_account(db, name)
         if body.password is not None:
-            accounts.set_password(row, body.password)
+            accounts.set_password(db, row, body.password)
             audit(db, who=who, action="update", table_name="accounts", row_id=row.id, field="password")
     except accounts.AccountError as exc:
         raise HTTPException(404 if "no account" in str(exc) else 422, str(exc)) from None
@@ -88,7 +88,7 @@ def patch_account(name: str, body: AccountPatch, db: SessionDep, who: WhoDep) ->
             raise HTTPException(409, "you cannot disable the account you are signed in with")
         audit(db, who=who, action="update", table_name="accounts", row_id=row.id, field="disabled",
               old_value=row.disabled, new_value=body.disabled)
-        row.disabled = body.disabled
+        accounts.set_disabled(db, row, body.disabled)
     db.commit()
     return _out(row)
 

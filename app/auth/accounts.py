@@ -24,11 +24,11 @@ from typing import cast
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
 from itsdangerous import BadSignature, URLSafeTimedSerializer
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from app.auth.rights import ROLES, Role
-from app.db.models import Account, ApiToken, SignInLink, utcnow
+from app.db.models import Account, ApiToken, SignInLink, WebSession, utcnow
 
 log = logging.getLogger(__name__)
 
@@ -102,8 +102,52 @@ def count_accounts(db: Session) -> int:
     return db.scalar(select(func.count()).select_from(Account)) or 0
 
 
-def set_password(account: Account, password: str) -> None:
+def set_password(db: Session, account: Account, password: str) -> None:
+    """A new password; every page sign-in of the account ends (whoever knew the old one is out)."""
     account.password_hash = _hasher.hash(check_password(password))
+    end_sessions(db, account, why="password changed")
+
+
+def set_disabled(db: Session, account: Account, disabled: bool) -> None:
+    """Disable (every sign-in ends, every token is revoked, for good) or enable again (nothing comes
+    back: sign in anew, make new tokens)."""
+    account.disabled = disabled
+    if disabled:
+        end_sessions(db, account, why="account disabled")
+        db.execute(update(ApiToken).where(ApiToken.account_id == account.id, ApiToken.revoked.is_(False))
+                   .values(revoked=True))
+
+
+def open_session(db: Session, account: Account, *, hours: float) -> str:
+    """A new page sign-in of ``account``: its key, for the cookie (kept here as its hash)."""
+    key = secrets.token_urlsafe(32)
+    now = utcnow()
+    db.add(WebSession(account_id=account.id, key_sha256=sha256(key), created_at=now,
+                      expires_at=now + dt.timedelta(hours=hours)))
+    db.flush()
+    return key
+
+
+def end_session(db: Session, key: str, *, why: str) -> None:
+    db.execute(update(WebSession).where(WebSession.key_sha256 == sha256(key), WebSession.ended_at.is_(None))
+               .values(ended_at=utcnow(), ended_why=why))
+
+
+def end_sessions(db: Session, account: Account, *, why: str) -> None:
+    db.execute(update(WebSession).where(WebSession.account_id == account.id, WebSession.ended_at.is_(None))
+               .values(ended_at=utcnow(), ended_why=why))
+
+
+def actor_of_session(db: Session, key: str) -> Actor | None:
+    """The account of a page sign-in that has not ended, not expired, of an enabled account."""
+    row = db.execute(select(Account, WebSession).join(WebSession, WebSession.account_id == Account.id)
+                     .where(WebSession.key_sha256 == sha256(key))).first()
+    if row is None:
+        return None
+    account, session = row
+    if account.disabled or session.ended_at is not None or session.expires_at <= utcnow():
+        return None
+    return Actor(account.id, account.name, cast(Role, account.role), "session")  # role: CHECKed in the table
 
 
 def verify_password(db: Session, name: str, password: str) -> Account | None:
@@ -141,31 +185,26 @@ def actor_of_token(db: Session, token: str) -> Actor | None:
     return Actor(account.id, account.name, cast(Role, account.role), "token")  # role: CHECKed in the table
 
 
-def actor_of_account_id(db: Session, account_id: int) -> Actor | None:
-    account = db.get(Account, account_id)
-    if account is None or account.disabled:
-        return None
-    return Actor(account.id, account.name, cast(Role, account.role), "session")  # role: CHECKed in the table
-
-
 class Sessions:
-    """Signs and reads the session cookie's value (the account id, with the time it was signed)."""
+    """Signs and reads the session cookie's value: the key of a `WebSession` row (`open_session`), with
+    the time it was signed. The signature keeps forged and stale cookies from costing a database read;
+    the row decides whether the sign-in still holds."""
 
     def __init__(self, secret: str, *, max_age_s: float) -> None:
         self._serializer = URLSafeTimedSerializer(secret, salt="station-session")
         self.max_age_s = max_age_s
 
-    def dumps(self, account_id: int) -> str:
-        return self._serializer.dumps({"a": account_id})
+    def dumps(self, key: str) -> str:
+        return self._serializer.dumps({"k": key})
 
-    def loads(self, value: str) -> int | None:
+    def loads(self, value: str) -> str | None:
         try:
             # itsdangerous compares max_age with the age in seconds, so a float works; its hints say int
             data = self._serializer.loads(value, max_age=self.max_age_s)  # type: ignore[arg-type]  # float ok
         except BadSignature:  # also SignatureExpired
             return None
-        account_id = data.get("a") if isinstance(data, dict) else None
-        return account_id if isinstance(account_id, int) else None
+        key = data.get("k") if isinstance(data, dict) else None
+        return key if isinstance(key, str) else None  # a cookie of before (an account id): signs no one in
 
 
 def load_or_create_secret(path: Path) -> str:

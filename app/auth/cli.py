@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                 if not row.disabled:
                     audit(db, who="command line", action="update", table_name="accounts", row_id=row.id,
                           field="disabled", old_value=False, new_value=True)
-                    row.disabled = True
+                    accounts.set_disabled(db, row, True)
                     db.commit()
                 print(f"disabled {row.name}")
     except accounts.AccountError as exc:

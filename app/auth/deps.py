@@ -55,10 +55,10 @@ def identify(conn: HTTPConnection) -> Actor | None:
             raise _deny(conn, 401, "this API token is unknown, revoked, or its account is disabled")
     elif factory is not None and SESSION_COOKIE in conn.cookies:
         sessions: Sessions | None = getattr(conn.app.state, "sessions", None)
-        account_id = sessions.loads(conn.cookies[SESSION_COOKIE]) if sessions else None
-        if account_id is not None:
+        key = sessions.loads(conn.cookies[SESSION_COOKIE]) if sessions else None
+        if key is not None:
             with factory() as db:
-                actor = accounts.actor_of_account_id(db, account_id)
+                actor = accounts.actor_of_session(db, key)
     conn.scope[_ACTOR_KEY] = actor
     return actor
 

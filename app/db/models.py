@@ -635,6 +635,21 @@ class ApiToken(Base):
     revoked: Mapped[bool] = mapped_column(Boolean, default=False, server_default=text("false"))
 
 
+class WebSession(Base):
+    """A page sign-in, kept here so that it can end: the cookie carries its key (signed), and sign-out, a
+    password change or disabling the account end it at once. An ended session never comes back."""
+
+    __tablename__ = "web_sessions"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    account_id: Mapped[int] = mapped_column(ForeignKey("accounts.id"), index=True)
+    key_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    expires_at: Mapped[dt.datetime] = mapped_column(UTCDateTime)
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
+    ended_why: Mapped[str | None] = mapped_column(String(40))  # signed out, password changed, account disabled
+
+
 class SignInLink(Base):
     """The one-time link a first start writes to the log: it creates the first admin account."""
 

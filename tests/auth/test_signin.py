@@ -11,9 +11,11 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 from starlette.websockets import WebSocketDisconnect
 
 from app.auth import accounts
+from app.db.models import Account, WebSession
 from app.main import create_app
 from app.settings import Settings
 from tests.signin import BASE_URL, WS_BASE, token_for, users_command
@@ -144,6 +146,51 @@ def test_a_disabled_account_loses_its_session_and_tokens(station) -> None:
     assert station.patch("/api/accounts/hal", json={"disabled": True}, headers=admin).status_code == 200
     assert client.get("/api/me").status_code == 401
     assert station.get("/api/me", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+    # enabled again: neither the old sign-in nor the old token comes back (item 4)
+    assert station.patch("/api/accounts/hal", json={"disabled": False}, headers=admin).status_code == 200
+    assert client.get("/api/me").status_code == 401
+    assert station.get("/api/me", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+    assert _login(station, "hal").get("/api/me").status_code == 200, "a new sign-in works"
+
+
+def _login(station: TestClient, name: str) -> TestClient:
+    client = TestClient(station.app, base_url=BASE_URL)
+    assert client.post("/login", data={"username": name, "password": PASSWORD}, follow_redirects=False).status_code == 303
+    return client
+
+
+def _replayed(client: TestClient, station: TestClient) -> TestClient:
+    """Another client holding a copy of ``client``'s cookies (someone who copied them)."""
+    copy = TestClient(station.app, base_url=BASE_URL)
+    for name, value in client.cookies.items():
+        copy.cookies.set(name, value)
+    return copy
+
+
+def test_signing_out_ends_the_session_on_the_station(station) -> None:
+    """The cookie replayed after `POST /logout` signed in (and e-stopped) for the rest of its 12 h."""
+    client = _signed_in(station, "jon", "experimenter")
+    other_device = _login(station, "jon")  # the same account on a second screen stays signed in
+    copy = _replayed(client, station)
+    assert copy.get("/api/me").status_code == 200
+    csrf = client.cookies.get("station_csrf")
+    assert client.post("/logout", headers={"x-csrftoken": csrf}, follow_redirects=False).status_code == 303
+    assert copy.get("/api/me").status_code == 401
+    assert copy.post("/api/teleop/estop", headers={"x-csrftoken": csrf}).status_code == 401
+    assert other_device.get("/api/me").status_code == 200
+
+
+def test_a_password_change_ends_every_session_of_the_account(station) -> None:
+    client = _signed_in(station, "kim", "experimenter")
+    copy = _replayed(client, station)
+    admin = {"Authorization": f"Bearer {token_for(station.app.state.sessionmaker, 'admin', 'lea')}"}
+    changed = station.patch("/api/accounts/kim", json={"password": "a new one, long enough"}, headers=admin)
+    assert changed.status_code == 200, changed.text
+    assert client.get("/api/me").status_code == 401 and copy.get("/api/me").status_code == 401
+    with station.app.state.sessionmaker() as db:
+        whys = db.scalars(select(WebSession.ended_why).join(Account, Account.id == WebSession.account_id)
+                          .where(Account.name == "kim")).all()
+    assert whys == ["password changed"]
 
 
 @pytest.mark.integration  # a station process
