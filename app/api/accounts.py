@@ -108,3 +108,37 @@ def create_token(name: str, db: SessionDep, who: WhoDep) -> TokenOut:
     audit(db, who=who, action="create", table_name="api_tokens", row_id=row.id, new_value=row.name)
     db.commit()
     return TokenOut(name=row.name, token=token)
+
+
+class TokenInfo(BaseModel):
+    id: int
+    created_at: dt.datetime
+    last_used_at: dt.datetime | None = Field(description="to the minute; null: never used")
+    revoked: bool
+
+
+@router.get("/accounts/{name}/tokens", response_model=list[TokenInfo], summary="An account's API tokens")
+def list_tokens(name: str, db: SessionDep) -> list[TokenInfo]:
+    """Every token of the account (never the token itself: only its hash is kept), oldest first."""
+    try:
+        row = accounts.find_account(db, name)
+    except accounts.AccountError as exc:
+        raise HTTPException(404, str(exc)) from None
+    return [TokenInfo(id=t.id, created_at=t.created_at, last_used_at=t.last_used_at, revoked=t.revoked)
+            for t in accounts.tokens_of(db, row)]
+
+
+@router.post("/accounts/{name}/tokens/{token_id}/revoke", response_model=TokenInfo, summary="Revoke an API token")
+def revoke_token(name: str, token_id: int, db: SessionDep, who: WhoDep) -> TokenInfo:
+    """The token signs nothing in from now on, for good (audited); revoking it again changes nothing."""
+    try:
+        row = accounts.find_account(db, name)
+        revoked = accounts.revoke_tokens(db, row, token_id)
+    except accounts.AccountError as exc:
+        raise HTTPException(404, str(exc)) from None
+    if revoked:
+        audit(db, who=who, action="update", table_name="api_tokens", row_id=token_id, field="revoked",
+              old_value=False, new_value=True)
+    db.commit()
+    tok = next(t for t in accounts.tokens_of(db, row) if t.id == token_id)
+    return TokenInfo(id=tok.id, created_at=tok.created_at, last_used_at=tok.last_used_at, revoked=tok.revoked)

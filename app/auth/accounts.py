@@ -33,6 +33,7 @@ from app.db.models import Account, ApiToken, SignInLink, WebSession, utcnow
 log = logging.getLogger(__name__)
 
 SESSION_COOKIE = "station_session"
+TOKEN_USE_RESOLUTION = dt.timedelta(minutes=1)  # a token's last use is written at most this often
 TOKEN_PREFIX = "stn_"
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9._-]{0,59}$")
 MIN_PASSWORD = 8
@@ -175,6 +176,7 @@ def new_token(db: Session, account: Account) -> str:
 
 
 def actor_of_token(db: Session, token: str) -> Actor | None:
+    """The account of a token that is not revoked, of an enabled account; notes the use (to the minute)."""
     row = db.execute(select(Account, ApiToken).join(ApiToken, ApiToken.account_id == Account.id)
                      .where(ApiToken.token_sha256 == sha256(token.strip()))).first()
     if row is None:
@@ -182,7 +184,29 @@ def actor_of_token(db: Session, token: str) -> Actor | None:
     account, tok = row
     if account.disabled or tok.revoked:
         return None
+    now = utcnow()
+    if tok.last_used_at is None or now - tok.last_used_at > TOKEN_USE_RESOLUTION:
+        tok.last_used_at = now
+        db.commit()
     return Actor(account.id, account.name, cast(Role, account.role), "token")  # role: CHECKed in the table
+
+
+def tokens_of(db: Session, account: Account) -> list[ApiToken]:
+    return list(db.scalars(select(ApiToken).where(ApiToken.account_id == account.id).order_by(ApiToken.id)))
+
+
+def revoke_tokens(db: Session, account: Account, token_id: int | None = None) -> list[int]:
+    """Revoke one token of ``account`` (by id) or all of them; the ids revoked now (already revoked:
+    none). An unknown id of this account is an AccountError."""
+    rows = tokens_of(db, account)
+    if token_id is not None:
+        rows = [t for t in rows if t.id == token_id]
+        if not rows:
+            raise AccountError(f"{account.name} has no token {token_id}")
+    revoked = [t.id for t in rows if not t.revoked]
+    for t in rows:
+        t.revoked = True
+    return revoked
 
 
 class Sessions:

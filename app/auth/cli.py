@@ -1,4 +1,4 @@
-"""`python -m app users add|token|list|disable`: accounts from the command line, on the configured database.
+"""`python -m app users add|token|tokens|revoke|list|disable`: accounts from the command line, on the configured database.
 
 Why a command line as well as the admin page: the first admin can be made without the one-time link, and
 lab scripts get their Bearer tokens here. The password is read from standard input when it is not a
@@ -34,6 +34,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="the accounts, their roles and state")
     disable = sub.add_parser("disable", help="disable an account: no sign-in, its tokens stop working")
     disable.add_argument("name")
+    tokens = sub.add_parser("tokens", help="the account's API tokens: id, created, last used, revoked")
+    tokens.add_argument("name")
+    revoke = sub.add_parser("revoke", help="revoke the account's API tokens (all, or one with --token ID)")
+    revoke.add_argument("name")
+    revoke.add_argument("--token", type=int, default=None, help="the token's id (from `users tokens`)")
     return parser
 
 
@@ -77,6 +82,21 @@ def main(argv: list[str] | None = None) -> int:
                 for row in db.scalars(select(Account).order_by(Account.name)):
                     state = "disabled" if row.disabled else "active"
                     print(f"{row.name}\t{row.role}\t{state}\t{'password' if row.password_hash else 'tokens only'}")
+            elif args.command == "tokens":
+                row = accounts.find_account(db, args.name)
+                for tok in accounts.tokens_of(db, row):
+                    used = tok.last_used_at.isoformat(timespec="minutes") if tok.last_used_at else "never used"
+                    state = "revoked" if tok.revoked else "active"
+                    print(f"{tok.id}\t{tok.created_at.isoformat(timespec='seconds')}\t{used}\t{state}")
+            elif args.command == "revoke":
+                row = accounts.find_account(db, args.name)
+                revoked = accounts.revoke_tokens(db, row, args.token)
+                for token_id in revoked:
+                    audit(db, who="command line", action="update", table_name="api_tokens", row_id=token_id,
+                          field="revoked", old_value=False, new_value=True)
+                db.commit()
+                print(f"revoked {len(revoked)} token(s) of {row.name}" + (f": {', '.join(map(str, revoked))}"
+                                                                          if revoked else ""))
             elif args.command == "disable":
                 row = accounts.find_account(db, args.name)
                 if not row.disabled:

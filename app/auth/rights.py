@@ -86,6 +86,8 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("POST", "/api/accounts"): "accounts",
     ("PATCH", "/api/accounts/{name}"): "accounts",
     ("POST", "/api/accounts/{name}/tokens"): "accounts",
+    ("GET", "/api/accounts/{name}/tokens"): "accounts",
+    ("POST", "/api/accounts/{name}/tokens/{token_id}/revoke"): "accounts",
     # the observer's view of the running trial
     ("GET", "/api/observer/trial"): "observe",
     # station and devices

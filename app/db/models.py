@@ -633,6 +633,7 @@ class ApiToken(Base):
     token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     revoked: Mapped[bool] = mapped_column(Boolean, default=False, server_default=text("false"))
+    last_used_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)  # to the minute (one write a minute)
 
 
 class WebSession(Base):

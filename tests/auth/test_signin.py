@@ -245,3 +245,51 @@ def test_the_users_command_adds_lists_issues_tokens_and_disables(tmp_path) -> No
                            follow_redirects=False).headers["location"] == "/observer"
         assert _users(data, "disable", "lab-script").returncode == 0
         assert client.get("/api/me", headers=auth).status_code == 401
+
+
+def test_an_admin_lists_and_revokes_a_token_and_the_audit_says_so(station) -> None:
+    """`revoked` was never set: no route, no command (item 5). Now each token is listed with when it was
+    made and last used, and revoking it ends it for good."""
+    admin = {"Authorization": f"Bearer {token_for(station.app.state.sessionmaker, 'admin', 'max')}"}
+    made = station.post("/api/accounts", json={"name": "robot", "role": "observer", "password": None}, headers=admin)
+    assert made.status_code == 201, made.text
+    first, second = (station.post("/api/accounts/robot/tokens", headers=admin).json()["token"] for _ in range(2))
+    assert station.get("/api/me", headers={"Authorization": f"Bearer {first}"}).status_code == 200
+    listed = station.get("/api/accounts/robot/tokens", headers=admin).json()
+    assert [t["revoked"] for t in listed] == [False, False]
+    assert listed[0]["last_used_at"] is not None and listed[1]["last_used_at"] is None
+    assert first not in str(listed) and second not in str(listed), "a token is shown once, when made"
+    one = listed[0]["id"]
+    revoked = station.post(f"/api/accounts/robot/tokens/{one}/revoke", headers=admin)
+    assert revoked.status_code == 200 and revoked.json()["revoked"] is True
+    assert station.post(f"/api/accounts/robot/tokens/{one}/revoke", headers=admin).status_code == 200, "again: no change"
+    assert station.get("/api/me", headers={"Authorization": f"Bearer {first}"}).status_code == 401
+    assert station.get("/api/me", headers={"Authorization": f"Bearer {second}"}).status_code == 200
+    assert station.post("/api/accounts/robot/tokens/999999/revoke", headers=admin).status_code == 404
+    audit = station.get("/api/audit", params={"table": "api_tokens"}, headers=admin).json()
+    revocations = [e for e in audit if e.get("field") == "revoked"]
+    assert [(e["who"], e["row_id"]) for e in revocations] == [("max", one)], "audited once"
+    observer = {"Authorization": f"Bearer {second}"}
+    assert station.get("/api/accounts/robot/tokens", headers=observer).status_code == 403
+
+
+def test_the_users_command_lists_and_revokes_tokens(tmp_path) -> None:
+    data = tmp_path / "data"
+    data.mkdir()
+    assert _users(data, "add", "bot", "--role", "observer", "--no-password").returncode == 0
+    tokens = [_users(data, "token", "bot").stdout.strip() for _ in range(3)]
+    listed = _users(data, "tokens", "bot").stdout.splitlines()
+    assert [line.split("\t")[3] for line in listed] == ["active"] * 3
+    first = listed[0].split("\t")[0]
+    assert _users(data, "revoke", "bot", "--token", first).stdout.strip() == f"revoked 1 token(s) of bot: {first}"
+    assert _users(data, "revoke", "bot", "--token", "999999").returncode == 1
+    assert _users(data, "revoke", "bot").stdout.startswith("revoked 2 token(s) of bot")
+    assert [line.split("\t")[3] for line in _users(data, "tokens", "bot").stdout.splitlines()] == ["revoked"] * 3
+    from app.db.session import make_engine, make_sessionmaker
+
+    engine = make_engine(Settings(data_dir=data, _env_file=None).db_url)
+    try:
+        with make_sessionmaker(engine)() as db:
+            assert [accounts.actor_of_token(db, t) for t in tokens] == [None] * 3, "none signs in any more"
+    finally:
+        engine.dispose()

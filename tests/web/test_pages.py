@@ -274,6 +274,20 @@ def test_the_admin_creates_an_account_and_filters_the_audit_log(browser, station
     for testid in ("account-toggle-tab2", "account-token-tab2"):
         border = page.get_by_test_id(testid).evaluate("b => getComputedStyle(b).borderTopColor")
         assert border not in ("rgba(0, 0, 0, 0)", "transparent"), (testid, border)
+    # a token made here, seen used, and revoked here (issue 23 item 5): the script using it is refused
+    page.get_by_test_id("account-token-tab2").click()
+    token = page.locator("#token-out code").inner_text(timeout=10_000)
+    with httpx.Client(base_url=station.base, timeout=30) as script:
+        assert script.get("/api/me", headers={"Authorization": f"Bearer {token}"}).status_code == 200
+        page.get_by_test_id("account-tokens-tab2").click()
+        row = page.locator("[data-testid^=token-row-]").first
+        row.wait_for(timeout=10_000)
+        assert row.locator("td").nth(2).inner_text() != "never", "its last use is shown"
+        page.once("dialog", lambda dialog: dialog.accept())
+        page.locator("[data-testid^=token-revoke-]").first.click()
+        page.wait_for_function("document.querySelector('[data-testid^=token-row-]').textContent.includes('revoked')")
+        assert script.get("/api/me", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+    shot(page, "admin-token-revoked")
     page.get_by_test_id("audit-filter-who").fill("ada")
     page.get_by_test_id("audit-filter-who").press("Enter")
     page.wait_for_function("""[...document.querySelectorAll('[data-testid=audit-table] tbody tr')]

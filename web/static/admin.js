@@ -46,7 +46,27 @@
           el("button", { type: "button", testid: `account-token-${a.name}`, onclick: async () => {
             const t = await api("POST", `/api/accounts/${a.name}/tokens`);
             $("token-out").replaceChildren(`API token for ${t.name} (shown once; send as "Authorization: Bearer …"): `, el("code", {}, t.token));
-          } }, "New API token"))))))));
+            if (shownTokens === a.name) tokens(a.name);
+          } }, "New API token"),
+          el("button", { type: "button", testid: `account-tokens-${a.name}`, onclick: () => tokens(a.name) }, "Tokens"))))))));
+  }
+
+  // one account's API tokens: when made, last used (to the minute), and a revoke button each (audited)
+  let shownTokens = null;
+  async function tokens(name) {
+    shownTokens = name;
+    const list = await api("GET", `/api/accounts/${name}/tokens`);
+    const when = t => t ? new Date(t).toLocaleString() : "never";
+    $("token-list").replaceChildren(el("h3", {}, `API tokens of ${name}`), list.length === 0 ? el("p", { class: "hint" }, "none") :
+      el("table", {},
+        el("thead", {}, el("tr", {}, el("th", {}, "id"), el("th", {}, "created"), el("th", {}, "last used"), el("th", {}, "state"), el("th", {}, ""))),
+        el("tbody", {}, ...list.map(t => el("tr", { testid: `token-row-${t.id}` }, el("td", {}, String(t.id)),
+          el("td", {}, when(t.created_at)), el("td", {}, when(t.last_used_at)),
+          el("td", {}, el("span", { class: "pill " + (t.revoked ? "bad" : "ok") }, t.revoked ? "revoked" : "active")),
+          el("td", {}, t.revoked ? "" : el("button", { type: "button", testid: `token-revoke-${t.id}`, onclick: async () => {
+            if (!confirm(`Revoke token ${t.id} of ${name}? Scripts using it stop working.`)) return;
+            await api("POST", `/api/accounts/${name}/tokens/${t.id}/revoke`); tokens(name);
+          } }, "Revoke")))))));
   }
 
   $("new-account").addEventListener("submit", async ev => {
