@@ -36,12 +36,57 @@ def serve() -> int:
         return 2
     logging.basicConfig(level=settings.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    print(f"station: http://{settings.host}:{settings.port}  (pedal: {settings.pedal_port}, "
+    print(f"station: {settings.scheme}://{settings.host}:{settings.port}  (pedal: {settings.pedal_port}, "
           f"database: {settings.db_url})", flush=True)
+    warning = settings.clear_text_warning()
+    if warning:
+        logger.warning(warning)
     # uvicorn's own access log would be one INFO line per request: the app logs requests at DEBUG
     # a websocket message is held to the body limit too: the routes only send, so nothing larger is needed
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
-                access_log=False, ws_max_size=settings.max_body_bytes)
+                access_log=False, ws_max_size=settings.max_body_bytes,
+                ssl_certfile=settings.tls_certfile, ssl_keyfile=settings.tls_keyfile)
+    return 0
+
+
+def tls_init(out_dir: Path | None, names: list[str], days: int) -> int:
+    """A self-signed certificate and key for the station's names (openssl), and the settings to use them."""
+    import ipaddress
+    import shutil
+    import socket
+    import subprocess
+
+    if out_dir is None:
+        settings = _settings()
+        if settings is None:
+            return 2
+        out_dir = settings.data_dir / "tls"
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        print("error: openssl is not installed (apt-get install openssl)", file=sys.stderr)
+        return 2
+    names = names or ["localhost", "127.0.0.1", socket.gethostname()]
+    alt = []
+    for name in dict.fromkeys(names):
+        try:
+            ipaddress.ip_address(name)
+            alt.append(f"IP:{name}")
+        except ValueError:
+            alt.append(f"DNS:{name}")
+    cert, key = out_dir / "cert.pem", out_dir / "key.pem"
+    if cert.exists() or key.exists():
+        print(f"error: {cert} or {key} exists; remove them first to make a new pair", file=sys.stderr)
+        return 2
+    out_dir.mkdir(parents=True, exist_ok=True)
+    done = subprocess.run([openssl, "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-sha256", "-days", str(days),
+                           "-keyout", str(key), "-out", str(cert), "-subj", f"/CN={names[0]}",
+                           "-addext", "subjectAltName=" + ",".join(alt)], capture_output=True, text=True)
+    if done.returncode != 0:
+        print(f"error: openssl failed: {done.stderr.strip()[-500:]}", file=sys.stderr)
+        return 1
+    key.chmod(0o600)
+    print(f"STATION_TLS_CERTFILE={cert}\nSTATION_TLS_KEYFILE={key}\n# for {', '.join(alt)}; valid {days} days. "
+          "A browser asks once to trust it (or install cert.pem on the tablet).")
     return 0
 
 
@@ -163,7 +208,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     snapshot.add_argument("out", type=Path, help="the copy's path (must not exist)")
     snapshot.add_argument("--database-url", default=None,
                           help="database to copy (default: STATION_DATABASE_URL / the station's settings)")
+    tls = commands.add_parser("tls", help="https for the station")
+    tls_commands = tls.add_subparsers(dest="tls_command", required=True)
+    tls_make = tls_commands.add_parser("init", help="make a self-signed certificate and key (openssl)")
+    tls_make.add_argument("--dir", type=Path, default=None, help="where (default <data dir>/tls)")
+    tls_make.add_argument("--name", action="append", default=[],
+                          help="a host name or address the tablet uses (repeat; default localhost, 127.0.0.1 and "
+                          "this machine's name)")
+    tls_make.add_argument("--days", type=int, default=825, help="validity (default 825, what browsers accept)")
     ns = parser.parse_args(args)
+    if ns.command == "tls":
+        return tls_init(ns.dir, ns.name, ns.days)
     if ns.command == "serve":
         return serve()
     if ns.command == "db":

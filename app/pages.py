@@ -10,6 +10,7 @@ libraries included, is served from ``/static``; nothing is fetched from elsewher
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 from typing import Annotated, cast
 
@@ -27,6 +28,7 @@ from app.auth import accounts
 from app.auth.accounts import SESSION_COOKIE, Actor
 from app.auth.deps import ActorDep, Authorized
 from app.auth.rights import LANDING, Role, may, page_action
+from app.auth.throttle import SignInThrottle
 from app.db import records
 from app.db.models import Account, Study, Subject, Trial, audit, utcnow
 from app.mapping.report import FIGURE_NAMES, REPORT_NUMBERS
@@ -78,11 +80,26 @@ def login_page(request: Request, actor: ActorDep, next: str | None = None) -> Re
 def login(request: Request, db: SessionDep, username: Annotated[str, Form(max_length=60)],
           password: Annotated[str, Form(max_length=200)], next: Annotated[str, Form(max_length=500)] = ""
           ) -> Response:
+    throttle: SignInThrottle = request.app.state.sign_in_throttle
+    client = request.client.host if request.client else "unknown"
+    wait = throttle.wait_s(username, client)
+    if wait > 0:  # refused at once, nothing hashed: a guesser's flood costs the station nothing
+        log.info("sign-in of %r from %s refused: locked for %.0f s more", username, client, wait)
+        response = _page(request, "login.html", None, status_code=429, next=next, username=username,
+                         error=f"Too many wrong passwords: try again in {math.ceil(wait)} s (an admin can "
+                               "unlock the account on the admin page).")
+        response.headers["Retry-After"] = str(math.ceil(wait))
+        return response
     account = accounts.verify_password(db, username, password)
     if account is None:
-        log.info("sign-in refused for %r", username)
+        lock = throttle.failed(username, client)
+        log.info("sign-in refused for %r from %s%s", username, client, f" (locked for {lock:.0f} s)" if lock else "")
+        audit(db, who="anonymous", action="create", table_name="sign_ins", row_id=None, field="refused",
+              new_value=username.strip().lower()[:60], reason=f"wrong password or disabled account, from {client}")
+        db.commit()
         return _page(request, "login.html", None, status_code=401, next=next, username=username,
                      error="Wrong name or password, or the account is disabled.")
+    throttle.succeeded(account.name)
     db.commit()
     actor = Actor(account.id, account.name, cast(Role, account.role), "session")  # role: CHECKed in the table
     log.info("%s (%s) signed in", account.name, account.role)

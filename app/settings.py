@@ -45,6 +45,11 @@ class Settings(BaseSettings):
     )
     host: str = Field("127.0.0.1", description="Address the web server binds to.")
     port: int = Field(8000, ge=1, le=65535, description="Port of the web server.")
+    tls_certfile: Path | None = Field(
+        None, description="PEM certificate: the station serves https itself (a tablet on the lab network "
+        "signs in without its password crossing in clear text); `python -m app tls init` makes a "
+        "self-signed one. Set with STATION_TLS_KEYFILE.")
+    tls_keyfile: Path | None = Field(None, description="PEM private key of STATION_TLS_CERTFILE.")
     viser_port: int = Field(8080, ge=0, le=65535, description="Port of the viser 3D view; 0 disables it.")
     viser_host: str = Field(
         "127.0.0.1", description="Address the viser 3D view binds to. Loopback by default: viser has no "
@@ -154,6 +159,31 @@ class Settings(BaseSettings):
             raise ValueError(f"{str(v)!r} is not a file: the path of a study definition JSON "
                              "(experiments/a3.json is the default, docs/STUDY.md)")
         return v
+
+    @model_validator(mode="after")
+    def _tls_both_or_neither(self) -> Settings:
+        files = {"STATION_TLS_CERTFILE": self.tls_certfile, "STATION_TLS_KEYFILE": self.tls_keyfile}
+        given = {name: path for name, path in files.items() if path is not None}
+        if given and len(given) != 2:
+            raise ValueError("https needs both STATION_TLS_CERTFILE and STATION_TLS_KEYFILE "
+                             "(`python -m app tls init` makes both)")
+        for name, path in given.items():
+            if not path.is_file():
+                raise ValueError(f"{name}={str(path)!r} is not a file")
+        return self
+
+    @property
+    def scheme(self) -> str:
+        return "https" if self.tls_certfile is not None else "http"
+
+    def clear_text_warning(self) -> str | None:
+        """What to say at start when the station answers other machines without TLS (None: it does not)."""
+        if self.tls_certfile is not None or self.host in ("127.0.0.1", "localhost", "::1"):
+            return None
+        return (f"the station answers on {self.host}:{self.port} without TLS: passwords and session cookies "
+                "cross the network in clear text. Set STATION_TLS_CERTFILE and STATION_TLS_KEYFILE "
+                "(`python -m app tls init` makes a self-signed pair) or put it behind an https proxy "
+                "(docs/ACCOUNTS.md)")
 
     @field_validator("pedal_port", "buttons_port", "board_port")
     @classmethod

@@ -6,13 +6,14 @@ import datetime as dt
 import logging
 from typing import Literal
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import select
 
 from app.api.deps import RecordErrorRoute, SessionDep, WhoDep
 from app.auth import accounts
 from app.auth.deps import ActorDep, Authorized
+from app.auth.throttle import SignInThrottle
 from app.db.models import Account, audit
 
 log = logging.getLogger(__name__)
@@ -34,6 +35,8 @@ class AccountOut(BaseModel):
     has_password: bool
     created_at: dt.datetime
     last_sign_in_at: dt.datetime | None
+    failed_sign_ins: int = Field(0, description="wrong passwords in a row since the last sign-in (this station "
+                                 "process's count); past 5 the account is locked for a while (docs/ACCOUNTS.md)")
 
 
 class AccountIn(BaseModel):
@@ -47,9 +50,10 @@ class AccountPatch(BaseModel):
     password: str | None = Field(None, max_length=200)
 
 
-def _out(row: Account) -> AccountOut:
+def _out(row: Account, throttle: SignInThrottle | None = None) -> AccountOut:
     return AccountOut(name=row.name, role=row.role, disabled=row.disabled, has_password=bool(row.password_hash),
-                      created_at=row.created_at, last_sign_in_at=row.last_sign_in_at)
+                      created_at=row.created_at, last_sign_in_at=row.last_sign_in_at,
+                      failed_sign_ins=throttle.failures(row.name) if throttle is not None else 0)
 
 
 @router.get("/me", response_model=MeOut, summary="The signed-in account")
@@ -59,8 +63,25 @@ def me(actor: ActorDep) -> MeOut:
 
 
 @router.get("/accounts", response_model=list[AccountOut], summary="Every account")
-def list_accounts(db: SessionDep) -> list[AccountOut]:
-    return [_out(a) for a in db.scalars(select(Account).order_by(Account.name))]
+def list_accounts(request: Request, db: SessionDep) -> list[AccountOut]:
+    throttle = getattr(request.app.state, "sign_in_throttle", None)
+    return [_out(a, throttle) for a in db.scalars(select(Account).order_by(Account.name))]
+
+
+@router.post("/accounts/{name}/unlock", response_model=AccountOut, summary="Clear an account's wrong passwords")
+def unlock_account(name: str, request: Request, db: SessionDep, who: WhoDep) -> AccountOut:
+    """An account locked by wrong passwords may sign in again at once (audited when it was counted)."""
+    try:
+        row = accounts.find_account(db, name)
+    except accounts.AccountError as exc:
+        raise HTTPException(404, str(exc)) from None
+    throttle: SignInThrottle | None = getattr(request.app.state, "sign_in_throttle", None)
+    failures = throttle.failures(row.name) if throttle is not None else 0
+    if throttle is not None and throttle.clear(row.name):
+        audit(db, who=who, action="update", table_name="accounts", row_id=row.id, field="failed_sign_ins",
+              old_value=failures, new_value=0, reason="unlocked by an admin")
+        db.commit()
+    return _out(row, throttle)
 
 
 @router.post("/accounts", status_code=201, response_model=AccountOut, summary="Create an account")

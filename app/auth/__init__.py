@@ -1,7 +1,7 @@
 """Sign-in and roles: accounts, the one table of rights, the request guard, and `python -m app users`.
 
-``install(app, settings)`` wires it into an app: the Guard middleware (Host, Origin, CSRF) and the
-session signer; each router carries ``app.auth.deps.Authorized`` (the rights check) itself.
+``install(app, settings)`` wires it into an app: the Guard middleware (Host, Origin, CSRF), the
+session signer and the sign-in throttle; each router carries ``app.auth.deps.Authorized`` (the rights check) itself.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from fastapi import FastAPI
 
 from app.auth.accounts import Sessions, load_or_create_secret
 from app.auth.guard import Guard
+from app.auth.throttle import SignInThrottle
 from app.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -22,4 +23,5 @@ def install(app: FastAPI, settings: Settings) -> None:
     secret = (settings.secret_key.get_secret_value() if settings.secret_key
               else load_or_create_secret(settings.data_dir / "secret_key"))
     app.state.sessions = Sessions(secret, max_age_s=settings.session_hours * 3600)
+    app.state.sign_in_throttle = SignInThrottle()
     app.add_middleware(Guard, hosts=settings.hosts, secret=secret)

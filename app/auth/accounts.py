@@ -17,6 +17,7 @@ import hashlib
 import logging
 import re
 import secrets
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
@@ -40,6 +41,7 @@ MIN_PASSWORD = 8
 FIRST_LINK_HOURS = 24.0
 
 _hasher = PasswordHasher()
+_HASHING = threading.Lock()  # one password hash at a time, whoever signs in
 
 
 class AccountError(ValueError):
@@ -152,17 +154,21 @@ def actor_of_session(db: Session, key: str) -> Actor | None:
 
 
 def verify_password(db: Session, name: str, password: str) -> Account | None:
-    """The account when the name and password match and it is enabled; None otherwise (never says which)."""
+    """The account when the name and password match and it is enabled; None otherwise (never says which).
+
+    One password is hashed at a time (`_HASHING`): argon2 takes a core for tens of milliseconds, and eight
+    sign-ins at once took both cores from the e-stop (its median 30 → 231 ms)."""
     row = db.scalars(select(Account).where(Account.name == name.strip().lower())).first()
-    if row is None or row.disabled or not row.password_hash:
-        _hasher.hash(password or "x")  # same cost either way: no timing hint that the name exists
-        return None
-    try:
-        _hasher.verify(row.password_hash, password)
-    except (VerificationError, InvalidHashError):
-        return None
-    if _hasher.check_needs_rehash(row.password_hash):
-        row.password_hash = _hasher.hash(password)
+    with _HASHING:
+        if row is None or row.disabled or not row.password_hash:
+            _hasher.hash(password or "x")  # same cost either way: no timing hint that the name exists
+            return None
+        try:
+            _hasher.verify(row.password_hash, password)
+        except (VerificationError, InvalidHashError):
+            return None
+        if _hasher.check_needs_rehash(row.password_hash):
+            row.password_hash = _hasher.hash(password)
     row.last_sign_in_at = utcnow()
     return row
 
@@ -176,7 +182,8 @@ def new_token(db: Session, account: Account) -> str:
 
 
 def actor_of_token(db: Session, token: str) -> Actor | None:
-    """The account of a token that is not revoked, of an enabled account; notes the use (to the minute)."""
+    """The account of a token that is not revoked, of an enabled account (reads only: `note_token_use`
+    writes its last use, off the request)."""
     row = db.execute(select(Account, ApiToken).join(ApiToken, ApiToken.account_id == Account.id)
                      .where(ApiToken.token_sha256 == sha256(token.strip()))).first()
     if row is None:
@@ -184,11 +191,16 @@ def actor_of_token(db: Session, token: str) -> Actor | None:
     account, tok = row
     if account.disabled or tok.revoked:
         return None
-    now = utcnow()
-    if tok.last_used_at is None or now - tok.last_used_at > TOKEN_USE_RESOLUTION:
-        tok.last_used_at = now
-        db.commit()
     return Actor(account.id, account.name, cast(Role, account.role), "token")  # role: CHECKed in the table
+
+
+def note_token_use(db: Session, token: str) -> None:
+    """The token's last use is now (to the minute: a token used again within it is not written again)."""
+    now = utcnow()
+    db.execute(update(ApiToken).where(ApiToken.token_sha256 == sha256(token.strip()),
+                                      (ApiToken.last_used_at.is_(None))
+                                      | (ApiToken.last_used_at < now - TOKEN_USE_RESOLUTION))
+               .values(last_used_at=now))
 
 
 def tokens_of(db: Session, account: Account) -> list[ApiToken]:

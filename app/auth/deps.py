@@ -9,8 +9,10 @@ kept on the request for the audit's "who" (``actor_name``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import time
 from typing import Annotated
 from urllib.parse import quote
 
@@ -53,6 +55,7 @@ def identify(conn: HTTPConnection) -> Actor | None:
             actor = accounts.actor_of_token(db, token)
         if actor is None:
             raise _deny(conn, 401, "this API token is unknown, revoked, or its account is disabled")
+        _note_use(conn, token)
     elif factory is not None and SESSION_COOKIE in conn.cookies:
         sessions: Sessions | None = getattr(conn.app.state, "sessions", None)
         key = sessions.loads(conn.cookies[SESSION_COOKIE]) if sessions else None
@@ -61,6 +64,21 @@ def identify(conn: HTTPConnection) -> Actor | None:
                 actor = accounts.actor_of_session(db, key)
     conn.scope[_ACTOR_KEY] = actor
     return actor
+
+
+_noted: dict[str, float] = {}  # token -> when its use was last handed to the recorder (monotonic s)
+
+
+def _note_use(conn: HTTPConnection, token: str) -> None:
+    """Hand the token's last use to the recorder's thread (at most once a minute per token): a request
+    never writes for it, so a database another program holds locked still answers reads."""
+    recorder = getattr(conn.app.state, "recorder", None)
+    now = time.monotonic()
+    if recorder is None or now - _noted.get(token, -1e9) < accounts.TOKEN_USE_RESOLUTION.total_seconds():
+        return
+    _noted[token] = now
+    with contextlib.suppress(RuntimeError):  # a recorder not running (yet): the use goes unnoted
+        recorder.submit(lambda session: accounts.note_token_use(session, token))
 
 
 async def authorize(conn: HTTPConnection) -> Actor | None:

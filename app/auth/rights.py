@@ -87,6 +87,7 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("PATCH", "/api/accounts/{name}"): "accounts",
     ("POST", "/api/accounts/{name}/tokens"): "accounts",
     ("GET", "/api/accounts/{name}/tokens"): "accounts",
+    ("POST", "/api/accounts/{name}/unlock"): "accounts",
     ("POST", "/api/accounts/{name}/tokens/{token_id}/revoke"): "accounts",
     # the observer's view of the running trial
     ("GET", "/api/observer/trial"): "observe",

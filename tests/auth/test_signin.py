@@ -293,3 +293,37 @@ def test_the_users_command_lists_and_revokes_tokens(tmp_path) -> None:
             assert [accounts.actor_of_token(db, t) for t in tokens] == [None] * 3, "none signs in any more"
     finally:
         engine.dispose()
+
+
+def test_wrong_passwords_in_a_row_lock_the_account_without_hashing_until_an_admin_unlocks_it(station, monkeypatch) -> None:
+    """50 wrong passwords were 50 × 401 and the right one was accepted right after (item 6). Now the sixth
+    wrong one locks the account; a locked sign-in is a 429 at once, the right password too, and costs no
+    hash; the refusals are audited; an admin's unlock lets the right password in."""
+    _account(station, "pia", "experimenter")
+    hashes = []
+    real = accounts._hasher
+    class Counting(type(real)):  # the same hasher, counting its work
+        def verify(self, *a, **k):
+            hashes.append("verify")
+            return real.verify(*a, **k)
+
+        def hash(self, *a, **k):
+            hashes.append("hash")
+            return real.hash(*a, **k)
+
+    monkeypatch.setattr(accounts, "_hasher", Counting())
+    client = TestClient(station.app, base_url=BASE_URL)
+    codes = [client.post("/login", data={"username": "pia", "password": f"guess {i}"}).status_code for i in range(6)]
+    assert codes == [401] * 6
+    hashed = len(hashes)
+    locked = client.post("/login", data={"username": "pia", "password": PASSWORD}, follow_redirects=False)
+    assert locked.status_code == 429 and "Too many wrong passwords" in locked.text
+    assert int(locked.headers["retry-after"]) >= 1 and len(hashes) == hashed, "nothing hashed while locked"
+    admin = {"Authorization": f"Bearer {token_for(station.app.state.sessionmaker, 'admin', 'nia')}"}
+    listed = {a["name"]: a for a in station.get("/api/accounts", headers=admin).json()}
+    assert listed["pia"]["failed_sign_ins"] == 6
+    audit = station.get("/api/audit", params={"table": "sign_ins"}, headers=admin).json()
+    assert sum(e["new_value"] == "pia" and e["field"] == "refused" for e in audit) == 6
+    assert station.post("/api/accounts/pia/unlock", headers=admin).json()["failed_sign_ins"] == 0
+    signed = client.post("/login", data={"username": "pia", "password": PASSWORD}, follow_redirects=False)
+    assert signed.status_code == 303

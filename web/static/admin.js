@@ -48,7 +48,11 @@
             $("token-out").replaceChildren(`API token for ${t.name} (shown once; send as "Authorization: Bearer …"): `, el("code", {}, t.token));
             if (shownTokens === a.name) tokens(a.name);
           } }, "New API token"),
-          el("button", { type: "button", testid: `account-tokens-${a.name}`, onclick: () => tokens(a.name) }, "Tokens"))))))));
+          el("button", { type: "button", testid: `account-tokens-${a.name}`, onclick: () => tokens(a.name) }, "Tokens"),
+          a.failed_sign_ins > 0 ? el("button", { type: "button", testid: `account-unlock-${a.name}`,
+            title: `${a.failed_sign_ins} wrong password(s) in a row`, onclick: async () => {
+              await api("POST", `/api/accounts/${a.name}/unlock`); accounts();
+            } }, `Unlock (${a.failed_sign_ins} wrong)`) : null)))))));
   }
 
   // one account's API tokens: when made, last used (to the minute), and a revoke button each (audited)
