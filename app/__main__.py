@@ -26,6 +26,12 @@ def _settings() -> Settings | None:
         return None
 
 
+def _database_url() -> str | None:
+    """The station's database from its settings (None, said, when a setting is bad)."""
+    settings = _settings()
+    return None if settings is None else settings.db_url
+
+
 def serve() -> int:
     import uvicorn
 
@@ -95,12 +101,9 @@ def audit_verify(database_url: str | None) -> int:
     from app.db.audit_chain import verify_chain
     from app.db.session import make_engine, make_sessionmaker
 
-    url = database_url
+    url = database_url or _database_url()
     if url is None:
-        settings = _settings()
-        if settings is None:
-            return 2
-        url = settings.db_url
+        return 2
     engine = make_engine(url)
     try:
         with make_sessionmaker(engine)() as session:
@@ -119,12 +122,9 @@ def db_snapshot(out: Path, database_url: str | None) -> int:
 
     from sqlalchemy.engine import make_url
 
-    url = database_url
+    url = database_url or _database_url()
     if url is None:
-        settings = _settings()
-        if settings is None:
-            return 2
-        url = settings.db_url
+        return 2
     parsed = make_url(url)
     if parsed.get_backend_name() != "sqlite" or not parsed.database or parsed.database == ":memory:":
         print(f"error: {parsed.render_as_string(hide_password=True)} is not a SQLite file: on PostgreSQL read a "

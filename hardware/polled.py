@@ -199,33 +199,31 @@ class LinkPoller:
         freshest frame: the newest one read is at most one pedal period old."""
         if wake_fd is not None:
             return self._wait_clocked(deadline_ns, wake_fd)
-        while True:
-            now_s = time.monotonic()
-            if now_s >= self._next_service or self._changed():
-                self._sync(now_s)
-            timeout_ns = deadline_ns - time.monotonic_ns()
-            if timeout_ns <= 0:
-                return False
-            timeout = min(timeout_ns / 1e9, max(self._next_service - now_s, 0.0))
+        while (timeout := self._timeout(deadline_ns)) is not None:
             if not self._fds:
                 time.sleep(timeout)
                 continue
             for key, _ in self._sel.select(timeout):
                 key.data.on_readable(time.monotonic_ns())
+        return False
+
+    def _timeout(self, deadline_ns: int) -> float | None:
+        """Service the links when due; how long the next wait may be (None: the deadline has passed)."""
+        now_s = time.monotonic()
+        if now_s >= self._next_service or self._changed():
+            self._sync(now_s)
+        timeout_ns = deadline_ns - time.monotonic_ns()
+        if timeout_ns <= 0:
+            return None
+        return min(timeout_ns / 1e9, max(self._next_service - now_s, 0.0))
 
     def _wait_clocked(self, deadline_ns: int, wake_fd: int) -> bool:
         if wake_fd not in self._wake:
             self._clock_sel.register(wake_fd, selectors.EVENT_READ)
             self._wake.add(wake_fd)
         woken = False
-        while True:
-            now_s = time.monotonic()
-            if now_s >= self._next_service or self._changed():
-                self._sync(now_s)
-            timeout_ns = deadline_ns - time.monotonic_ns()
-            if timeout_ns <= 0:
-                break
-            if self._clock_sel.select(min(timeout_ns / 1e9, max(self._next_service - now_s, 0.0))):
+        while (timeout := self._timeout(deadline_ns)) is not None:
+            if self._clock_sel.select(timeout):
                 woken = True
                 break
         for link in self.links:

@@ -152,6 +152,13 @@ def test_without_a_gpu_the_console_draws_the_plan_view_and_the_3d_view_is_a_clic
     def state() -> dict:
         return httpx.get(station.base + "/api/teleop/state", headers=station.headers(), timeout=10).json()["snapshot"]
 
+    # from the home pose, clear of the workspace's walls: the module's earlier view test leaves the arm
+    # where its pushes took it, and a push into a wall there is a workspace stop the arm holds until the
+    # foot is back at neutral (a loaded run met exactly that)
+    httpx.put(station.base + "/api/virtual/foot", json={}, headers=station.headers(), timeout=10)
+    home = httpx.post(station.base + "/api/teleop/reset-arm", headers=station.headers(), timeout=120)
+    assert home.status_code == 200, home.text
+    wait_for(lambda: not state()["safety"]["stopped"], 30, step=0.1)
     # the page's DH chain puts the flange where the simulation's does, for the loop's joints (to the
     # 0.01 mm the page rounds to)
     wait_for(lambda: np.allclose(drawn_flange(), _flange_world(state()["q_rad"]), atol=0.011), 20, step=0.1)
