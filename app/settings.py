@@ -120,6 +120,10 @@ class Settings(BaseSettings):
         "controller the station starts, so that on a shared machine the loop and what it reads go before the "
         "web server and a browser (negative needs root or CAP_SYS_NICE; without, they run at the default "
         "and the station says so once).")
+    min_free_mb: int = Field(
+        500, ge=0, le=10_000_000, description="Free space the data folder must have for a new trial to start "
+        "(an A3 subject records about 150 MB at most); below it a trial start is refused (507), below twice it "
+        "the console warns. 0 turns the check off.")
     study_file: Path | None = Field(None, description="Study definition JSON; default experiments/a3.json.")
     max_body_bytes: int = Field(
         1 << 20, ge=1024, description="Largest request body accepted (bytes); a larger one is answered 413 "

@@ -18,6 +18,7 @@ from app.control.egm_arm import EgmArmConfig
 from app.control.watchdog import WatchdogConfig
 from app.db.recorder import Recorder, SampleRecord, record_loop_event, sample_from_loop
 from app.db.records import record_run_result
+from app.db.session import disk_space
 from app.loop import ControlLoop
 from app.settings import Settings
 from app.sim.controller_process import VirtualControllerProcess, free_udp_port
@@ -261,4 +262,9 @@ class Station:
         if self.recorder is not None:  # multi-site: whether the database is reachable, what waits for it
             st = self.recorder.stats()
             out["database"] = {"lost": st.database_lost, "spooled_blocks": st.spooled, "held_writes": st.held}
+        disk = out["disk"] = disk_space(self.settings.data_dir, self.settings.min_free_mb)
+        if disk["below_floor"]:
+            out["status"] = "degraded"
+            out["reasons"] = [f"only {disk['free_mb']} MB free on {disk['path']}: new trials are refused below "
+                              f"{disk['floor_mb']} MB (STATION_MIN_FREE_MB)"]
         return out

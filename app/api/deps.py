@@ -30,6 +30,8 @@ from app.auth.rights import BODY_ACTIONS
 from app.capture import CaptureRecorder
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
+from app.db.session import disk_space
+from app.settings import Settings
 from app.study import QuestionnaireError, StudyDefinition
 from app.teleop import TeleopError
 
@@ -216,6 +218,21 @@ class RecordErrorRoute(OffloadingRoute):
             return await handler(request)
 
         return route_handler
+
+
+def require_free_space(request: Request) -> None:
+    """A new trial needs room to record: below the floor, its start is a 507 that says how much is left."""
+    settings: Settings | None = getattr(request.app.state, "settings", None)
+    if settings is None:
+        return
+    disk = disk_space(settings.data_dir, settings.min_free_mb)
+    if disk["below_floor"]:
+        raise HTTPException(507, f"only {disk['free_mb']} MB free on {disk['path']}: a new trial needs at least "
+                                 f"{disk['floor_mb']} MB (STATION_MIN_FREE_MB); free some space (an export "
+                                 "copied elsewhere, old exports or logs) and try again")
+
+
+FreeSpace = Depends(require_free_space)
 
 
 def get_db(request: Request) -> Iterator[Session]:

@@ -18,7 +18,7 @@ from pydantic import Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, StrictIn, WhoDep
+from app.api.deps import DefinitionDep, FreeSpace, RecordErrorRoute, SessionDep, StrictIn, WhoDep
 from app.api.teleop import TeleopDep
 from app.auth.deps import Authorized
 from app.control.ratelaw import ZeroRegion
@@ -64,7 +64,8 @@ def active_mapping(db: Session, subject_id: int) -> MappingChoice:
 
 
 @router.post("/trials/{trial_id}/run", tags=["trials"],
-             summary="Run a started trial on the control loop; its result finishes the trial")
+             summary="Run a started trial on the control loop; its result finishes the trial",
+             dependencies=[FreeSpace])  # 507 below STATION_MIN_FREE_MB
 def run_trial(trial_id: int, body: RunTrialIn, db: SessionDep, definition: DefinitionDep,
               teleop: TeleopDep) -> dict:
     """The trial must be running (started with `POST /api/subjects/{id}/trials`). The board and tool are

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from fastapi import APIRouter, Request
 from sqlalchemy import select
 
-from app.api.deps import DefinitionDep, RecordErrorRoute, SessionDep, WhoDep
+from app.api.deps import DefinitionDep, FreeSpace, RecordErrorRoute, SessionDep, WhoDep
 from app.api.runs import stop_run_of_trial
 from app.api.schemas import TrialFinishIn, TrialIn, TrialInterruptIn, TrialOut, TrialPatch
 from app.auth.deps import Authorized
@@ -28,7 +28,8 @@ router = APIRouter(prefix="/api", route_class=RecordErrorRoute, dependencies=[Au
 
 
 @router.post("/subjects/{subject_id}/trials", status_code=201, response_model=TrialOut, tags=["trials"],
-             summary="Start a trial now (409 when the subject already has one running)")
+             summary="Start a trial now (409 when the subject already has one running)",
+             dependencies=[FreeSpace])  # 507 below STATION_MIN_FREE_MB
 def start_trial(subject_id: int, body: TrialIn, db: SessionDep, definition: DefinitionDep,
                 who: WhoDep) -> Trial:
     subject = get_or_404(db, Subject, subject_id)

@@ -10,6 +10,7 @@ so a record the API answered 201 for is on disk before the answer.
 from __future__ import annotations
 
 import logging
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -89,3 +90,11 @@ def make_sessionmaker(engine: Engine, *, site: str | None = None) -> sessionmake
     "here" (the running trial, the running capture). None: the single-station "local" site.
     """
     return sessionmaker(bind=engine, expire_on_commit=False, info={"site": site or LOCAL_SITE})
+
+
+def disk_space(path: Path, floor_mb: int) -> dict[str, Any]:
+    """The data folder's free space against its floor (STATION_MIN_FREE_MB): what health shows and what a
+    trial's start checks (0: no floor)."""
+    free_mb = shutil.disk_usage(path if path.exists() else path.parent).free / 2**20
+    return {"path": str(path), "free_mb": int(free_mb), "floor_mb": floor_mb,
+            "below_floor": bool(floor_mb) and free_mb < floor_mb, "low": bool(floor_mb) and free_mb < 2 * floor_mb}

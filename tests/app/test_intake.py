@@ -297,3 +297,33 @@ def test_requests_are_logged_at_debug_only(client: TestClient, caplog) -> None:
     lines = [r for r in caplog.records if r.name == "app.access"]
     assert lines and all(r.levelno == logging.DEBUG for r in lines)
     assert "GET /api/health -> 200" in lines[-1].getMessage()
+
+
+def test_below_the_free_space_floor_a_trial_does_not_start_and_health_says_why(client: TestClient, monkeypatch) -> None:
+    """Issue 23 item 2's floor: a disk that fills mid-trial lost 53 476 samples while health said ok. Before
+    that, new trials refuse to start below STATION_MIN_FREE_MB (500 MB; an A3 subject is ~150 MB), health is
+    `degraded` with the reason and the console warns below twice the floor. The disk's free space is the
+    one thing faked here (`shutil.disk_usage` as the station reads it)."""
+    import shutil
+    from collections import namedtuple
+
+    from app.db import session as db_session
+
+    usage = namedtuple("usage", "total used free")
+    real = shutil.disk_usage
+    study = client.post("/api/studies", json={"name": "disk floor"}).json()
+    subject = client.post(f"/api/studies/{study['id']}/subjects", json={"code": "D01", "sex": "male"}).json()
+    trial = {"task": "peg", "interface": "buttons", "phase": "practice"}
+    for free_mb, low, below in ((800, True, False), (120, True, True)):
+        monkeypatch.setattr(db_session.shutil, "disk_usage", lambda _p, f=free_mb: usage(10**12, 0, f * 2**20))
+        health = client.get("/api/health").json()
+        assert health["disk"]["free_mb"] == free_mb and (health["disk"]["low"], health["disk"]["below_floor"]) == (low, below)
+        assert (health["status"] == "degraded") is below
+    refused = client.post(f"/api/subjects/{subject['id']}/trials", json=trial)
+    assert refused.status_code == 507 and "only 120 MB free" in refused.json()["detail"]
+    assert "STATION_MIN_FREE_MB" in health["reasons"][0]
+    monkeypatch.setattr(db_session.shutil, "disk_usage", real)
+    assert client.get("/api/health").json()["status"] == "ok"
+    started = client.post(f"/api/subjects/{subject['id']}/trials", json=trial)
+    assert started.status_code == 201, started.text
+    assert client.post(f"/api/trials/{started.json()['id']}/interrupt", json={"reason": "test"}).status_code == 200

@@ -275,10 +275,20 @@
     text.textContent = a.connected ? `EGM · ${a.answered} answered · ${a.skipped} skipped`
       : a.received ? "lost: no message for 100 ms (a trial is interrupted)" : "waiting for the controller's first message";
   }
+  // the data folder's free space: a warning below twice the floor, refused trials below it (STATION_MIN_FREE_MB)
+  function disk(d) {
+    const node = $("st-disk");
+    if (!node || !d) return;
+    node.querySelector(".dot").className = "dot " + (d.below_floor ? "bad" : d.low ? "warn" : "ok");
+    node.querySelector("span:last-child").textContent = d.below_floor
+      ? `${d.free_mb} MB free: new trials are refused below ${d.floor_mb} MB`
+      : d.low ? `${d.free_mb} MB free: low (trials stop starting below ${d.floor_mb} MB)` : `${d.free_mb} MB free`;
+  }
   async function status() {
     try {
       const h = await api("GET", "/api/health", undefined, { quiet: true });
       link("st-pedal", h.links.pedal); link("st-buttons", h.links.buttons); link("st-board", h.links.board);
+      disk(h.disk);
       const s = await api("GET", "/api/teleop/state", undefined, { quiet: true });
       armLink((s.snapshot || {}).arm);
       const f = s.figures;
