@@ -216,11 +216,6 @@ class TeleopProcess:
         self._call("ping", timeout=timeout)  # the child has built its arm and answers
         return self
 
-    @property
-    def pid(self) -> int | None:
-        """The control process's pid (None before `start`)."""
-        return self._proc.pid
-
     def stop(self) -> None:
         if self._proc.is_alive():
             try:

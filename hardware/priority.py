@@ -40,7 +40,3 @@ def set_nice(nice: int, pid: int = 0, *, what: str = "this process") -> bool:
         return False
     return True
 
-
-def nice_of(pid: int = 0) -> int:
-    """The nice value of `pid` (0: the calling thread)."""
-    return os.getpriority(os.PRIO_PROCESS, pid)

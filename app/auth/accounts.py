@@ -117,8 +117,7 @@ def set_disabled(db: Session, account: Account, disabled: bool) -> None:
     account.disabled = disabled
     if disabled:
         end_sessions(db, account, why="account disabled")
-        db.execute(update(ApiToken).where(ApiToken.account_id == account.id, ApiToken.revoked.is_(False))
-                   .values(revoked=True))
+        revoke_tokens(db, account)
 
 
 def open_session(db: Session, account: Account, *, hours: float) -> str:

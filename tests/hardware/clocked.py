@@ -14,12 +14,11 @@ CYCLE_S = 0.004  # an IRC5's EGM cycle
 class ClockedLink(PolledLink):
     """Drained at each message of a 4 ms ticker (the controller's stand-in), never woken by its port.
 
-    `drains` counts the waits that a message ended; `wake_ns` is when the last one did."""
+    `drains` counts the waits that a message ended."""
 
     def __init__(self, url: str, **kwargs) -> None:
         super().__init__(url, **kwargs)
         self.drains = 0
-        self.wake_ns = 0
 
     def _poll_alone(self) -> None:
         recv, send = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -38,7 +37,6 @@ class ClockedLink(PolledLink):
         try:
             while not self._stop.is_set():
                 if poller.wait_until(time.monotonic_ns() + 10_000_000, recv.fileno()):
-                    self.wake_ns = time.monotonic_ns()
                     self.drains += 1
                     while True:
                         try:
