@@ -6,8 +6,10 @@ import logging
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
+from sqlalchemy import make_url
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -41,7 +43,7 @@ from app.api.docs import add_offline_docs
 from app.auth import accounts, install
 from app.db.migrate import mark_interrupted_trials, upgrade_to_head
 from app.db.recorder import Recorder
-from app.db.session import make_engine, make_sessionmaker
+from app.db.session import disk_space, make_engine, make_sessionmaker
 from app.db.sites import check_site
 from app.db.spool import Spool
 from app.lsl import start_lsl
@@ -76,9 +78,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # a trial left running by a crash or a kill is kept, marked interrupted with the reason
         mark_interrupted_trials(factory, "the station stopped while it was running (crash or restart)")
         _first_start_link(factory, settings)
-        # a shared (PostgreSQL) database can be lost mid-trial: samples then go to a local spool
-        spool = Spool(settings.spool_path) if engine.dialect.name != "sqlite" else None
-        recorder = Recorder(factory, spool=spool, on_lost=lambda: _database_lost(app))
+        # a shared (PostgreSQL) database can be lost mid-trial, any database's disk can fill: samples then
+        # go to a local spool (or memory, when the spool's disk is the full one)
+        recorder = Recorder(factory, spool=Spool(settings.spool_path), on_lost=lambda: _database_lost(app))
         station: Station | None = None
         lsl = None
         try:
@@ -144,16 +146,34 @@ DATABASE_LOST = ("the station lost its database connection mid-trial; the sample
                  "kept in its spool and written when the database was back")
 
 
+DISK_FULL = ("disk full: {free_mb} MB free on {path}; the station stopped the trial. The samples it could not "
+             "write were kept (spool or memory) and written once there was room; any it could not keep are "
+             "counted in the trial's samples_lost event")
+
+
+def database_loss_reason(app: FastAPI) -> str:
+    """Why the recorder takes no writes, in the words a trial's interrupted_reason and health use."""
+    recorder = app.state.recorder
+    if recorder.stats().loss != "disk full":
+        return DATABASE_LOST
+    settings: Settings = app.state.settings
+    url = make_url(settings.db_url)
+    folder = Path(url.database).parent if url.get_backend_name() == "sqlite" and url.database else settings.data_dir
+    disk = disk_space(folder, settings.min_free_mb)
+    return DISK_FULL.format(free_mb=disk["free_mb"], path=disk["path"])
+
+
 def _database_lost(app: FastAPI) -> None:
-    """The recorder found no database: stop the run (the arm with it). Its result, which interrupts the
-    trial, waits in the recorder with the spooled samples until the database is back."""
+    """The recorder cannot write (no database, or a full disk): stop the run (the arm with it). Its result,
+    which interrupts the trial, waits in the recorder with the samples until the database takes writes."""
     station = getattr(app.state, "station", None)
     teleop = getattr(station, "teleop", None)
     if teleop is None or not (teleop.snapshot() or {}).get("run"):
         return
-    log.error("database lost: stopping the run")
+    reason = database_loss_reason(app)
+    log.error("the database takes no writes: stopping the run (%s)", reason)
     try:
-        teleop.stop_run(DATABASE_LOST, by="station")
+        teleop.stop_run(reason, by="station")
     except Exception:  # noqa: BLE001 - the loop may be stopping; the arm's own safety holds it then
         log.exception("could not stop the run after the database was lost")
 

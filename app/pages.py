@@ -25,9 +25,9 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.deps import SessionDep
 from app.auth import accounts
-from app.auth.accounts import SESSION_COOKIE, Actor
+from app.auth.accounts import SCREEN_COOKIE, SESSION_COOKIE, Actor
 from app.auth.deps import ActorDep, Authorized
-from app.auth.rights import LANDING, Role, may, page_action
+from app.auth.rights import LANDING, SCREEN_ROLE, Role, may, page_action
 from app.auth.throttle import SignInThrottle
 from app.db import records
 from app.db.models import Account, Study, Subject, Trial, audit, utcnow
@@ -44,6 +44,13 @@ def static_files() -> StaticFiles:
     return StaticFiles(directory=WEB / "static")
 
 
+def landing(actor: Actor) -> str:
+    """Where a role lands: its page (a screen pass: its own subject's screen)."""
+    if actor.role == SCREEN_ROLE:
+        return f"/subject?subject={actor.subject_id}"
+    return LANDING[actor.role]
+
+
 def _safe_next(target: str | None, actor: Actor) -> str:
     """Back to the page that asked for the sign-in, when it is a page of this station the role may open."""
     if target and target.startswith("/") and not target.startswith("//"):
@@ -51,7 +58,7 @@ def _safe_next(target: str | None, actor: Actor) -> str:
         action = page_action(path)  # a concrete path: /experimenter/subjects/3 is its template's page
         if action is not None and may(actor.role, action) and not path.startswith("/api/"):
             return target
-    return LANDING[actor.role]
+    return landing(actor)
 
 
 def _page(request: Request, name: str, actor: Actor | None, status_code: int = 200, **context: object
@@ -152,7 +159,7 @@ def first_admin(request: Request, db: SessionDep, token: Annotated[str, Form(max
 @router.get("/")
 def index(actor: ActorDep) -> Response:
     assert actor is not None
-    return RedirectResponse(LANDING[actor.role], status_code=303)
+    return RedirectResponse(landing(actor), status_code=303)
 
 
 @router.get("/experimenter")
@@ -184,8 +191,27 @@ def console(request: Request, subject_id: int, actor: ActorDep, db: SessionDep) 
 def subject_screen(request: Request, actor: ActorDep, subject: int | None = None) -> Response:
     settings = request.app.state.settings
     definition = request.app.state.study_definition
+    if subject is None and actor is not None and actor.role == SCREEN_ROLE:
+        subject = actor.subject_id
     return _page(request, "subject.html", actor, subject_id=subject, viser_port=settings.viser_port,
                  questionnaire=definition.questionnaire.model_dump())
+
+
+@router.get("/screen/{code}")
+def screen_link(request: Request, code: str, db: SessionDep) -> Response:
+    """A screen pass's one-time link, opened on the subject's monitor: its cookie signs this browser in
+    for that subject's screen only (docs/ACCOUNTS.md). Opened once; the console makes a new one."""
+    opened = accounts.open_screen_link(db, code[:100], where=request.client.host if request.client else "unknown")
+    if opened is None:
+        return _page(request, "message.html", None, status_code=404, back="/login",
+                     message="This subject-screen link was opened already, was ended or has expired: make a new "
+                             "one on the experimenter's console.")
+    row, key = opened
+    sessions: accounts.Sessions = request.app.state.sessions
+    response = RedirectResponse(f"/subject?subject={row.subject_id}", status_code=303)
+    response.set_cookie(SCREEN_COOKIE, sessions.dumps(key), max_age=int((row.expires_at - utcnow()).total_seconds()),
+                        httponly=True, samesite="strict", secure=request.url.scheme == "https", path="/")
+    return response
 
 
 @router.get("/observer")
@@ -218,7 +244,7 @@ def replay_page(request: Request, trial_id: int, actor: ActorDep, db: SessionDep
     trial = db.get(Trial, trial_id)
     if trial is None:
         return _page(request, "message.html", actor, status_code=404, message=f"There is no trial {trial_id}.",
-                     back=LANDING[actor.role] if actor else "/login")
+                     back=landing(actor) if actor else "/login")
     return _page(request, "replay.html", actor, trial=trial, subject=db.get(Subject, trial.subject_id))
 
 
@@ -239,7 +265,7 @@ async def html_errors(request: Request, exc: StarletteHTTPException) -> Response
         from app.auth.deps import identify
 
         actor = identify(request)
-        back = LANDING[actor.role] if actor else "/login"
+        back = landing(actor) if actor else "/login"
         return _page(request, "message.html", actor, status_code=exc.status_code, message=str(exc.detail),
                      back=back)
     return await http_exception_handler(request, exc)

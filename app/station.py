@@ -261,10 +261,16 @@ class Station:
         out["link"] = links["pedal"]
         if self.recorder is not None:  # multi-site: whether the database is reachable, what waits for it
             st = self.recorder.stats()
-            out["database"] = {"lost": st.database_lost, "spooled_blocks": st.spooled, "held_writes": st.held}
+            out["database"] = {"lost": st.database_lost, "spooled_blocks": st.spooled, "held_writes": st.held,
+                               "loss": st.loss, "kept_samples": st.kept, "samples_lost": st.samples_lost}
+        reasons = []
+        if self.recorder is not None and st.database_lost:
+            reasons.append(f"the database takes no writes ({st.loss}): runs are stopped; {st.spooled} sample blocks "
+                           f"in the spool, {st.kept} samples in memory, {st.samples_lost} lost")
         disk = out["disk"] = disk_space(self.settings.data_dir, self.settings.min_free_mb)
         if disk["below_floor"]:
-            out["status"] = "degraded"
-            out["reasons"] = [f"only {disk['free_mb']} MB free on {disk['path']}: new trials are refused below "
-                              f"{disk['floor_mb']} MB (STATION_MIN_FREE_MB)"]
+            reasons.append(f"only {disk['free_mb']} MB free on {disk['path']}: new trials are refused below "
+                           f"{disk['floor_mb']} MB (STATION_MIN_FREE_MB)")
+        if reasons:
+            out["status"], out["reasons"] = "degraded", reasons
         return out

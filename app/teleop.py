@@ -775,9 +775,10 @@ class Teleop:
                 "arrangement": spec.arrangement if spec.task == "peg" else None}
 
     def _feed_board(self, scoring: PegScoring | WireScoring, sim_events: tuple, now: int) -> None:
-        """Presses and wire contacts from the board's frames (each at its arrival, never before the last
-        event fed nor after this tick); the simulation's other contacts (wrong hits, the wire's plates)."""
-        t_last = self._board_t_fed
+        """Presses and wire contacts from the board's frames (each at its arrival, never before what the
+        scoring has seen: frames of one read are dated by the device's clock, so one can be older than the
+        last tick; nor after this tick); the simulation's other contacts (wrong hits, the wire's plates)."""
+        t_last = max(self._board_t_fed, scoring.last_ns or 0)
         while self._board_frames:
             tm = self._board_frames.popleft()
             for t_ns, ev in self._board_events.feed(cast("protocol.Board", tm.msg), tm.t_ns):

@@ -88,3 +88,14 @@ def users_command(args: list[str], env: Mapping[str, str], stdin: str = "") -> t
             os.environ.pop(k, None)
         os.environ.update(saved_env)
     return code, out.getvalue(), err.getvalue()
+
+
+def screen_client(app: object, link: str) -> TestClient:
+    """A browser of the subject's monitor that opened a screen pass's ``link`` (`POST
+    /api/subjects/{id}/screen-pass`): its cookie, and the CSRF header a page sends with it."""
+    client = TestClient(app, base_url=BASE_URL)
+    opened = client.get(link, follow_redirects=False)
+    assert opened.status_code == 303, opened.text
+    client.get(opened.headers["location"], headers={"accept": "text/html"})  # the page sets the CSRF cookie
+    client.headers["x-csrftoken"] = client.cookies.get("station_csrf") or ""
+    return client

@@ -30,7 +30,7 @@ from app.auth.rights import BODY_ACTIONS
 from app.capture import CaptureRecorder
 from app.db.recorder import Recorder
 from app.db.records import ConflictError, InvalidError, NotFoundError
-from app.db.session import disk_space
+from app.db.session import disk_space, is_disk_full
 from app.settings import Settings
 from app.study import QuestionnaireError, StudyDefinition
 from app.teleop import TeleopError
@@ -162,7 +162,7 @@ def _database_unavailable(request: Request, exc: Exception) -> Response:
                              "browser with a change open?); nothing was written, try again. Read it while the "
                              "station runs with `python -m app db snapshot OUT` (docs/RECORDS.md)"},
                             status_code=503, headers={"Retry-After": str(BUSY_RETRY_S)})
-    if "full" in text or "no space" in text:
+    if is_disk_full(exc):
         return JSONResponse({"detail": "the disk of the database is full: nothing was written"}, status_code=507)
     logger.warning("database unavailable for %s %s: %s", request.method, request.url.path, text[:300])
     return JSONResponse({"detail": f"the database cannot be written or read now ({text[:160]}); nothing was "

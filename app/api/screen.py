@@ -17,7 +17,8 @@ import logging
 from fastapi import APIRouter
 from pydantic import BaseModel
 
-from app.api.deps import RecordErrorRoute, SessionDep
+from app.api.deps import RecordErrorRoute, SessionDep, WhoDep
+from app.auth import accounts
 from app.auth.deps import Authorized
 from app.db import records
 from app.db.models import Subject, utcnow
@@ -63,3 +64,32 @@ def running(subject_id: int, db: SessionDep) -> RunningOut:
         trial=RunningTrial(id=trial.id, task=trial.task, interface=trial.interface, phase=trial.phase,
                            started_at=trial.started_at) if trial else None,
     )
+
+
+class ScreenPassOut(BaseModel):
+    id: int
+    subject_id: int
+    link: str  # the path to open on the subject's monitor, once: /screen/<code>
+    expires_at: dt.datetime
+
+
+class ScreenPassesEnded(BaseModel):
+    ended: list[int]
+
+
+@router.post("/subjects/{subject_id}/screen-pass", response_model=ScreenPassOut, status_code=201,
+             summary="A sign-in for the subject's monitor: that subject's screen only (its one-time link)")
+def make_screen_pass(subject_id: int, db: SessionDep, who: WhoDep) -> ScreenPassOut:
+    """The link signs the browser that opens it in for this subject's screen, its questionnaire and the
+    e-stop, nothing else, for a study day at most; it replaces (ends) any earlier pass of the subject."""
+    subject = get_or_404(db, Subject, subject_id)
+    row, code = accounts.open_screen_pass(db, subject, who=who)
+    return ScreenPassOut(id=row.id, subject_id=subject_id, link=f"/screen/{code}", expires_at=row.expires_at)
+
+
+@router.post("/subjects/{subject_id}/screen-pass/end", response_model=ScreenPassesEnded,
+             summary="End the subject's screen pass: the monitor is signed out at its next request")
+def end_screen_pass(subject_id: int, db: SessionDep, who: WhoDep) -> ScreenPassesEnded:
+    get_or_404(db, Subject, subject_id)
+    ended = accounts.end_screen_passes(db, subject_id, who=who, why="ended on the console")
+    return ScreenPassesEnded(ended=ended)

@@ -28,12 +28,13 @@ from itsdangerous import BadSignature, URLSafeTimedSerializer
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
-from app.auth.rights import ROLES, Role
-from app.db.models import Account, ApiToken, SignInLink, WebSession, utcnow
+from app.auth.rights import ROLES, SCREEN_ROLE, ActorRole, Role
+from app.db.models import Account, ApiToken, ScreenPass, SignInLink, Subject, WebSession, audit, utcnow
 
 log = logging.getLogger(__name__)
 
 SESSION_COOKIE = "station_session"
+SCREEN_COOKIE = "station_screen"  # a screen pass's key, signed like the session cookie
 TOKEN_USE_RESOLUTION = dt.timedelta(minutes=1)  # a token's last use is written at most this often
 TOKEN_PREFIX = "stn_"
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9._-]{0,59}$")
@@ -50,12 +51,14 @@ class AccountError(ValueError):
 
 @dataclass(frozen=True)
 class Actor:
-    """Who makes a request: the account's name (the audit's "who"), role and how they signed in."""
+    """Who makes a request: the account's name (the audit's "who"), role and how they signed in. A
+    screen pass (``via="screen"``, role ``subject``) has no account: ``subject_id`` is the one it serves."""
 
-    account_id: int
+    account_id: int | None
     name: str
-    role: Role
-    via: str  # "session" or "token"
+    role: ActorRole
+    via: str  # "session", "token" or "screen"
+    subject_id: int | None = None
 
 
 def sha256(text: str) -> str:
@@ -150,6 +153,67 @@ def actor_of_session(db: Session, key: str) -> Actor | None:
     if account.disabled or session.ended_at is not None or session.expires_at <= utcnow():
         return None
     return Actor(account.id, account.name, cast(Role, account.role), "session")  # role: CHECKed in the table
+
+
+SCREEN_PASS_HOURS = 12.0  # a study day; the experimenter ends it sooner
+
+
+def open_screen_pass(db: Session, subject: Subject, *, who: str) -> tuple[ScreenPass, str]:
+    """A new screen pass for ``subject``'s monitor and its one-time link code (kept here as its hash); it
+    replaces the subject's earlier one (one monitor per subject). Audited and committed."""
+    _end_screen_passes(db, subject.id, who=who, why="replaced by a new screen pass")
+    code = secrets.token_urlsafe(24)
+    now = utcnow()
+    row = ScreenPass(subject_id=subject.id, link_sha256=sha256(code), created_by=who, created_at=now,
+                     expires_at=now + dt.timedelta(hours=SCREEN_PASS_HOURS))
+    db.add(row)
+    db.flush()
+    audit(db, who=who, action="create", table_name="screen_passes", row_id=row.id, new_value=f"subject {subject.code}")
+    db.commit()
+    return row, code
+
+
+def open_screen_link(db: Session, code: str, *, where: str) -> tuple[ScreenPass, str] | None:
+    """The link opened on the monitor (from the address ``where``): once only, before it expires or ends.
+    The pass and its cookie key; audited and committed."""
+    row = db.scalars(select(ScreenPass).where(ScreenPass.link_sha256 == sha256(code))).first()
+    if row is None or row.opened_at is not None or row.ended_at is not None or row.expires_at <= utcnow():
+        return None
+    key = secrets.token_urlsafe(32)
+    row.key_sha256, row.opened_at = sha256(key), utcnow()
+    audit(db, who=row.created_by, action="update", table_name="screen_passes", row_id=row.id, field="opened_at",
+          new_value=row.opened_at.isoformat(), reason=f"opened from {where}")
+    db.commit()
+    return row, key
+
+
+def end_screen_passes(db: Session, subject_id: int, *, who: str, why: str) -> list[int]:
+    """End every open screen pass of the subject, audited and committed; the ids ended now."""
+    ended = _end_screen_passes(db, subject_id, who=who, why=why)
+    db.commit()
+    return ended
+
+
+def _end_screen_passes(db: Session, subject_id: int, *, who: str, why: str) -> list[int]:
+    rows = list(db.scalars(select(ScreenPass).where(ScreenPass.subject_id == subject_id,
+                                                    ScreenPass.ended_at.is_(None))))
+    for row in rows:
+        row.ended_at, row.ended_why = utcnow(), why
+        audit(db, who=who, action="update", table_name="screen_passes", row_id=row.id, field="ended_at",
+              new_value=row.ended_at.isoformat(), reason=why)
+    return [row.id for row in rows]
+
+
+def actor_of_screen(db: Session, key: str) -> Actor | None:
+    """The subject screen a pass's cookie key signs in, while the pass has not ended or expired."""
+    row = db.execute(select(ScreenPass, Subject.code).join(Subject, Subject.id == ScreenPass.subject_id)
+                     .where(ScreenPass.key_sha256 == sha256(key))).first()
+    if row is None:
+        return None
+    pass_, code = row
+    if pass_.ended_at is not None or pass_.expires_at <= utcnow():
+        return None
+    return Actor(None, f"screen-{code}"[:60], SCREEN_ROLE, "screen", subject_id=pass_.subject_id)
 
 
 def verify_password(db: Session, name: str, password: str) -> Account | None:

@@ -21,8 +21,8 @@ from fastapi import Depends, HTTPException, WebSocketException, status
 from starlette.requests import HTTPConnection
 
 from app.auth import accounts
-from app.auth.accounts import SESSION_COOKIE, Actor, Sessions
-from app.auth.rights import ACTION_WORDS, BODY_ACTIONS, Action, action_of, may
+from app.auth.accounts import SCREEN_COOKIE, SESSION_COOKIE, Actor, Sessions
+from app.auth.rights import ACTION_WORDS, BODY_ACTIONS, Action, action_of, in_scope, may
 from app.settings import OFFLOAD_BYTES
 
 log = logging.getLogger(__name__)
@@ -39,7 +39,8 @@ def _deny(conn: HTTPConnection, code: int, message: str, headers: dict[str, str]
 
 
 def identify(conn: HTTPConnection) -> Actor | None:
-    """The signed-in account of this request (token first, then the session cookie), or None."""
+    """The signed-in account of this request (token first, then the session cookie, then a screen pass's
+    cookie), or None."""
     cached = conn.scope.get(_ACTOR_KEY, _UNSET)
     if cached is not _UNSET:
         return cached
@@ -62,6 +63,12 @@ def identify(conn: HTTPConnection) -> Actor | None:
         if key is not None:
             with factory() as db:
                 actor = accounts.actor_of_session(db, key)
+    if actor is None and factory is not None and not auth and SCREEN_COOKIE in conn.cookies:
+        sessions = getattr(conn.app.state, "sessions", None)
+        key = sessions.loads(conn.cookies[SCREEN_COOKIE]) if sessions else None
+        if key is not None:
+            with factory() as db:
+                actor = accounts.actor_of_screen(db, key)
     conn.scope[_ACTOR_KEY] = actor
     return actor
 
@@ -119,6 +126,9 @@ async def _authorize(conn: HTTPConnection) -> Actor | None:
     if not may(actor.role, action):
         raise _deny(conn, 403, f"signed in as {actor.name} ({actor.role}): the {actor.role} role may not "
                     f"{ACTION_WORDS[action]}")
+    if not in_scope(actor.role, actor.subject_id, conn.scope.get("path_params", {}), conn.query_params):
+        raise _deny(conn, 403, f"this is the screen of subject {actor.subject_id}: it may not reach another "
+                    "subject's")
     return actor
 
 

@@ -26,7 +26,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from starlette.websockets import WebSocketClose
 from starlette_csrf import CSRFMiddleware
 
-from app.auth.accounts import SESSION_COOKIE
+from app.auth.accounts import SCREEN_COOKIE, SESSION_COOKIE
 from app.auth.deps import authorize
 
 log = logging.getLogger(__name__)
@@ -62,8 +62,8 @@ class Guard:
         # https (itself, or behind a proxy's X-Forwarded-Proto that uvicorn trusts) gets that one, as the
         # session cookie does; the same secret signs both, so a token of either is good for the other
         self.csrf, self.csrf_https = (CSRFMiddleware(
-            app, secret, sensitive_cookies={SESSION_COOKIE}, cookie_name=CSRF_COOKIE, header_name=CSRF_HEADER,
-            cookie_samesite="strict", cookie_secure=secure,
+            app, secret, sensitive_cookies={SESSION_COOKIE, SCREEN_COOKIE}, cookie_name=CSRF_COOKIE,
+            header_name=CSRF_HEADER, cookie_samesite="strict", cookie_secure=secure,
             exempt_urls=[re.compile(r"^/login$"), re.compile(r"^/auth/first$")]) for secure in (False, True))
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:

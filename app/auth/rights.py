@@ -9,23 +9,39 @@ The rights, as the study needs them (issue #11): every signed-in role may press 
 posts eye checks and notes and reads which trial is running, nothing else; the experimenter does
 everything on subjects, captures, trials and the arm; the admin reads everything, exports, reads the
 audit log and manages accounts; the experimenter and the admin read and regenerate the study report.
+
+The subject's monitor is not an account: the console gives it a screen pass for one subject (issue 23),
+whose ``subject`` role sees that subject's screen (its next step, the running capture or trial, the loop's
+state and the 3D view), answers that subject's questionnaire and presses the e-stop, nothing else. A
+route with a ``{subject_id}`` (or the subject screen's ``?subject=``) is refused to a pass of another
+subject (:func:`in_scope`).
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from typing import Literal
 
 Role = Literal["experimenter", "observer", "admin"]
 ROLES: tuple[Role, ...] = ("experimenter", "observer", "admin")
+#: Who signs in with a screen pass (never an account's role).
+SCREEN_ROLE: Literal["subject"] = "subject"
+ActorRole = Role | Literal["subject"]
+ACTOR_ROLES: tuple[ActorRole, ...] = (*ROLES, SCREEN_ROLE)
 
-Action = Literal["public", "estop", "observe", "person_event", "read", "run", "export", "accounts", "report"]
+Action = Literal["public", "estop", "observe", "view", "person_event", "read", "screen", "screen_page",
+                 "questionnaire", "run", "export", "accounts", "report"]
 
 #: action -> the roles that may do it (``public``: no sign-in needed).
-ACTIONS: dict[Action, frozenset[Role]] = {
-    "public": frozenset(ROLES),
-    "estop": frozenset(ROLES),
+ACTIONS: dict[Action, frozenset[ActorRole]] = {
+    "public": frozenset(ACTOR_ROLES),
+    "estop": frozenset(ACTOR_ROLES),
     "observe": frozenset(ROLES),
+    "view": frozenset(ACTOR_ROLES),
+    "screen": frozenset({"experimenter", "admin", SCREEN_ROLE}),
+    "screen_page": frozenset({"experimenter", SCREEN_ROLE}),
+    "questionnaire": frozenset({"experimenter", SCREEN_ROLE}),
     "person_event": frozenset({"experimenter", "observer"}),
     "read": frozenset({"experimenter", "admin"}),
     "run": frozenset({"experimenter"}),
@@ -39,6 +55,10 @@ ACTION_WORDS: dict[Action, str] = {
     "public": "open this page",
     "estop": "press the e-stop",
     "observe": "see which trial is running",
+    "view": "watch the 3D view",
+    "screen": "read what a subject screen shows",
+    "screen_page": "open a subject screen",
+    "questionnaire": "answer a subject's questionnaire",
     "person_event": "record eye checks and notes",
     "read": "read the station's records and state",
     "run": "run subjects, captures, trials or the arm",
@@ -60,15 +80,16 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/"): "observe",
     ("GET", "/experimenter"): "run",
     ("GET", "/experimenter/subjects/{subject_id}"): "run",
-    ("GET", "/subject"): "run",
+    ("GET", "/subject"): "screen_page",
+    ("GET", "/screen/{code}"): "public",  # a screen pass's one-time link, opened on the subject's monitor
     ("GET", "/observer"): "person_event",
     ("GET", "/admin"): "accounts",
     ("GET", "/fragments/trials/{subject_id}"): "read",
     ("GET", "/fragments/audit"): "export",
     # the 3D view (viser on loopback), relayed: any signed-in role may watch
-    ("GET", "/view"): "observe",
-    ("GET", "/view/{path:path}"): "observe",
-    ("WS", "/view"): "observe",
+    ("GET", "/view"): "view",
+    ("GET", "/view/{path:path}"): "view",
+    ("WS", "/view"): "view",
     ("GET", "/fragments/trials"): "read",
     ("GET", "/replay/{trial_id}"): "read",
     # the replay's own viser view, relayed like the live one (loopback only)
@@ -112,7 +133,7 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("PUT", "/api/teleop/button-level"): "run",
     ("GET", "/api/teleop/results"): "read",
     ("GET", "/api/teleop/events"): "read",
-    ("WS", "/ws/state"): "read",
+    ("WS", "/ws/state"): "screen",
     # the trial replay (docs/REPLAY_AND_LSL.md)
     ("POST", "/api/replay"): "read",
     ("GET", "/api/replay"): "read",
@@ -129,8 +150,10 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("GET", "/api/subjects/{subject_id}"): "read",
     ("PATCH", "/api/subjects/{subject_id}"): "run",
     ("GET", "/api/subjects/{subject_id}/schedule"): "read",
-    ("GET", "/api/subjects/{subject_id}/next-action"): "read",
-    ("GET", "/api/subjects/{subject_id}/running"): "read",
+    ("GET", "/api/subjects/{subject_id}/next-action"): "screen",
+    ("GET", "/api/subjects/{subject_id}/running"): "screen",
+    ("POST", "/api/subjects/{subject_id}/screen-pass"): "run",
+    ("POST", "/api/subjects/{subject_id}/screen-pass/end"): "run",
     ("POST", "/api/subjects/{subject_id}/sessions"): "run",
     ("POST", "/api/sessions/{session_id}/end"): "run",
     ("GET", "/api/subjects/{subject_id}/sessions"): "read",
@@ -157,7 +180,7 @@ ROUTES: dict[tuple[str, str], Action] = {
     ("POST", "/api/breaks/{break_id}/end"): "run",
     ("POST", "/api/events"): "person_event",  # a wrong movement is the experimenter's: BODY_ACTIONS
     ("GET", "/api/events"): "read",
-    ("POST", "/api/subjects/{subject_id}/questionnaires"): "run",
+    ("POST", "/api/subjects/{subject_id}/questionnaires"): "questionnaire",
     ("GET", "/api/subjects/{subject_id}/questionnaires"): "read",
     ("GET", "/api/audit"): "export",
     ("GET", "/api/export"): "export",
@@ -179,8 +202,9 @@ BODY_ACTIONS: dict[tuple[str, str], tuple[str, dict[str, Action]]] = {
     ("POST", "/api/events"): ("type", {"wrong_movement": "run"}),
 }
 
-#: Where each role lands after signing in.
-LANDING: dict[Role, str] = {"experimenter": "/experimenter", "observer": "/observer", "admin": "/admin"}
+#: Where each role lands after signing in (a screen pass: its subject's screen).
+LANDING: dict[ActorRole, str] = {"experimenter": "/experimenter", "observer": "/observer", "admin": "/admin",
+                                 SCREEN_ROLE: "/subject"}
 
 
 def action_of(method: str, path: str) -> Action | None:
@@ -211,3 +235,13 @@ def may(role: str | None, action: Action) -> bool:
     if action == "public":
         return True
     return role is not None and role in ACTIONS[action]
+
+
+def in_scope(role: str | None, own_subject: int | None, path_params: Mapping[str, object],
+             query: Mapping[str, str]) -> bool:
+    """A screen pass reaches its own subject only: a route's ``{subject_id}``, and the subject screen's
+    ``?subject=``, must be its subject's. Other roles are not scoped."""
+    if role != SCREEN_ROLE:
+        return True
+    return all(value is None or str(value) == str(own_subject)
+               for value in (path_params.get("subject_id"), query.get("subject")))

@@ -651,6 +651,25 @@ class WebSession(Base):
     ended_why: Mapped[str | None] = mapped_column(String(40))  # signed out, password changed, account disabled
 
 
+class ScreenPass(Base):
+    """The subject's monitor signed in for one subject's screen only (issue 23): the console makes it, the
+    experimenter ends it. Its one-time link (``link_sha256``) is exchanged on the monitor for a cookie
+    carrying ``key_sha256``'s key, valid for that subject's screen, its questionnaire and the e-stop."""
+
+    __tablename__ = "screen_passes"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
+    link_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    key_sha256: Mapped[str | None] = mapped_column(String(64), unique=True)  # set when the link is opened
+    created_by: Mapped[str] = mapped_column(String(60))
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    expires_at: Mapped[dt.datetime] = mapped_column(UTCDateTime)
+    opened_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime)
+    ended_why: Mapped[str | None] = mapped_column(String(60))
+
+
 class SignInLink(Base):
     """The one-time link a first start writes to the log: it creates the first admin account."""
 

@@ -15,6 +15,11 @@ fails for want of a connection puts its sample blocks in the local spool (app/db
 commands in memory, in order; the recorder tells ``on_lost`` (the station stops the run), tries the
 database again every ``retry_s``, and once it answers replays the spool, then the held commands, then
 tells ``on_back``. A block the database refuses for its content is still rejected and counted.
+
+A full disk is the same loss, on SQLite too: a write refused for want of space (SQLITE_FULL, PostgreSQL's
+53100) stops the run the same way; blocks go to the spool when it has room, else stay in memory up to
+``max_kept_samples`` and beyond that are counted lost, per trial (a ``samples_lost`` event of the trial,
+written once the database takes writes again). Nothing is dropped without being counted.
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ from app.db.models import (
     utcnow,
 )
 from app.db.records import create_event, jsonable
-from app.db.session import make_sessionmaker
+from app.db.session import is_disk_full, make_sessionmaker
 from app.db.spool import Spool
 
 if TYPE_CHECKING:
@@ -103,6 +108,9 @@ class RecorderConfig:
     float_width: FloatWidth = 4
     # How long stop() waits for the writer to drain before giving up (it logs what was left).
     stop_timeout_s: float = 30.0
+    # Samples kept in memory while neither the database nor the spool can take them (a full disk under
+    # both): 10 min at 1 kHz, a few tens of MB as compressed blocks. Beyond, they are counted lost.
+    max_kept_samples: int = 600_000
 
 
 @dataclass(frozen=True)
@@ -118,6 +126,9 @@ class RecorderStats:
     database_lost: bool = False  # the last write found no database; samples go to the spool
     spooled: int = 0  # sample blocks waiting in the spool
     held: int = 0  # commands (events, run results) waiting for the database
+    loss: str | None = None  # why the database takes no writes: "unreachable" or "disk full"
+    kept: int = 0  # samples waiting in memory (the spool could not take them either)
+    samples_lost: int = 0  # samples neither written, spooled nor kept: counted in their trial's record
 
 
 class _Command:
@@ -201,7 +212,14 @@ class Recorder:
         self._on_lost, self._on_back, self._retry_s = on_lost, on_back, retry_s
         # blocks spooled by an earlier run of the station are replayed once the database answers
         self._lost = spool is not None and len(spool) > 0
+        self._loss: str | None = "unreachable" if self._lost else None
         self._last_try = 0.0
+        # blocks neither the database nor the spool could take (the writer thread's), and what went
+        # beyond their bound, per trial (None: a capture's or an idle tick's), until it is recorded
+        self._kept: collections.deque[dict[str, Any]] = collections.deque()
+        self._kept_samples = 0
+        self._samples_lost: collections.Counter[tuple[int | None, int | None]] = collections.Counter()
+        self._samples_lost_total = 0
         self._held: collections.deque[_Command] = collections.deque()
         # A deque, not a queue.Queue: append/popleft are atomic under the GIL and take no lock, so the
         # control thread's cost per sample is one length check and one append.
@@ -328,6 +346,8 @@ class Recorder:
             batches=self._batches, commands=self._commands_done, buffered=len(self._samples) + len(self._open),
             errors=self._errors, database_lost=self._lost,
             spooled=0 if self._spool is None else len(self._spool), held=len(self._held),
+            loss=self._loss if self._lost else None, kept=self._kept_samples,
+            samples_lost=self._samples_lost_total,
         )
 
     # -- the writer thread ----------------------------------------------------------------------------
@@ -396,52 +416,102 @@ class Recorder:
 
     # -- losing the database --------------------------------------------------------------------------
     def _connection_lost(self, exc: BaseException) -> bool:
-        """True when ``exc`` says the database is unreachable (not that it refused what was written).
-        Only with a spool, and not on SQLite, whose OperationalError is a local file's (locked, full)."""
-        if self._spool is None or not isinstance(exc, OperationalError | InterfaceError):
+        """True when ``exc`` says the database cannot take writes now (not that it refused what was
+        written): its disk is full (any backend), or it is unreachable (with a spool, and not on SQLite,
+        whose other OperationalErrors are a local file's: locked, busy)."""
+        if not isinstance(exc, OperationalError | InterfaceError):
             return False
+        if is_disk_full(exc):
+            self._loss = "disk full"
+            return True
         bind = self._sessionmaker.kw.get("bind")
-        return getattr(getattr(bind, "dialect", None), "name", "") != "sqlite"
+        if self._spool is None or getattr(getattr(bind, "dialect", None), "name", "") == "sqlite":
+            return False
+        self._loss = "unreachable"
+        return True
 
     def _hold(self, blocks: list[dict[str, Any]], commands: Sequence[_Command]) -> None:
-        """Keep what could not be written: blocks in the spool (on disk), commands in order (memory)."""
-        assert self._spool is not None
-        self._spool.put(blocks)
+        """Keep what could not be written: blocks in the spool (on disk) or in memory, commands in order
+        (memory); the samples kept count as written, those beyond the memory's bound as lost."""
+        self._keep(blocks)
         self._held.extend(commands)
         if not self._lost:
             self._lost = True
+            self._loss = self._loss or "unreachable"
             self._last_try = time.monotonic()
-            logger.error("the database is unreachable: samples go to the spool %s until it is back",
-                         self._spool.folder)
+            where = self._spool.folder if self._spool is not None else "memory"
+            logger.error("the database takes no writes (%s): samples go to %s until it does", self._loss, where)
             if self._on_lost is not None:
                 # its own thread: the callback stops the run, whose result comes back here as a command
                 threading.Thread(target=self._on_lost, name="recorder-lost", daemon=True).start()
 
+    def _keep(self, blocks: Sequence[dict[str, Any]]) -> None:
+        for block in blocks:
+            n = int(block["n"])
+            if self._spool is not None and not self._kept:  # (once in memory, the rest follow them there)
+                try:
+                    self._spool.put([block])
+                except OSError as exc:  # the spool's disk is full too
+                    logger.error("the spool %s cannot take samples (%s): they are kept in memory, up to %d",
+                                 self._spool.folder, exc.strerror or exc, self.config.max_kept_samples)
+                else:
+                    self._written += n
+                    continue
+            if self._kept_samples + n > self.config.max_kept_samples:
+                if not self._samples_lost_total:
+                    logger.error("more than %d samples wait in memory: the station counts the rest as lost",
+                                 self.config.max_kept_samples)
+                self._samples_lost[block["trial_id"], block["capture_id"]] += n
+                self._samples_lost_total += n
+                continue
+            self._kept.append(block)
+            self._kept_samples += n
+            self._written += n
+
     def _reconnect(self) -> None:
-        """Try the database; when it answers, replay the spool, then the held commands, in order."""
+        """Try the database; when it answers, replay the spool and the blocks in memory, then the held
+        commands in order, then record the samples lost per trial."""
         self._last_try = time.monotonic()
-        assert self._spool is not None
         try:
             with self._sessionmaker() as session:
                 session.execute(text("SELECT 1"))
-            self._spool.replay(self._sessionmaker)
-        except Exception as exc:  # noqa: BLE001 - still down (or down again): the next try is in retry_s
-            logger.info("database still unreachable: %s", type(exc).__name__)
+            if self._spool is not None:
+                self._spool.replay(self._sessionmaker)
+            self._replay_kept()
+        except Exception as exc:  # noqa: BLE001 - still down (or full, or down again): the next try is in retry_s
+            logger.info("the database still takes no writes: %s", type(exc).__name__)
             return
         while self._held:
             command = self._held.popleft()
             if not self._run_command_alone(command):
                 return  # lost again: it was put back first in line
+        while self._samples_lost:
+            (trial_id, capture_id), n = next(iter(self._samples_lost.items()))
+            if not self._run_command_alone(_Command(_lost_event(trial_id, capture_id, n, self._loss))):
+                self._held.popleft()  # (put back by the failed try: the count stays in _samples_lost)
+                return
+            del self._samples_lost[trial_id, capture_id]
         self._lost = False
-        logger.warning("the database is back: the spool is replayed")
+        logger.warning("the database takes writes again: the spool and the samples kept are written")
         if self._on_back is not None:
             threading.Thread(target=self._on_back, name="recorder-back", daemon=True).start()
+
+    def _replay_kept(self) -> None:
+        """Write the blocks kept in memory, oldest first, a few dozen a transaction."""
+        while self._kept:
+            batch = [self._kept[i] for i in range(min(50, len(self._kept)))]
+            with self._sessionmaker() as session:
+                session.execute(insert(BLOCK_TABLE), batch)
+                session.commit()
+            for block in batch:
+                self._kept.popleft()
+                self._kept_samples -= int(block["n"])
+            self._batches += len(batch)
 
     def _write(self, rows: list[tuple[Any, ...]], commands: list[_Command]) -> None:
         blocks: list[dict[str, Any]] = []
         if self._lost:  # keep the order: nothing goes to the database before the spool is replayed
             self._hold(self._encode(rows), commands)
-            self._written_to_spool(rows)
             return
         try:
             blocks = self._encode(rows)
@@ -453,7 +523,6 @@ class Recorder:
         except Exception as exc:  # noqa: BLE001 - isolate the failing part so the rest is still committed
             if self._connection_lost(exc):
                 self._hold(blocks, commands)
-                self._written_to_spool(rows)
                 return
             logger.exception("recorder batch failed; retrying its parts one by one")
             self._errors += 1
@@ -484,15 +553,10 @@ class Recorder:
                 self._rejected += 1
         return blocks
 
-    def _written_to_spool(self, rows: list[tuple[Any, ...]]) -> None:
-        # spooled samples count as written: they are on disk and reach the database with the replay
-        self._written += len(rows)
-
     def _write_blocks_one_by_one(self, blocks: list[dict[str, Any]]) -> None:
         for i, block in enumerate(blocks):
             if self._lost:
                 self._hold(blocks[i:], ())
-                self._written += sum(b["n"] for b in blocks[i:])
                 return
             try:
                 with self._sessionmaker() as session:
@@ -503,7 +567,6 @@ class Recorder:
             except Exception as exc:  # noqa: BLE001 - e.g. a trial id the database does not know
                 if self._connection_lost(exc):
                     self._hold(blocks[i:], ())
-                    self._written += sum(b["n"] for b in blocks[i:])
                     return
                 self._rejected += block["n"]
                 logger.warning("%d samples rejected by the database: trial=%s capture=%s", block["n"],
@@ -527,6 +590,19 @@ class Recorder:
         self._commands_done += 1
         command.future.set_result(result)
         return True
+
+
+def _lost_event(trial_id: int | None, capture_id: int | None, n: int, loss: str | None) -> Callable[[Session], int]:
+    """The trial's (or capture's) record of ``n`` samples the station could not keep (nor write, nor spool)."""
+
+    def write(session: Session) -> int:
+        event, _created = create_event(
+            session, type="samples_lost", source="station", t_ns=time.monotonic_ns(), at=utcnow(),
+            trial_id=trial_id, capture_id=capture_id,
+            payload={"samples": n, "reason": loss or "the database took no writes"})
+        return event.id
+
+    return write
 
 
 def sample_from_loop(row: Mapping[str, Any]) -> SampleRecord:

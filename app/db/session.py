@@ -98,3 +98,13 @@ def disk_space(path: Path, floor_mb: int) -> dict[str, Any]:
     free_mb = shutil.disk_usage(path if path.exists() else path.parent).free / 2**20
     return {"path": str(path), "free_mb": int(free_mb), "floor_mb": floor_mb,
             "below_floor": bool(floor_mb) and free_mb < floor_mb, "low": bool(floor_mb) and free_mb < 2 * floor_mb}
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether a database error says its disk is full: SQLite's SQLITE_FULL ("database or disk is full"),
+    PostgreSQL's disk_full (SQLSTATE 53100, "could not extend file ... No space left on device")."""
+    orig = getattr(exc, "orig", exc)
+    if getattr(orig, "sqlite_errorname", None) == "SQLITE_FULL" or getattr(orig, "sqlstate", None) == "53100":
+        return True
+    text = str(orig).lower()
+    return "disk is full" in text or "no space left" in text

@@ -61,10 +61,14 @@ class Spool:
                 name = f"{time.time_ns():020d}-{self._counter:08d}{SUFFIX}"
                 header = json.dumps({k: block.get(k) for k in _HEADER_KEYS}).encode()
                 tmp = self.folder / f".{name}.tmp"
-                with tmp.open("wb") as f:
-                    f.write(header + b"\n" + bytes(block["data"]))
-                    f.flush()
-                    os.fsync(f.fileno())
+                try:
+                    with tmp.open("wb") as f:
+                        f.write(header + b"\n" + bytes(block["data"]))
+                        f.flush()
+                        os.fsync(f.fileno())
+                except OSError:  # a full disk: no half block left behind
+                    tmp.unlink(missing_ok=True)
+                    raise
                 os.replace(tmp, self.folder / name)
             _fsync_dir(self.folder)
 

@@ -212,6 +212,11 @@ class PegScoring:
         self._failures: list[PegFailure] = []
         self._failed_at_ns: int | None = None
 
+    @property
+    def last_ns(self) -> int | None:
+        """The latest moment fed (start, tick or event): a later event may not be stamped before it."""
+        return self._last_ns
+
     # -- driving --------------------------------------------------------------------------------------
     def start(self, now_ns: int) -> None:
         """Begin the trial (the subject may move). Wrong hits count from here, the clock from the first light."""

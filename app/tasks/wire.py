@@ -101,6 +101,11 @@ class WireScoring:
         self._open_ns: int | None = None
         self._intervals: list[Collision] = []
 
+    @property
+    def last_ns(self) -> int | None:
+        """The latest moment fed (start, tick or event): a later event may not be stamped before it."""
+        return self._last_ns
+
     # -- driving --------------------------------------------------------------------------------------
     def start(self, now_ns: int, *, on_plate: PlateId | None = None, wire_touching: bool = False) -> None:
         """Arm the trial. ``on_plate`` / ``wire_touching`` give the contact state at this instant when the

@@ -7,17 +7,20 @@ import re
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
-from app.auth.rights import ACTIONS, ROLES, ROUTES, may
+from app.auth.rights import ACTIONS, ROLES, ROUTES, SCREEN_ROLE, may
 from app.main import create_app
 from app.settings import Settings
 from tests.auth.conftest import all_routes
-from tests.signin import WS_BASE, token_for
+from tests.signin import WS_BASE, screen_client, token_for
 
-CASES = [(method, path, role) for (method, path) in sorted(ROUTES) for role in (*ROLES, None)]
+CASES = [(method, path, role) for (method, path) in sorted(ROUTES) for role in (*ROLES, SCREEN_ROLE, None)]
 
 
-def _url(path: str) -> str:
-    # an id nobody has: an allowed call gets 404/422 from the route itself, never 401/403
+def _url(path: str, subject_id: int | None = None) -> str:
+    # an id nobody has: an allowed call gets 404/422 from the route itself, never 401/403; a screen pass
+    # asks for its own subject (another subject's is refused: tests/auth/test_screen_pass.py)
+    if subject_id is not None:
+        path = path.replace("{subject_id}", str(subject_id))
     return re.sub(r"\{[^}]+\}", "999999", path)
 
 
@@ -34,24 +37,40 @@ def tokens(station) -> dict[str, str]:
     return {role: token_for(station.app.state.sessionmaker, role, f"rights-{role}") for role in ROLES}
 
 
+@pytest.fixture(scope="module")
+def screen(station, tokens) -> tuple[object, int]:
+    """The subject's monitor on a screen pass of a subject of its own, and that subject's id."""
+    experimenter = {"Authorization": f"Bearer {tokens['experimenter']}"}
+    study = station.post("/api/studies", json={"name": "rights of a screen"}, headers=experimenter).json()
+    sid = station.post(f"/api/studies/{study['id']}/subjects", json={"code": "R1", "sex": "male"},
+                       headers=experimenter).json()["id"]
+    made = station.post(f"/api/subjects/{sid}/screen-pass", headers=experimenter)
+    assert made.status_code == 201, made.text
+    return screen_client(station.app, made.json()["link"]), sid
+
+
 @pytest.mark.parametrize(("method", "path", "role"), CASES,
                          ids=[f"{m} {p} {r or 'nobody'}" for m, p, r in CASES])
-def test_route_allows_exactly_the_roles_of_its_action(station, tokens, method: str, path: str,
+def test_route_allows_exactly_the_roles_of_its_action(station, tokens, screen, method: str, path: str,
                                                       role: str | None) -> None:
     action = ROUTES[(method, path)]
     allowed = may(role, action)
-    headers = {"Authorization": f"Bearer {tokens[role]}"} if role else {}
+    client, url = station, _url(path)
+    headers = {"Authorization": f"Bearer {tokens[role]}"} if role in tokens else {}
+    if role == SCREEN_ROLE:
+        client, sid = screen
+        url = _url(path, sid)
     if method == "WS":
         if allowed:
-            with station.websocket_connect(WS_BASE + _url(path), headers=headers) as ws:
+            with client.websocket_connect(WS_BASE + url, headers=headers) as ws:
                 assert isinstance(ws.receive_json(), dict)
         else:
-            with pytest.raises(WebSocketDisconnect) as refused, station.websocket_connect(WS_BASE + _url(path), headers=headers):
+            with pytest.raises(WebSocketDisconnect) as refused, client.websocket_connect(WS_BASE + url, headers=headers):
                 pass
             assert refused.value.code == 1008
         return
     body = {"json": {}} if method in ("POST", "PUT", "PATCH") else {}
-    response = station.request(method, _url(path), headers=headers, follow_redirects=False, **body)
+    response = client.request(method, url, headers=headers, follow_redirects=False, **body)
     if allowed:
         assert response.status_code not in (401, 403), (response.status_code, response.text)
     elif role is None:

@@ -29,7 +29,7 @@ def test_upgrade_then_downgrade_on_a_real_database(empty_url: str) -> None:
         tables = set(inspect(engine).get_table_names())
         assert set(Base.metadata.tables) <= tables
         with engine.connect() as connection:
-            assert connection.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0009"
+            assert connection.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0010"
         engine.dispose()
         downgrade_to_base(empty_url)
         left = set(inspect(engine).get_table_names())

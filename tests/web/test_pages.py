@@ -192,6 +192,44 @@ def test_the_subject_screen_beside_the_arm_has_its_estop_but_not_the_release(bro
     context.close()
 
 
+def test_the_consoles_screen_link_signs_a_monitor_in_for_that_subject_only_until_it_is_ended(browser, station) -> None:
+    """Issue 23, finding 7: the subject's monitor, in a browser of its own, on a screen pass the console
+    makes: that subject's screen and its e-stop, not the console; ended on the console, it says so."""
+    subject = _subject(station)
+    console_context = browser.new_context(viewport={"width": 1280, "height": 800})
+    monitor_context = browser.new_context(viewport={"width": 1280, "height": 800})
+    for context in (console_context, monitor_context):
+        _without_the_3d_view(context, station)
+    console = console_context.new_page()
+    sign_in(console, station, "ana", "/experimenter")
+    console.goto(f"{station.base}/experimenter/subjects/{subject['id']}")
+    console.get_by_test_id("screen-link-make").click()
+    link = console.get_by_test_id("screen-link-url")
+    link.wait_for(state="visible")
+    assert link.input_value().startswith(f"{station.base}/screen/")
+    shot(console, "console-screen-link")
+    monitor = monitor_context.new_page()
+    next_action = f"/api/subjects/{subject['id']}/next-action"
+    with monitor.expect_response(lambda r: r.url.endswith(next_action) and r.status == 200):
+        monitor.goto(link.input_value())  # the screen reads its subject's next step on the pass
+    assert monitor.url == f"{station.base}/subject?subject={subject['id']}"
+    assert monitor.locator("header.topbar").count() == 0  # no way to the other pages from the chair
+    monitor.keyboard.press("Escape")  # the screen beside the arm stops it
+    wait_for(lambda: _snapshot(station)["safety"]["estop"], 10)
+    _api(station, "POST", "/api/teleop/estop/reset")
+    console_page = monitor_context.new_page()
+    console_page.goto(f"{station.base}/experimenter/subjects/{subject['id']}")
+    assert "the subject role may not" in console_page.inner_text("main")
+    console_page.close()
+    console.get_by_test_id("screen-link-end").click()
+    console.get_by_text("The subject's screen is signed out.").wait_for()
+    monitor.get_by_test_id("screen-ended").wait_for()  # at the screen's next poll (1 s)
+    shot(monitor, "subject-screen-ended")
+    assert "/login" not in monitor.url
+    console_context.close()
+    monitor_context.close()
+
+
 def test_roles_and_csrf_in_the_browser(browser, station) -> None:
     context = browser.new_context()
     page = context.new_page()

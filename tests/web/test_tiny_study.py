@@ -274,7 +274,13 @@ class Walk:
             walked.append(self.action["kind"])
             self.kinds.append(self.action["kind"])
             self.step(self.action)
-            self.action = _wait_change(self.station, self.sid, self.action, timeout=STEP_TIMEOUT_S)
+            try:
+                self.action = _wait_change(self.station, self.sid, self.action, timeout=STEP_TIMEOUT_S)
+            except AssertionError as exc:  # what the console showed when the step did not take
+                shot(self.page, "console-step-did-not-advance")
+                raise AssertionError(f"{exc}; the console's errors: {self.page.inner_text('#errors')!r}, "
+                                     f"its card: {self.page.inner_text('#pa-instruction')!r}, page errors "
+                                     f"{self.page_errors}; steps so far {self.kinds}") from exc
         raise AssertionError(f"{steps} steps without getting there: {walked}")
 
     def step(self, action: dict) -> None:

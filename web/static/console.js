@@ -9,6 +9,7 @@
   let busy = false;          // a step is under way here (countdown, capture): next-action must not replace it
   let current = null;        // the action on the card
   let lastKey = "";
+  let asked = 0, shown = 0;  // next-action requests sent / the newest one whose answer was used
   let snapshot = {};
 
   // ---------------------------------------------------------------- the protocol card
@@ -31,8 +32,13 @@
 
   async function refresh(force = false) {
     let next;
+    const n = ++asked;
     try { next = await api("GET", `/api/subjects/${SID}/next-action`, undefined, { quiet: !force }); }
     catch (e) { return; }
+    // answers can come back out of order on a loaded machine: one asked before a step was taken must not
+    // put the step's card back (and a half-filled questionnaire with it)
+    if (n < shown) return;
+    shown = n;
     const a = next.action;
     renderProgress(next.progress);
     const key = actionKey(a);
@@ -276,19 +282,21 @@
       : a.received ? "lost: no message for 100 ms (a trial is interrupted)" : "waiting for the controller's first message";
   }
   // the data folder's free space: a warning below twice the floor, refused trials below it (STATION_MIN_FREE_MB)
-  function disk(d) {
+  function disk(d, db) {
     const node = $("st-disk");
     if (!node || !d) return;
-    node.querySelector(".dot").className = "dot " + (d.below_floor ? "bad" : d.low ? "warn" : "ok");
-    node.querySelector("span:last-child").textContent = d.below_floor
-      ? `${d.free_mb} MB free: new trials are refused below ${d.floor_mb} MB`
+    const lost = db && db.lost;  // the database takes no writes: a full disk, or a lost server
+    node.querySelector(".dot").className = "dot " + (lost || d.below_floor ? "bad" : d.low ? "warn" : "ok");
+    node.querySelector("span:last-child").textContent = lost
+      ? `cannot write (${db.loss}): ${d.free_mb} MB free; runs stopped, ${db.kept_samples} samples waiting in memory, ${db.spooled_blocks} blocks in the spool${db.samples_lost ? `, ${db.samples_lost} lost` : ""}`
+      : d.below_floor ? `${d.free_mb} MB free: new trials are refused below ${d.floor_mb} MB`
       : d.low ? `${d.free_mb} MB free: low (trials stop starting below ${d.floor_mb} MB)` : `${d.free_mb} MB free`;
   }
   async function status() {
     try {
       const h = await api("GET", "/api/health", undefined, { quiet: true });
       link("st-pedal", h.links.pedal); link("st-buttons", h.links.buttons); link("st-board", h.links.board);
-      disk(h.disk);
+      disk(h.disk, h.database);
       const s = await api("GET", "/api/teleop/state", undefined, { quiet: true });
       armLink((s.snapshot || {}).arm);
       const f = s.figures;
@@ -460,6 +468,26 @@
     if (!text) { showError("A note needs some text."); return; }
     try { await api("POST", "/api/events", { type: "note", text, subject_id: SID, source: "experimenter" }); ev.target.text.value = ""; }
     catch (e) { /* shown */ }
+  });
+
+  // ---------------------------------------------------------------- the subject's monitor: a screen pass
+  $("screen-link-make").addEventListener("click", async () => {
+    try {
+      const made = await post(`/api/subjects/${SID}/screen-pass`);
+      const url = $("screen-link-url");
+      url.value = location.origin + made.link;
+      url.hidden = false; url.select();
+      $("screen-link-end").hidden = false;
+      $("screen-link-state").textContent = `Open it once on the subject's monitor (until ${new Date(made.expires_at).toLocaleTimeString()}); a new link ends this one.`;
+    } catch (e) { /* shown */ }
+  });
+  $("screen-link-end").addEventListener("click", async () => {
+    try {
+      const r = await post(`/api/subjects/${SID}/screen-pass/end`);
+      $("screen-link-url").hidden = true;
+      $("screen-link-end").hidden = true;
+      $("screen-link-state").textContent = r.ended.length ? "The subject's screen is signed out." : "No subject screen was signed in.";
+    } catch (e) { /* shown */ }
   });
 
   // ---------------------------------------------------------------- corrections (audited, with a reason)

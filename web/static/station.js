@@ -49,7 +49,11 @@ const station = (() => {
     let data = null;
     try { data = text ? JSON.parse(text) : null; } catch { data = text; }
     if (!response.ok) {
-      if (response.status === 401) { location.href = "/login?next=" + encodeURIComponent(location.pathname + location.search); }
+      if (response.status === 401 && typeof SUBJECT !== "undefined" && SUBJECT.kiosk) {
+        // a subject's monitor on a screen pass the experimenter ended: no sign-in form for the subject
+        document.body.replaceChildren(el("main", { class: "ended", testid: "screen-ended" },
+          el("h1", {}, "This screen was ended by the experimenter."), el("p", {}, "Please wait for the experimenter.")));
+      } else if (response.status === 401) { location.href = "/login?next=" + encodeURIComponent(location.pathname + location.search); }
       let detail = data && data.detail !== undefined ? data.detail : text;
       if (Array.isArray(detail)) detail = detail.map(d => `${(d.loc || []).slice(1).join(".")}: ${d.msg}`).join("; ");
       if (data && data.problems) detail += " — " + data.problems.map(p => `${p.item}: ${p.message}`).join("; ");
