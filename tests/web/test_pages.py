@@ -230,6 +230,31 @@ def test_the_consoles_screen_link_signs_a_monitor_in_for_that_subject_only_until
     monitor_context.close()
 
 
+def test_what_the_station_says_is_wrong_shows_under_the_top_bar_until_it_is_right_again(browser, station,
+                                                                                         monkeypatch) -> None:
+    """Issue 23, finding 2: health `degraded` (here the data folder's disk below its floor, the one thing
+    faked: the free space the station reads) is said on every page of a role that reads health."""
+    import shutil
+    from collections import namedtuple
+
+    from app.db import session as db_session
+
+    usage = namedtuple("usage", "total used free")
+    real = shutil.disk_usage
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    sign_in(page, station, "ana", "/experimenter")
+    alert = page.get_by_test_id("health-alert")
+    assert alert.is_hidden()
+    monkeypatch.setattr(db_session.shutil, "disk_usage", lambda _p: usage(10**12, 0, 100 * 2**20))
+    alert.wait_for(state="visible")  # at the page's next poll (5 s)
+    assert "100 MB free" in alert.inner_text() and "STATION_MIN_FREE_MB" in alert.inner_text()
+    shot(page, "experimenter-health-alert")
+    monkeypatch.setattr(db_session.shutil, "disk_usage", real)
+    alert.wait_for(state="hidden")
+    context.close()
+
+
 def test_roles_and_csrf_in_the_browser(browser, station) -> None:
     context = browser.new_context()
     page = context.new_page()

@@ -202,7 +202,22 @@ const station = (() => {
     if (!ev.detail.isError && lastSwap.get(target) === body) ev.detail.shouldSwap = false;
     else lastSwap.set(target, body);
   });
-  document.addEventListener("DOMContentLoaded", () => { wireEstop(); wireLogout(); });
+  // what the station says is wrong (health "degraded": the database takes no writes, the disk nearly
+  // full), on every page of a role that reads health, under the top bar; polled every 5 s
+  function wireHealth() {
+    const box = document.querySelector("[data-testid=health-alert]");
+    if (!box) return;
+    const poll = async () => {
+      try {
+        const h = await api("GET", "/api/health", undefined, { quiet: true });
+        box.hidden = h.status === "ok";
+        box.textContent = h.status === "ok" ? "" : `Station ${h.status}: ${(h.reasons || []).join("; ")}`;
+      } catch (e) { /* the next poll tells */ }
+    };
+    poll(); setInterval(poll, 5000);
+  }
+
+  document.addEventListener("DOMContentLoaded", () => { wireEstop(); wireLogout(); wireHealth(); });
 
   return { api, csrf, el, live, wsUrl, showError, clearErrors, fmt, countdown, questionnaireForm, captureSteps,
     stepAt };
