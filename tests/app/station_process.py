@@ -46,10 +46,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def connected(base: str) -> bool:
-    """True once the station answers and its pedal link is up."""
+def connected(base: str, pedal: bool = True) -> bool:
+    """True once the station answers and (``pedal``) its pedal link is up."""
     try:
-        return bool(httpx.get(f"{base}/api/health", headers=auth(base), timeout=2).json()["link"]["connected"])
+        health = httpx.get(f"{base}/api/health", headers=auth(base), timeout=2).json()
+        return bool(health["link"]["connected"]) if pedal else "status" in health
     except (httpx.HTTPError, KeyError, TypeError, ValueError):
         return False
 
@@ -57,10 +58,11 @@ def connected(base: str) -> bool:
 @contextlib.contextmanager
 def station_process(data_dir: Path, *, extra_env: dict[str, str] | None = None,
                     start_timeout_s: float = 90.0, account: str = "script",
-                    own_group: bool = False) -> Iterator[tuple[subprocess.Popen, str]]:
+                    own_group: bool = False, pedal: bool = True) -> Iterator[tuple[subprocess.Popen, str]]:
     """Start `python -m app` on a free port with its data in `data_dir`; yield (process, base URL) once
-    the pedal is connected; SIGKILL it (by pid) on the way out if it is still running. `own_group`: in a
-    session and process group of its own, as a terminal runs it (a signal to the group spares the tests)."""
+    the pedal is connected (or, ``pedal=False``, once it answers); SIGKILL it (by pid) on the way out if it
+    is still running. `own_group`: in a session and process group of its own, as a terminal runs it (a
+    signal to the group spares the tests)."""
     data_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
     env = {**os.environ, "STATION_DATA_DIR": str(data_dir / "data"), "STATION_PORT": str(port),
@@ -74,7 +76,7 @@ def station_process(data_dir: Path, *, extra_env: dict[str, str] | None = None,
                                 stderr=subprocess.STDOUT, start_new_session=own_group)
         try:
             deadline = time.monotonic() + start_timeout_s
-            while not connected(base):
+            while not connected(base, pedal):
                 if proc.poll() is not None or time.monotonic() > deadline:
                     raise RuntimeError(f"the station did not start: {(data_dir / 'station.log').read_text()[-3000:]}")
                 time.sleep(0.2)

@@ -19,7 +19,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.app.station_process import REPO, auth, script_token, station_process
+from tests.app.station_process import REPO, auth, free_port, script_token, station_process
 
 pytestmark = [pytest.mark.postgres, pytest.mark.slow]  # two station processes on one PostgreSQL
 
@@ -35,8 +35,12 @@ def shared_url(test_databases) -> str:
 
 
 def _env(url: str, site: str) -> dict[str, str]:
-    # no button box: two stations on a loaded 2-core machine; the pedal alone exercises the links
-    return {"STATION_DATABASE_URL": url, "STATION_SITE": site, "STATION_BUTTONS_PORT": "none"}
+    # what two sites share is the database: no devices (two whole stations beside the other worker's tests
+    # took 51-125 s of a 2-core machine), and the arm over EGM with no controller yet, so the loop waits
+    # for it and costs nothing (trials are made and refused here, none runs on the loop)
+    return {"STATION_DATABASE_URL": url, "STATION_SITE": site, "STATION_PEDAL_PORT": "none",
+            "STATION_BUTTONS_PORT": "none", "STATION_BOARD_PORT": "none", "STATION_ARM": "egm",
+            "STATION_ARM_PORT": str(free_port())}
 
 
 def _csv_rows(text: str) -> list[dict[str, str]]:
@@ -45,9 +49,9 @@ def _csv_rows(text: str) -> list[dict[str, str]]:
 
 def test_two_sites_share_one_study(tmp_path: Path, shared_url: str) -> None:
     with (station_process(tmp_path / "a", extra_env=_env(shared_url, "A"), account="script_a",
-                          start_timeout_s=START_S) as (_pa, a),
+                          start_timeout_s=START_S, pedal=False) as (_pa, a),
           station_process(tmp_path / "b", extra_env=_env(shared_url, "B"), account="script_b",
-                          start_timeout_s=START_S) as (_pb, b)):
+                          start_timeout_s=START_S, pedal=False) as (_pb, b)):
         study = httpx.post(f"{a}/api/studies", json={"name": "shared", "seed": 11}, headers=auth(a), timeout=30)
         assert study.status_code == 201, study.text
         study_id = study.json()["id"]
