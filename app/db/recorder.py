@@ -373,6 +373,10 @@ class Recorder:
                     self._errors += 1
                     logger.exception("recorder drain failed")
                     break
+            if self._kept or self._held:  # the database still took no writes: memory ends with the process
+                logger.error("stopping while the database takes no writes (%s): %d samples kept in memory and %d "
+                             "writes are lost (the spool keeps %d blocks)", self._loss, self._kept_samples,
+                             len(self._held), 0 if self._spool is None else len(self._spool))
 
     def _take_samples(self, limit: int) -> list[tuple[Any, ...]]:
         rows: list[tuple[Any, ...]] = []

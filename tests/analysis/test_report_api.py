@@ -14,6 +14,7 @@ from fastapi.testclient import TestClient
 from app.analysis.simulate import SimulationConfig, run_study
 from app.main import create_app
 from app.settings import Settings
+from tests.quiet import without_devices
 from tests.signin import BASE_URL, bearer
 
 pytestmark = pytest.mark.integration  # a whole station
@@ -23,8 +24,8 @@ SUBJECTS = 3
 
 @pytest.fixture(scope="module")
 def station(tmp_path_factory):
-    settings = Settings(data_dir=tmp_path_factory.mktemp("report") / "data", viser_port=0, pedal_port="none",
-                        buttons_port="none", _env_file=None)
+    settings = Settings(data_dir=tmp_path_factory.mktemp("report") / "data", viser_port=0, **without_devices(),
+                        _env_file=None)
     with TestClient(create_app(settings), base_url=BASE_URL) as client:
         yield client, settings
 

@@ -44,9 +44,11 @@ def both_loops_settings(request, tmp_path) -> Settings:
 
 
 def started(settings: Settings) -> Iterator[TestClient]:
-    """A started station on ``settings`` and an experimenter's client, once the pedal link is up."""
+    """A started station on ``settings`` and an experimenter's client, once the pedal link is up (if it has
+    a pedal)."""
     with station_client(create_app(settings)) as c:
-        wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 60)
+        if settings.pedal_port != "none":
+            wait_for(lambda: c.get("/api/health").json()["link"]["connected"], 60)
         yield c
 
 

@@ -2,8 +2,8 @@
 nearly allows) may answer 5xx. Bounded: a few cases per operation, a few hundred in all, derandomised
 so a failure repeats.
 
-The station is real (virtual devices, pybullet, the recorder on a SQLite file) and shared by the module:
-the generated calls reach every route as a client would.
+The station is real (the virtual pedal, the loop, the recorder on a SQLite file; the arm over EGM with no
+controller) and shared by the module: the generated calls reach every route as a client would.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from app.main import create_app
 from app.settings import Settings
 from tests.app.conftest import wait_for
+from tests.quiet import without_devices
 from tests.signin import bearer, sign_in
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]  # a few hundred requests against a whole station
@@ -29,7 +30,10 @@ CASES_PER_OPERATION = 6
 def station_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
     data = tmp_path_factory.mktemp("schemathesis") / "data"
     # schemathesis calls the app as host "testserver"; it is allowed here so the calls reach the routes
-    settings = Settings(data_dir=data, viser_port=0, allowed_hosts=["testserver"], _env_file=None)
+    # the pedal (its routes answer from its samples), no arm: the loop waits for a controller that never
+    # comes (a run is refused with a 409), so the station costs the machine little while it is fuzzed
+    settings = Settings(data_dir=data, viser_port=0, allowed_hosts=["testserver"],
+                        **{**without_devices(), "pedal_port": "virtual"}, _env_file=None)
     with TestClient(create_app(settings)) as client:
         sign_in(client, "experimenter")
         wait_for(lambda: client.get("/api/health").json()["link"]["connected"], 15)

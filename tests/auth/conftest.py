@@ -11,6 +11,7 @@ from starlette.routing import Mount, WebSocketRoute
 
 from app.main import create_app
 from app.settings import Settings
+from tests.quiet import without_devices
 from tests.signin import BASE_URL
 
 
@@ -36,7 +37,7 @@ def all_routes(app) -> set[tuple[str, str]]:
 
 @pytest.fixture(scope="module")
 def station(tmp_path_factory) -> Iterator[TestClient]:
-    settings = Settings(data_dir=tmp_path_factory.mktemp("auth") / "data", viser_port=0, pedal_port="none",
-                        buttons_port="none", _env_file=None)
+    settings = Settings(data_dir=tmp_path_factory.mktemp("auth") / "data", viser_port=0, **without_devices(),
+                        _env_file=None)
     with TestClient(create_app(settings), base_url=BASE_URL) as client:
         yield client

@@ -19,7 +19,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.app.station_process import REPO, auth, free_port, script_token, station_process
+from tests.app.station_process import REPO, auth, script_token, station_process
 
 pytestmark = [pytest.mark.postgres, pytest.mark.slow]  # two station processes on one PostgreSQL
 
@@ -40,7 +40,7 @@ def _env(url: str, site: str) -> dict[str, str]:
     # for it and costs nothing (trials are made and refused here, none runs on the loop)
     return {"STATION_DATABASE_URL": url, "STATION_SITE": site, "STATION_PEDAL_PORT": "none",
             "STATION_BUTTONS_PORT": "none", "STATION_BOARD_PORT": "none", "STATION_ARM": "egm",
-            "STATION_ARM_PORT": str(free_port())}
+            "STATION_ARM_PORT": "0"}
 
 
 def _csv_rows(text: str) -> list[dict[str, str]]:

@@ -8,13 +8,14 @@ import pytest
 
 from app.analysis.simulate import SimulationConfig, run_study
 from app.settings import Settings
+from tests.quiet import without_devices
 from tests.web.conftest import OffOrigin, serve, shot, sign_in
 
 
 @pytest.fixture(scope="module")
 def station(tmp_path_factory) -> Iterator[object]:
     settings = Settings(data_dir=tmp_path_factory.mktemp("report-page") / "data", viser_port=0,
-                        pedal_port="none", buttons_port="none", _env_file=None)
+                        **without_devices(), _env_file=None)
     for live in serve(settings):
         run_study(settings.db_url, config=SimulationConfig(subjects=3, seed=11, mode="generated"))
         yield live
