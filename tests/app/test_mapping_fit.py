@@ -1,8 +1,8 @@
 """The fit route stores held-out accuracy at the report's rate, labelled, with training accuracy apart.
 
 The captures are a synthetic subject's 1 kHz recording written to the station's own database as the
-capture follower writes them (completed captures, one sample row per frame); the route, the fit, the
-storage and the running loop are the station's.
+capture follower writes them (completed captures, one sample row per frame); the route, the fit and the
+storage are the station's (one with no device and no arm: nothing here runs on the loop).
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ from app.db.recorder import SampleRecord
 from app.mapping.directions import DIAGONAL_DIRECTIONS, SINGLE_DIRECTIONS
 from app.mapping.recordings import Recording
 from app.mapping.synthetic import SyntheticSubject
+from app.settings import Settings
+from tests.quiet import without_devices
 
 
 def _store_captures(client, sid: int, rec: Recording) -> None:
@@ -40,6 +42,11 @@ def _store_captures(client, sid: int, rec: Recording) -> None:
                                            for k, (t, f) in enumerate(zip(t_ns, forces, strict=True)))
         assert accepted == len(t_ns)
         assert recorder.flush(30)
+
+
+@pytest.fixture
+def station_settings(tmp_path) -> Settings:
+    return Settings(data_dir=tmp_path / "data", viser_port=0, **without_devices(), _env_file=None)
 
 
 @pytest.fixture(scope="module")
