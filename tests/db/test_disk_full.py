@@ -73,6 +73,13 @@ class Feed:
             time.sleep(0.01)  # the writer's turn: a block is due at 100 samples
 
 
+def _settled(recorder: Recorder, fed: int) -> bool:
+    """Every sample fed is accounted for: written (or kept, or spooled) or counted lost. (The buffer can be
+    empty while the writer holds a batch it took from it: "buffered == 0" is not this.)"""
+    st = recorder.stats()
+    return st.written + st.samples_lost + st.rejected + st.dropped == fed
+
+
 def _lost_counts(factory, trial_id: int) -> list[dict]:
     with factory() as s:
         return [e.payload for e in s.scalars(select(Event).where(Event.type == "samples_lost",
@@ -96,7 +103,7 @@ def test_a_full_disk_keeps_samples_in_memory_counts_those_beyond_and_writes_all_
             feed.until(lambda: recorder.stats().database_lost, 200_000)
             assert lost.wait(5), "the station was not told"
             feed.push(2 * KEPT)  # more than memory keeps
-            assert _wait(lambda: recorder.stats().buffered == 0, 10)
+            assert _wait(lambda: _settled(recorder, feed.seq), 10), recorder.stats()
             full = recorder.stats()
             assert full.loss == "disk full" and full.database_lost
             assert full.spooled == 0  # the spool is on the full disk too: memory took the blocks
@@ -130,7 +137,7 @@ def test_with_the_spool_on_another_disk_a_full_database_disk_loses_nothing(tmp_p
             filler = fill(disk)
             feed.until(lambda: recorder.stats().database_lost, 200_000)
             feed.push(2 * KEPT)
-            assert _wait(lambda: recorder.stats().buffered == 0, 10)
+            assert _wait(lambda: _settled(recorder, feed.seq), 10), recorder.stats()
             full = recorder.stats()
             assert full.spooled > 0 and (full.kept, full.samples_lost) == (0, 0)
             filler.unlink()
