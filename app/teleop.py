@@ -170,7 +170,6 @@ class Teleop:
         # (every frame, from the link's listener: a tap shorter than a tick is two frames), not the sim's
         self.board = board
         self._board_events = BoardEvents()
-        self._board_t_fed = 0
         self._board_frames: deque[TimedMessage] = deque(maxlen=10_000)
         if board is not None:
             board.add_listener(self._board_frames.append)
@@ -758,7 +757,6 @@ class Teleop:
             self._board_frames.clear()
             latest = self.board.latest
             self._board_events.restart(None if latest is None else cast("protocol.Board", latest.msg))
-            self._board_t_fed = now
             if spec.task == "peg":  # A3.4.1: every LED on, or every LED off, at the start
                 self.board.send(protocol.SetLeds(protocol.PEG_MASK_ALL if spec.led_start == "on" else 0))
         self._measures_sent = 0
@@ -778,13 +776,12 @@ class Teleop:
         """Presses and wire contacts from the board's frames (each at its arrival, never before what the
         scoring has seen: frames of one read are dated by the device's clock, so one can be older than the
         last tick; nor after this tick); the simulation's other contacts (wrong hits, the wire's plates)."""
-        t_last = max(self._board_t_fed, scoring.last_ns or 0)
+        t_last = scoring.last_ns or 0  # (an event before the scoring starts is ignored by it)
         while self._board_frames:
             tm = self._board_frames.popleft()
             for t_ns, ev in self._board_events.feed(cast("protocol.Board", tm.msg), tm.t_ns):
                 t_last = min(max(t_ns, t_last), now)
                 scoring.feed(ev, t_last)
-        self._board_t_fed = t_last
         for ev in sim_events:
             if not isinstance(ev, SIM_TWINS_OF_BOARD_EVENTS):
                 scoring.feed(ev, now)

@@ -25,7 +25,7 @@ def _loop() -> SimpleNamespace:
     """The loop's board state as `Teleop` keeps it (what `_feed_board` reads and writes)."""
     events = BoardEvents()
     events.restart(protocol.Board(seq=0, t_us=0, pressed=0, leds=0, wire=0))
-    return SimpleNamespace(_board_frames=deque(), _board_events=events, _board_t_fed=MS)
+    return SimpleNamespace(_board_frames=deque(), _board_events=events)
 
 
 def _frame(seq: int, pressed: int, t_ns: int) -> TimedMessage:
